@@ -1,0 +1,291 @@
+"""HDAO against the independent float64 reference (tests/reference.py) and hand-made scenes."""
+
+import pytest
+import torch
+
+from reference import PATTERN, TOTALS, WEIGHTS, hdao_reference
+from torch_hdao import HDAO, hdao, scenes
+
+ENGINES = ["shift", "unfold"]
+
+
+def _noisy_scene(h, w, seed):
+    """The built-in scene, plus sub-millimetre noise so that thresholds see varied values."""
+    s = scenes.render(h, w, seed=seed, dtype=torch.float64)
+    g = torch.Generator().manual_seed(seed)
+    z = s.camera_z * (1 + 1e-4 * torch.rand(s.camera_z.shape, generator=g, dtype=torch.float64))
+    q = s.far / (s.far - s.near)
+    depth = (q * (1 - s.near / z)).clamp(0, 1)
+    return depth, s.normals, s
+
+
+@pytest.fixture(scope="module")
+def scene_1024():
+    return _noisy_scene(768, 1024, seed=11)
+
+
+@pytest.mark.parametrize("with_normals", [False, True])
+@pytest.mark.parametrize("rings", [1, 2, 3, 4])
+def test_float64_matches_reference_1024x768(scene_1024, rings, with_normals):
+    depth, normals, s = scene_1024
+    nrm = normals if with_normals else None
+    want = hdao_reference(depth, nrm, near=s.near, far=s.far, rings=rings)
+    for engine, skip in [("shift", True), ("shift", False), ("unfold", True)]:
+        got = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=rings, engine=engine, skip=skip)
+        assert got.dtype == torch.float64
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-12, msg=f"{engine} skip={skip}")
+    assert (want < 1).any(), "the scene must have occlusion for the test to mean anything"
+
+
+@pytest.mark.parametrize("hw", [(389, 500), (700, 1300)])
+@pytest.mark.parametrize("with_normals", [False, True])
+@pytest.mark.parametrize("rings", [1, 2, 3, 4])
+def test_float64_matches_reference_non_integer_scale(hw, rings, with_normals, fresh_seed):
+    h, w = hw
+    depth, normals, s = _noisy_scene(h, w, seed=fresh_seed % 1000)
+    nrm = normals if with_normals else None
+    want = hdao_reference(depth, nrm, near=s.near, far=s.far, rings=rings)
+    engines = ENGINES if h * w < 300_000 else ["shift"]
+    for engine in engines:
+        got = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=rings, engine=engine)
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-12, msg=engine)
+
+
+def test_random_depth_and_explicit_scale(fresh_seed):
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = 5 + 0.3 * torch.rand(2, 1, 45, 61, generator=g, dtype=torch.float64)
+    n = torch.nn.functional.normalize(torch.randn(2, 3, 45, 61, generator=g, dtype=torch.float64), dim=1)
+    for scale in [(1.0, 1.0), (0.73, 1.37), (2.5, 0.4)]:
+        for nrm in [None, n]:
+            want = hdao_reference(z, nrm, rings=4, kernel_scale=scale, linear=True)
+            for engine in ENGINES:
+                got = hdao(z, normals=nrm, convention="linear", kernel_scale=scale, engine=engine)
+                torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_normals", [False, True])
+def test_float32_close_to_reference(scene_1024, with_normals):
+    """Float32 computation against float64 on the same (float32) input values: only the
+    arithmetic's rounding can flip a threshold. (Rounding the input itself to float32 moves NDC
+    depth near the far plane far more, and is the caller's choice of storage.)"""
+    depth, normals, s = scene_1024
+    depth = depth.float()
+    nrm = normals.float() if with_normals else None
+    want = hdao_reference(depth.double(), None if nrm is None else nrm.double(), near=s.near, far=s.far)
+    outs = [hdao(depth, normals=nrm, near=s.near, far=s.far, engine=e, skip=k)
+            for e, k in [("shift", True), ("shift", False), ("unfold", True)]]
+    for out in outs:
+        assert out.dtype == torch.float32
+        assert torch.equal(out, outs[0]), "float32 engines must agree bit for bit"
+    differ = ((outs[0].double() - want).abs() > 1e-5).double().mean().item()
+    assert differ <= 1e-3, f"{differ:.2%} of pixels differ (threshold flips)"
+
+
+def _linear(z):
+    return z[None, None].double()
+
+
+def test_flat_and_tilted_planes_are_unoccluded():
+    """On any plane c - a and c - b cannot both be positive (z is linear, or convex where 1/z is
+    linear), so AO = 1 - except within the pattern's reach of the border, where clamp-to-edge
+    addressing (the spec's) folds the slope back and can form valleys."""
+    h, w, reach = 64, 80, 8
+    ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    flat = torch.full((h, w), 7.0, dtype=torch.float64)
+    ramp = 3.0 + 0.05 * xs + 0.08 * ys  # linear camera Z
+    inv = 1.0 / (0.2 + 0.001 * xs + 0.002 * ys)  # a real plane: 1/z linear in screen space
+    for z in (flat, ramp, inv):
+        for engine in ENGINES:
+            ao = hdao(_linear(z), convention="linear", engine=engine, kernel_scale=(1.0, 1.0))
+            inner = ao[..., reach:-reach, reach:-reach]
+            assert torch.equal(inner, torch.ones_like(inner))
+    ao = hdao(_linear(flat), convention="linear")
+    assert torch.equal(ao, torch.ones_like(ao))  # a fronto-parallel plane: everywhere
+
+
+def _crease_column_ao(e, k, acc=0.00312, rej=0.43, intensity=2.14):
+    """By hand, from the table: a pixel e columns from the vertex of z = z0 - k |x - x0| has
+    c - a = k (|e + dx| - |e|) for a texel dx columns away, and the twin sits at -dx (scale 1)."""
+    comp_dx = {0: 0, 1: 1, 2: 1, 3: 0}  # x, y, z, w components: dx from the quad's top-left texel
+    total = 0.0
+    for g in range(20):
+        for c in range(4):
+            dx = PATTERN[g][0] + comp_dx[c]  # top-left texel floor(o + 0.5) = o at integer o
+            to_main = k * (abs(e + dx) - abs(e))
+            to_twin = k * (abs(e - dx) - abs(e))
+            if acc < to_main < rej and acc < to_twin < rej:
+                total += WEIGHTS[g][c]
+    return 1 - min(1.0, intensity * total / (2 * TOTALS[3]))
+
+
+@pytest.mark.parametrize("k", [0.04, 0.1])
+def test_concave_crease_stated_occlusion(k):
+    """A vertical concave crease (a room corner seen from inside): z = 5 - k |x - x0|."""
+    h, w, x0 = 40, 60, 30
+    xs = torch.arange(w, dtype=torch.float64).expand(h, w)
+    z = 5.0 - k * (xs - x0).abs()
+    cols = range(x0 - 12, x0 + 13)  # far enough from the border for clamping not to matter
+    want = torch.tensor([_crease_column_ao(x - x0, k) for x in cols], dtype=torch.float64)
+    assert want[12] < want[0] == 1.0  # the vertex is occluded, columns 12 away are not
+    for engine in ENGINES:
+        ao = hdao(_linear(z), convention="linear", engine=engine, kernel_scale=(1.0, 1.0))[0, 0]
+        torch.testing.assert_close(ao[:, x0 - 12 : x0 + 13], want.expand(h, -1), rtol=0, atol=1e-12)
+
+
+def test_single_step():
+    """A step (two fronto-parallel planes): a valley needs both mirrored twins nearer than the
+    centre, but across a straight edge one twin always lies on the centre's own level. So the
+    depth test finds no valley anywhere: AO = 1 on both sides of the step."""
+    h, w = 32, 48
+    z = torch.full((h, w), 4.0, dtype=torch.float64)
+    z[:, 24:] = 4.2
+    for engine in ENGINES:
+        ao = hdao(_linear(z), convention="linear", engine=engine, kernel_scale=(1.0, 1.0))
+        assert torch.equal(ao, torch.ones_like(ao))
+
+
+def test_groove_stated_occlusion():
+    """A one-pixel groove 0.2 deeper: in it, every pair with dx != 0 is a valley (both twins on the
+    rim, 0.2 nearer); pairs in the groove's own column are not."""
+    h, w, x0 = 30, 41, 20
+    z = torch.full((h, w), 4.0, dtype=torch.float64)
+    z[:, x0] = 4.2
+    comp_dx = {0: 0, 1: 1, 2: 1, 3: 0}
+    total = sum(WEIGHTS[g][c] for g in range(20) for c in range(4) if PATTERN[g][0] + comp_dx[c] != 0)
+    want = 1 - min(1.0, 2.14 * total / (2 * TOTALS[3]))
+    for engine in ENGINES:
+        ao = hdao(_linear(z), convention="linear", engine=engine, kernel_scale=(1.0, 1.0))[0, 0]
+        torch.testing.assert_close(ao[:, x0], torch.full((h,), want, dtype=torch.float64), rtol=0, atol=1e-12)
+        assert torch.equal(ao[:, x0 + 1 :], torch.ones_like(ao[:, x0 + 1 :]))
+
+
+def test_early_rejection_skips_equal_normals():
+    h, w, x0 = 64, 64, 20
+    z = torch.full((h, w), 4.0, dtype=torch.float64)
+    z[:, x0] = 4.2  # a groove that would occlude...
+    n = torch.zeros(1, 3, h, w, dtype=torch.float64)
+    n[:, 2] = -1.0  # ...but every normal is the same: the early-rejection test rejects every pixel
+    ao, stats = hdao(_linear(z), normals=n, convention="linear", kernel_scale=(1.0, 1.0), return_stats=True)
+    assert torch.equal(ao, torch.ones_like(ao))
+    assert stats.tiles_computed == 0 and stats.tiles_total == 4
+    # With the test off, the groove occludes.
+    ao2 = hdao(_linear(z), normals=n, convention="linear", kernel_scale=(1.0, 1.0), normal_rejection=False)
+    assert (ao2[0, 0, :, x0] < 1).all()
+
+
+def test_early_rejection_factor_by_hand():
+    """One pair of disagreeing normals: s = 1 - |dot| / 4, f = 0.5 + s / 4 scales the occlusion."""
+    h, w = 40, 40
+    y, x = 20, 20
+    z = torch.full((h, w), 4.0, dtype=torch.float64)
+    z[:, x] = 4.2
+    n = torch.zeros(1, 3, h, w, dtype=torch.float64)
+    n[:, 2] = -1.0
+    # Tilt the normal read by pixel (x, y) at offset (1, 8): dot with its mirror's normal = -0.6.
+    n[0, :, y + 8, x + 1] = torch.tensor([0.0, 0.8, -0.6], dtype=torch.float64)
+    got = hdao(_linear(z), normals=n, convention="linear", kernel_scale=(1.0, 1.0), use_normals=False)
+    s = 1 - 0.6 * 0.25
+    f = 0.5 + s * 0.25
+    comp_dx = {0: 0, 1: 1, 2: 1, 3: 0}
+    total = sum(WEIGHTS[g][c] for g in range(20) for c in range(4) if PATTERN[g][0] + comp_dx[c] != 0)
+    want = 1 - min(1.0, 2.14 * total * f / (2 * TOTALS[3]))
+    assert got[0, 0, y, x].item() == pytest.approx(want, abs=1e-12)
+    assert got[0, 0, y - 1, x].item() == 1.0  # this pixel's loads all agree: rejected
+
+
+def test_batch_and_per_batch_planes():
+    d0, n0, s = _noisy_scene(64, 96, seed=3)
+    d1, n1, _ = _noisy_scene(64, 96, seed=4)
+    depth = torch.cat([d0, d1])
+    normals = torch.cat([n0, n1])
+    near = torch.tensor([0.1, 0.2], dtype=torch.float64)
+    far = torch.tensor([1000.0, 500.0], dtype=torch.float64)
+    got = hdao(depth, normals=normals, near=near, far=far)
+    for i in range(2):
+        want = hdao_reference(depth[i : i + 1], normals[i : i + 1], near=near[i].item(), far=far[i].item())
+        torch.testing.assert_close(got[i : i + 1], want, rtol=0, atol=1e-12)
+
+
+def test_module_equals_functional_and_inputs_untouched():
+    depth, normals, s = _noisy_scene(50, 70, seed=5)
+    depth, normals = depth.float(), normals.float()
+    d0, n0 = depth.clone(), normals.clone()
+    m = HDAO(rings=3, near=s.near, far=s.far, intensity=3.0)
+    assert torch.equal(m(depth, normals), hdao(depth, normals=normals, rings=3, near=s.near, far=s.far, intensity=3.0))
+    assert torch.equal(depth, d0) and torch.equal(normals, n0)
+    out = m(depth)
+    assert out.shape == (1, 1, 50, 70) and out.dtype == torch.float32 and out.device == depth.device
+    assert bool(((out >= 0) & (out <= 1)).all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_inputs_keep_dtype(dtype):
+    depth, normals, s = _noisy_scene(40, 56, seed=6)
+    out = hdao(depth.to(dtype), normals=normals.to(dtype), near=s.near, far=s.far)
+    assert out.dtype == dtype
+    want = hdao(depth.to(dtype).float(), normals=normals.to(dtype).float(), near=s.near, far=s.far)
+    assert torch.equal(out, want.to(dtype))  # computed in float32 from the same values
+
+
+def test_compile_fullgraph_shift():
+    depth, normals, s = _noisy_scene(48, 64, seed=7)
+    depth, normals = depth.float(), normals.float()
+    compiled = torch.compile(hdao, fullgraph=True)
+    for nrm in (None, normals):
+        got = compiled(depth, normals=nrm, near=s.near, far=s.far, engine="shift")
+        want = hdao(depth, normals=nrm, near=s.near, far=s.far, engine="shift")
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
+
+
+class _NoDataTensor(torch.Tensor):
+    """A tensor whose data must not be touched: only metadata (shape, dtype, device) may be read."""
+
+    _metadata = {"shape", "dtype", "device", "ndim", "dim", "size", "is_floating_point", "__get__"}
+
+    @classmethod
+    def __torch_function__(cls, func, types, args=(), kwargs=None):
+        name = getattr(func, "__name__", "")
+        if name not in cls._metadata:
+            raise AssertionError(f"normals were read: {name}")
+        with torch._C.DisableTorchFunctionSubclass():
+            return func(*args, **(kwargs or {}))
+
+
+def test_depth_only_never_reads_normals():
+    depth = torch.rand(1, 1, 16, 16)
+    normals = torch.rand(1, 3, 16, 16).as_subclass(_NoDataTensor)
+    out = hdao(depth, normals=normals, use_normals=False, normal_rejection=False)
+    assert torch.equal(out, hdao(depth))
+    with pytest.raises(AssertionError, match="normals were read"):  # the trap works
+        hdao(depth, normals=normals)
+
+
+@pytest.mark.parametrize("call, exc, word", [
+    (lambda d: hdao(d[:, :, :, :, None]), ValueError, "depth"),
+    (lambda d: hdao(d.repeat(1, 2, 1, 1)), ValueError, "depth"),
+    (lambda d: hdao(d.to(torch.int64)), TypeError, "depth"),
+    (lambda d: hdao(d.bool()), TypeError, "depth"),
+    (lambda d: hdao(d, normals=torch.rand(1, 2, 8, 8)), ValueError, "normals"),
+    (lambda d: hdao(d, normals=torch.rand(2, 3, 8, 8)), ValueError, "normals"),
+    (lambda d: hdao(d, normals=torch.rand(1, 3, 8, 9)), ValueError, "normals"),
+    (lambda d: hdao(d, normals=torch.rand(1, 3, 8, 8, dtype=torch.float64)), TypeError, "normals"),
+    (lambda d: hdao(d, rings=5), ValueError, "rings"),
+    (lambda d: hdao(d, rings=0), ValueError, "rings"),
+    (lambda d: hdao(d, rings=2.0), TypeError, "rings"),
+    (lambda d: hdao(d, near=0.0), ValueError, "near"),
+    (lambda d: hdao(d, near=2.0, far=1.0), ValueError, "far"),
+    (lambda d: hdao(d, engine="cuda"), ValueError, "engine"),
+    (lambda d: hdao(d, convention="gl"), ValueError, "convention"),
+    (lambda d: hdao(d, kernel_scale=(1.0, 0.0)), ValueError, "kernel_scale"),
+    (lambda d: hdao(d, kernel_scale=1.0), TypeError, "kernel_scale"),
+    (lambda d: hdao(d, reject_radius=-1.0), ValueError, "reject_radius"),
+    (lambda d: hdao(d, accept_radius=1.0, reject_radius=0.5), ValueError, "accept_radius"),
+    (lambda d: hdao(d, use_normals=True), ValueError, "use_normals"),
+    (lambda d: hdao(d, normal_rejection=True), ValueError, "normal_rejection"),
+    (lambda d: hdao(d, skip=1), TypeError, "skip"),
+    (lambda d: HDAO(rings=9), ValueError, "rings"),
+    (lambda d: HDAO(engine="x"), ValueError, "engine"),
+])
+def test_bad_input(call, exc, word):
+    with pytest.raises(exc, match=word):
+        call(torch.rand(1, 1, 8, 8))

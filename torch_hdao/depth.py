@@ -1,0 +1,90 @@
+"""Depth-buffer values to camera-space Z."""
+
+from __future__ import annotations
+
+import torch
+
+from .check import check_choice, check_image, check_near_far
+
+__all__ = ["camera_z", "CONVENTIONS", "working_dtype"]
+
+CONVENTIONS = ("d3d", "reversed", "opengl", "linear")
+
+
+def working_dtype(dtype: torch.dtype) -> torch.dtype:
+    """The precision the operators compute in: float64 for float64 input, else float32."""
+    return torch.float64 if dtype == torch.float64 else torch.float32
+
+
+def _plane(value: float | torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
+    """A near/far value ready to broadcast against (B, C, H, W): a Python float or float64 (B,1,1,1)."""
+    if isinstance(value, torch.Tensor):
+        return value.to(torch.float64).reshape(-1, 1, 1, 1)
+    return float(value)
+
+
+def camera_z(
+    depth: torch.Tensor,
+    near: float | torch.Tensor,
+    far: float | torch.Tensor,
+    convention: str = "d3d",
+    *,
+    dtype: torch.dtype | None = None,
+) -> torch.Tensor:
+    r"""Convert depth-buffer values to camera-space Z (distance along the view axis).
+
+    Every convention is evaluated in the form ``z = n f / (n + t (f - n))`` where ``t`` is the
+    depth's distance from the far plane in [0, 1] (``1 - d`` for Direct3D, ``d`` for reversed-Z,
+    ``(1 - d) / 2`` for OpenGL). This is the spec's ``Q n / (Q - d)`` rearranged so that nothing
+    cancels: ``1 - d`` is exact for ``d`` in [0.5, 1] (Sterbenz), the denominator is a sum of
+    non-negative terms, and ``n f`` and ``f - n`` are formed once in float64. The result carries a
+    few ulps of relative error at every depth, where ``Q - d`` loses all digits of ``Q``'s rounding
+    near the far plane (``python -m torch_hdao.stress`` measures both).
+
+    Args:
+        depth: depth buffer, floating point, shape (B, C, H, W) (C is usually 1).
+        near: near-plane distance, > 0: a float or a tensor of shape (B,).
+        far: far-plane distance, > near: a float or a tensor of shape (B,).
+        convention: ``"d3d"`` (0 at near, 1 at far), ``"reversed"`` (1 at near, 0 at far),
+            ``"opengl"`` (NDC z in [-1, 1], -1 at near) or ``"linear"`` (already camera Z; returned
+            unchanged apart from the dtype).
+        dtype: output dtype; ``None`` keeps the input's. The arithmetic is done in float32, or in
+            float64 when the input or ``dtype`` is float64, whatever the input's precision.
+
+    Returns:
+        Camera-space Z, same shape as ``depth``. Values outside the convention's range are
+        extrapolated by the same formula (they can be negative or infinite); NaN stays NaN.
+
+    Shape:
+        - depth: :math:`(B, C, H, W)`
+        - output: :math:`(B, C, H, W)`
+
+    Example:
+        >>> d = torch.tensor([0.0, 1.0]).view(1, 1, 1, 2)
+        >>> camera_z(d, 0.1, 1000.0).flatten().tolist()
+        [0.1, 1000.0]
+    """
+    check_image(depth, "depth")
+    check_choice(convention, "convention", CONVENTIONS)
+    check_near_far(near, far, depth.shape[0], depth)
+    out_dtype = depth.dtype if dtype is None else dtype
+    if dtype is not None and not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise TypeError(f"dtype must be a floating-point torch.dtype or None, got {dtype!r}")
+    work = torch.float64 if torch.float64 in (depth.dtype, out_dtype) else torch.float32
+    d = depth.to(work)
+    if convention == "linear":
+        z = d.to(out_dtype)
+        return z.clone() if z is depth else z  # never hand back the caller's tensor itself
+    if convention == "d3d":
+        t, span_scale = 1.0 - d, 1.0
+    elif convention == "reversed":
+        t, span_scale = d, 1.0
+    else:  # opengl: t = (1 - d) / 2, folded into the span constant
+        t, span_scale = 1.0 - d, 0.5
+    n, f = _plane(near, depth), _plane(far, depth)
+    near_far, span = n * f, (f - n) * span_scale  # float64 (Python or tensor), formed once
+    if isinstance(near_far, torch.Tensor) or isinstance(span, torch.Tensor) or isinstance(n, torch.Tensor):
+        near_far, span, n = (torch.as_tensor(v, dtype=torch.float64, device=d.device).to(work)
+                             for v in (near_far, span, n))
+    z = near_far / (n + t * span)
+    return z.to(out_dtype)

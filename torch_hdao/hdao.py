@@ -1,0 +1,286 @@
+"""High Definition Ambient Occlusion (AMD HDAO10.1), batched: functional ``hdao`` and module ``HDAO``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from . import hdao_engines as E
+from .check import (
+    check_bool,
+    check_choice,
+    check_image,
+    check_int_range,
+    check_near_far,
+    check_number,
+    check_pair,
+    check_positive,
+    check_same_batch_device_dtype,
+)
+from .depth import CONVENTIONS, camera_z, working_dtype
+from .pattern import default_kernel_scale, valley_pairs
+
+__all__ = ["hdao", "HDAO", "HDAOStats", "ENGINES"]
+
+ENGINES = ("auto", "shift", "unfold")
+
+
+@dataclass(frozen=True)
+class HDAOStats:
+    """How much work one ``hdao`` call did (``return_stats=True``).
+
+    Attributes:
+        tiles_total: tiles of ``tile_size`` x ``tile_size`` pixels in the batch.
+        tiles_computed: tiles the engine ran on (all of them with ``skip=False``).
+        tile_size: the tile side in pixels.
+        engine: the engine that ran.
+    """
+
+    tiles_total: int
+    tiles_computed: int
+    tile_size: int
+    engine: str
+
+    @property
+    def active_fraction(self) -> float:
+        """Fraction of tiles computed (1.0 for an empty batch)."""
+        return self.tiles_computed / self.tiles_total if self.tiles_total else 1.0
+
+
+def _resolve_engine(engine: str, device: torch.device) -> str:
+    if engine != "auto":
+        return engine
+    # Shift is the fastest exact engine on the CPU and in eager CUDA (no k-fold stack to write).
+    return "shift"
+
+
+def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict[str, Any]) -> None:
+    """Every argument check of ``hdao``, in one place."""
+    check_image(depth, "depth", channels=1)
+    if normals is not None:
+        check_image(normals, "normals", channels=3)
+        check_same_batch_device_dtype(depth, "depth", normals, "normals", same_size=True)
+    check_near_far(kw["near"], kw["far"], depth.shape[0], depth)
+    _check_hdao_options(kw)
+    for flag in ("use_normals", "normal_rejection"):
+        if kw[flag] and normals is None:
+            raise ValueError(f"{flag}=True needs normals (B, 3, H, W), got normals=None")
+    check_bool(kw["return_stats"], "return_stats")
+
+
+def _check_hdao_options(kw: dict[str, Any]) -> None:
+    """The checks that need no tensor: shared by ``hdao`` and ``HDAO.__init__``."""
+    check_int_range(kw["rings"], "rings", 1, 4)
+    check_positive(kw["reject_radius"], "reject_radius")
+    check_positive(kw["accept_radius"], "accept_radius", allow_zero=True)
+    if kw["accept_radius"] >= kw["reject_radius"]:
+        raise ValueError(
+            f"accept_radius must be < reject_radius, got {kw['accept_radius']} and {kw['reject_radius']}"
+        )
+    check_positive(kw["intensity"], "intensity", allow_zero=True)
+    check_number(kw["normal_scale"], "normal_scale")
+    check_number(kw["accept_angle"], "accept_angle")
+    check_bool(kw["use_normals"], "use_normals", allow_none=True)
+    check_bool(kw["normal_rejection"], "normal_rejection", allow_none=True)
+    check_bool(kw["skip"], "skip")
+    if kw["kernel_scale"] is not None:
+        check_pair(kw["kernel_scale"], "kernel_scale")
+    check_choice(kw["convention"], "convention", CONVENTIONS)
+    check_choice(kw["engine"], "engine", ENGINES)
+
+
+def hdao(
+    depth: torch.Tensor,
+    *,
+    near: float | torch.Tensor = 0.1,
+    far: float | torch.Tensor = 1000.0,
+    normals: torch.Tensor | None = None,
+    rings: int = 4,
+    reject_radius: float = 0.43,
+    accept_radius: float = 0.00312,
+    intensity: float = 2.14,
+    normal_scale: float = 0.3,
+    accept_angle: float = 0.98,
+    use_normals: bool | None = None,
+    normal_rejection: bool | None = None,
+    kernel_scale: tuple[float, float] | None = None,
+    convention: str = "d3d",
+    engine: str = "auto",
+    skip: bool = True,
+    return_stats: bool = False,
+) -> torch.Tensor | tuple[torch.Tensor, HDAOStats]:
+    r"""High Definition Ambient Occlusion of a depth buffer, as AMD's HDAO10.1 sample computes it.
+
+    For each pixel with camera Z ``c``, the ring pattern's gathers and their mirrored twins give
+    pairs of texels ``(a, b)``; a pair is a *valley* when both are nearer the camera than the centre
+    by more than ``accept_radius`` and less than ``reject_radius``. Ring-weighted valleys, optionally
+    a second test on ``z + n.z * normal_scale`` and scaled by the early-rejection factor, give the
+    occlusion (``shared/spec/HDAO.md``, followed exactly).
+
+    Choices where the spec is silent:
+
+    - Precision: the comparisons run in float32 (float64 for float64 input); float16 and bfloat16
+      inputs are widened, and the output has the input's dtype.
+    - NaN depth never forms a valley: a NaN centre gets AO = 1, a NaN sample counts as no valley.
+      With early rejection, a NaN normal rejects the pixels that load it (AO = 1).
+    - The occlusion sum is accumulated in integer units of the 1e-5 weights, so it is exact and
+      every engine and tiling gives the same bits.
+    - Under ``torch.compile`` the tile skipping is bypassed (its tile count is data-dependent); the
+      output is the same.
+
+    Args:
+        depth: depth buffer (B, 1, H, W), floating point, in ``convention``.
+        near: near-plane distance (> 0), float or tensor (B,).
+        far: far-plane distance (> near), float or tensor (B,).
+        normals: camera-space unit normals (B, 3, H, W), left-handed view space (a surface facing
+            the camera has ``n.z < 0``), same dtype and device as ``depth``; or None.
+        rings: how many rings of gathers, 1 to 4 (2, 6, 12, 20 gather locations).
+        reject_radius: largest Z difference that still occludes (the sample's 0.43).
+        accept_radius: smallest Z difference that occludes (the sample's 0.00312).
+        intensity: occlusion multiplier before the clamp (2.14).
+        normal_scale: weight of ``n.z`` in the normal test's offset Z (0.3).
+        accept_angle: early rejection treats two normals as equal when their dot exceeds it (0.98).
+        use_normals: run the second valley test on normal-offset Z; None means ``normals is not None``.
+        normal_rejection: apply the early-rejection test; None means ``normals is not None``.
+        kernel_scale: (sx, sy) scale of the pattern's offsets; None means ``(W / 1024, H / 768)``.
+            Non-integer offsets round as Gather does (main quad at ``floor(o + 0.5)``).
+        convention: depth convention of :func:`torch_hdao.camera_z`.
+        engine: ``"unfold"`` (Gather via unfold, readable, memory grows with the gathers),
+            ``"shift"`` (one pass per pair, memory a small constant times the image) or ``"auto"``.
+        skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
+            :func:`torch_hdao.hdao_engines.active_tiles`) and tiles the early-rejection test rejects
+            whole. ``skip=False`` computes every tile; the output is bit-identical.
+        return_stats: also return an :class:`HDAOStats` with the tiles computed.
+
+    Returns:
+        AO in [0, 1], 1 = unoccluded, shape (B, 1, H, W), dtype and device of ``depth``; with
+        ``return_stats``, the tuple ``(ao, stats)``.
+
+    Shape:
+        - depth: :math:`(B, 1, H, W)`
+        - normals: :math:`(B, 3, H, W)`
+        - output: :math:`(B, 1, H, W)`
+
+    Example:
+        >>> from torch_hdao import scenes
+        >>> scene = scenes.render(96, 128, seed=0)
+        >>> ao = hdao(scene.depth, near=scene.near, far=scene.far)
+        >>> ao.shape, bool(((ao >= 0) & (ao <= 1)).all())
+        (torch.Size([1, 1, 96, 128]), True)
+    """
+    args = dict(
+        near=near, far=far, rings=rings, reject_radius=reject_radius, accept_radius=accept_radius,
+        intensity=intensity, normal_scale=normal_scale, accept_angle=accept_angle,
+        use_normals=use_normals, normal_rejection=normal_rejection, kernel_scale=kernel_scale,
+        convention=convention, engine=engine, skip=skip, return_stats=return_stats,
+    )
+    _check_hdao_args(depth, normals, args)
+    use_normals = normals is not None if use_normals is None else use_normals
+    normal_rejection = normals is not None if normal_rejection is None else normal_rejection
+    engine = _resolve_engine(engine, depth.device)
+    b, _, h, w = depth.shape
+    scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
+    pairs = valley_pairs(rings, scale)
+    work = working_dtype(depth.dtype)
+
+    z = camera_z(depth, near, far, convention, dtype=work)[:, 0]
+    sources = [z]
+    factor = None
+    if use_normals or normal_rejection:
+        n = normals.to(work)
+        if use_normals:
+            sources.append(z + n[:, 2] * normal_scale)
+        if normal_rejection:
+            factor = E.rejection_factor(n, accept_angle)
+
+    reach = pairs.reach
+    valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
+    tile = E.TILE_SIZE
+    tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
+    if skip and not torch.compiler.is_compiling() and b * h * w > 0:
+        active = E.active_tiles(sources, factor, reach, accept_radius, reject_radius, tile)
+        units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept_radius, reject_radius, tile)
+        tiles_computed = int(active.sum()) if return_stats else -1
+    else:
+        padded = [E.pad_edge(s, reach, reach, reach, reach) for s in sources]
+        units = valley_engine(padded, pairs, reach, accept_radius, reject_radius)
+        tiles_computed = tiles_total
+
+    if factor is not None:
+        units = units * factor
+    k = 3 if use_normals else 2
+    occlusion = units / float(k * pairs.total_units) * intensity
+    ao = 1.0 - occlusion.clamp(0.0, 1.0)
+    if factor is not None:
+        ao = torch.where(factor > 0.5, ao, 1.0)
+    ao = ao[:, None].to(depth.dtype)
+    if return_stats:
+        return ao, HDAOStats(tiles_total, tiles_computed, tile, engine)
+    return ao
+
+
+class HDAO(nn.Module):
+    r"""Module form of :func:`hdao`: the keyword arguments are fixed at construction.
+
+    Args:
+        **kwargs: any keyword argument of :func:`hdao` except ``normals`` and ``return_stats``.
+
+    Shape:
+        - depth: :math:`(B, 1, H, W)`
+        - normals: :math:`(B, 3, H, W)` or None
+        - output: :math:`(B, 1, H, W)`
+
+    Example:
+        >>> from torch_hdao import scenes
+        >>> scene = scenes.render(64, 64, seed=1)
+        >>> HDAO(rings=2, near=scene.near, far=scene.far)(scene.depth, scene.normals).shape
+        torch.Size([1, 1, 64, 64])
+    """
+
+    def __init__(
+        self,
+        *,
+        near: float | torch.Tensor = 0.1,
+        far: float | torch.Tensor = 1000.0,
+        rings: int = 4,
+        reject_radius: float = 0.43,
+        accept_radius: float = 0.00312,
+        intensity: float = 2.14,
+        normal_scale: float = 0.3,
+        accept_angle: float = 0.98,
+        use_normals: bool | None = None,
+        normal_rejection: bool | None = None,
+        kernel_scale: tuple[float, float] | None = None,
+        convention: str = "d3d",
+        engine: str = "auto",
+        skip: bool = True,
+    ) -> None:
+        super().__init__()
+        self.options: dict[str, Any] = dict(
+            near=near, far=far, rings=rings, reject_radius=reject_radius,
+            accept_radius=accept_radius, intensity=intensity, normal_scale=normal_scale,
+            accept_angle=accept_angle, use_normals=use_normals, normal_rejection=normal_rejection,
+            kernel_scale=kernel_scale, convention=convention, engine=engine, skip=skip,
+        )
+        # Fail at construction rather than at the first call (near/far tensors are checked per call).
+        _check_hdao_options(self.options)
+        if not isinstance(near, torch.Tensor) and not isinstance(far, torch.Tensor):
+            check_near_far(near, far, 1, torch.empty(0))
+
+    @property
+    def uses_normals(self) -> bool | None:
+        """Whether forward reads normals: True, False, or None (whenever they are passed)."""
+        u, r = self.options["use_normals"], self.options["normal_rejection"]
+        if u is None and r is None:
+            return None
+        return bool(u) or bool(r)
+
+    def forward(self, depth: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
+        return hdao(depth, normals=normals, **self.options)
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v!r}" for k, v in self.options.items() if not isinstance(v, torch.Tensor))

@@ -1,0 +1,249 @@
+"""HDAO engines: the valley sums of ``HDAO.md`` computed by unfold (Gather) or by shifted slices.
+
+Every engine returns the occlusion sum of each pixel in integer ``WEIGHT_UNITS`` (see
+``pattern.py``): sums of integers below 2**24 are exact in float32, so engines, reduction orders and
+tile layouts agree bit for bit. The comparisons themselves are the spec's, in the working precision:
+``acc < c - a < rej`` with ``c - a`` formed as one subtraction.
+
+Sources are camera Z (and, for the normal test, ``z + n.z * normal_scale``) padded by ``reach`` with
+edge replication, which is the spec's clamp-to-edge addressing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import torch
+import torch.nn.functional as F
+
+from .pattern import COMPONENT_OFFSETS, REJECTION_OFFSETS, TWIN_COMPONENT, ValleyPairs
+
+__all__ = [
+    "TILE_SIZE",
+    "pad_edge",
+    "rejection_factor",
+    "valley_units_shift",
+    "valley_units_unfold",
+    "active_tiles",
+    "valley_units_tiled",
+    "REJECTION_REACH",
+]
+
+# Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
+# while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
+TILE_SIZE = 32
+# Pixels a chunk of tiles covers at most: bounds the engines' temporaries (about 1 MB per float32
+# temporary) whatever the image size.
+_CHUNK_PIXELS = 1 << 16
+# The early-rejection loads reach 9 texels (mirror of (8, -1) is (-9, 0)).
+REJECTION_REACH = max(max(abs(c) for c in (px, py, px + 1, py + 1)) for px, py in REJECTION_OFFSETS)
+
+ValleyEngine = Callable[[Sequence[torch.Tensor], ValleyPairs, int, float, float], torch.Tensor]
+
+
+def pad_edge(x: torch.Tensor, left: int, right: int, top: int, bottom: int) -> torch.Tensor:
+    """Edge-replicating pad of the last two dims of a (N, H, W) or (N, C, H, W) tensor."""
+    if x.ndim == 3:
+        return F.pad(x[:, None], (left, right, top, bottom), mode="replicate")[:, 0]
+    return F.pad(x, (left, right, top, bottom), mode="replicate")
+
+
+def rejection_factor(normals: torch.Tensor, accept_angle: float) -> torch.Tensor:
+    """The early-rejection factor ``f = 0.5 + 0.25 * s`` of ``HDAO.md`` for every pixel.
+
+    ``s`` adds ``1 - |dot| / 4`` for each of the four load pairs ``(p, -(p + 1))`` whose normals
+    disagree (``dot <= accept_angle``). Pixels with ``f == 0.5`` (all pairs agree: a flat area) are
+    rejected. A NaN normal makes its dot NaN, so the pixels that load it get ``f`` NaN and are
+    rejected too (``f > 0.5`` is false).
+
+    Args:
+        normals: camera-space normals in the working dtype, (B, 3, H, W).
+        accept_angle: the dot product above which two normals count as equal.
+
+    Returns:
+        ``f``, shape (B, H, W).
+    """
+    r = REJECTION_REACH
+    _, _, h, w = normals.shape
+    padded = pad_edge(normals, r, r, r, r)
+    s = torch.zeros_like(normals[:, 0])
+    for px, py in REJECTION_OFFSETS:
+        mx, my = -(px + 1), -(py + 1)
+        n1 = padded[:, :, r + py : r + py + h, r + px : r + px + w]
+        n2 = padded[:, :, r + my : r + my + h, r + mx : r + mx + w]
+        dot = n1[:, 0] * n2[:, 0] + n1[:, 1] * n2[:, 1] + n1[:, 2] * n2[:, 2]
+        s = s + torch.where(dot > accept_angle, 0.0, 1.0 - dot.abs() * 0.25)
+    return 0.5 + s * 0.25
+
+
+def _window(src: torch.Tensor, reach: int, dx: int, dy: int, h: int, w: int) -> torch.Tensor:
+    return src[:, reach + dy : reach + dy + h, reach + dx : reach + dx + w]
+
+
+def valley_units_shift(
+    sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: float, reject: float
+) -> torch.Tensor:
+    """Valley sums by shifted slices: one pass over the image per valley pair, no k-fold stack.
+
+    Args:
+        sources: padded sources, each (N, h + 2 reach, w + 2 reach); their sums are added.
+        pairs: the valley pairs (texel offsets and integer weights).
+        reach: the padding of the sources.
+        accept, reject: the accept and reject radii.
+
+    Returns:
+        The sum of the weights (in ``WEIGHT_UNITS``) of every valley pair, (N, h, w).
+    """
+    first = sources[0]
+    h, w = first.shape[-2] - 2 * reach, first.shape[-1] - 2 * reach
+    units = torch.zeros(first.shape[0], h, w, dtype=first.dtype, device=first.device)
+    for src in sources:
+        centre = _window(src, reach, 0, 0, h, w)
+        for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
+            to_main = centre - _window(src, reach, mdx, mdy, h, w)
+            to_twin = centre - _window(src, reach, tdx, tdy, h, w)
+            # min/max pick one of the two differences exactly (and propagate NaN), so this is the
+            # spec's four comparisons in five operations instead of seven.
+            valley = (torch.minimum(to_main, to_twin) > accept) & (torch.maximum(to_main, to_twin) < reject)
+            units.add_(valley, alpha=weight)
+    return units
+
+
+def valley_units_unfold(
+    sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: float, reject: float
+) -> torch.Tensor:
+    """Valley sums with Gather emulated by unfold, as the shader reads its texels.
+
+    ``F.unfold`` with a 2x2 kernel is Gather at every texel: the quad whose top-left texel it is.
+    ``Tensor.unfold`` then gives each pixel its neighbourhood of quads (a view), from which the ring
+    pattern's main and twin quads are picked: a (N, 4 * gathers, h, w) stack of each, so memory
+    grows with the number of gathers. Same arguments and result as :func:`valley_units_shift`.
+    """
+    first = sources[0]
+    n, hp, wp = first.shape
+    h, w = hp - 2 * reach, wp - 2 * reach
+    # Quad components in xyzw order, as indices into F.unfold's (dy, dx) row-major kernel rows.
+    xyzw = [dy * 2 + dx for dx, dy in COMPONENT_OFFSETS]
+    twin_of = list(TWIN_COMPONENT)
+    main_tl = torch.tensor(pairs.main_quads, device=first.device)  # (G, 2) as (dx, dy)
+    twin_tl = torch.tensor(pairs.twin_quads, device=first.device)
+    weights = torch.tensor(pairs.weight_units, dtype=first.dtype, device=first.device)
+    units = torch.zeros(n, h, w, dtype=first.dtype, device=first.device)
+    for src in sources:
+        # gather[:, c, y, x] = component c of the quad with top-left texel (x, y) of the padded map.
+        gather = F.unfold(src[:, None], kernel_size=2).view(n, 4, hp - 1, wp - 1)[:, xyzw]
+        # neighbourhood[:, c, y, x, j, i] = gather[:, c, y + j, x + i]: quads at offsets i - reach,
+        # j - reach from pixel (x, y), a view of shape (n, 4, h, w, 2 reach, 2 reach).
+        neighbourhood = gather.unfold(2, 2 * reach, 1).unfold(3, 2 * reach, 1)
+        main = neighbourhood[..., main_tl[:, 1] + reach, main_tl[:, 0] + reach]  # (n, 4, h, w, G)
+        twin = neighbourhood[..., twin_tl[:, 1] + reach, twin_tl[:, 0] + reach][:, twin_of]
+        # Pair order g * 4 + c, as in ValleyPairs.
+        main = main.permute(0, 4, 1, 2, 3).reshape(n, -1, h, w)
+        twin = twin.permute(0, 4, 1, 2, 3).reshape(n, -1, h, w)
+        centre = src[:, None, reach : reach + h, reach : reach + w]
+        to_main = centre - main
+        to_twin = centre - twin
+        valley = (to_main > accept) & (to_main < reject) & (to_twin > accept) & (to_twin < reject)
+        units = units + (valley * weights[:, None, None]).sum(1)
+    return units
+
+
+def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
+    return math.ceil(h / tile), math.ceil(w / tile)
+
+
+def active_tiles(
+    sources: Sequence[torch.Tensor],
+    factor: torch.Tensor | None,
+    reach: int,
+    accept: float,
+    reject: float,
+    tile: int = TILE_SIZE,
+) -> torch.Tensor:
+    """Which tiles can hold a valley: the exact skipping test.
+
+    A tile can hold a valley only if, for one of the sources, ``max(c) - min(a) > accept`` and
+    ``min(c) - max(a) < reject``, with ``c`` over the tile's centres and ``a`` over every texel its
+    pairs can read (the tile grown by ``reach``). Rounding is monotonic, so when either bound fails
+    every ``c - a`` of the tile fails it too and the tile's sum is exactly 0. With early rejection,
+    a tile counts only if one of its pixels has ``f > 0.5``. NaN never forms a valley, so it is left
+    out of the min and max.
+
+    Args:
+        sources: unpadded sources, each (B, H, W).
+        factor: the early-rejection factor (B, H, W), or None.
+        reach, accept, reject: as for the engines.
+        tile: the tile side.
+
+    Returns:
+        A bool tensor (B, ceil(H / tile), ceil(W / tile)).
+    """
+    b, h, w = sources[0].shape
+    hb, wb = _block_grid(h, w, tile)
+    grow = math.ceil(reach / tile)  # blocks of apron on each side
+
+    def blocks(x: torch.Tensor) -> torch.Tensor:  # (B, hb, tile, wb, tile), edge-padded
+        # Edge copies leave each edge block's min and max unchanged.
+        return blocks_of(pad_edge(x, 0, wb * tile - w, 0, hb * tile - h))
+
+    def blocks_of(padded: torch.Tensor) -> torch.Tensor:
+        return padded.view(b, hb, tile, wb, tile)
+
+    active = torch.zeros(b, hb, wb, dtype=torch.bool, device=sources[0].device)
+    for src in sources:
+        hi = blocks(torch.nan_to_num(src, nan=-math.inf, posinf=math.inf, neginf=-math.inf)).amax((2, 4))
+        lo = blocks(torch.nan_to_num(src, nan=math.inf, posinf=math.inf, neginf=-math.inf)).amin((2, 4))
+        size = 2 * grow + 1
+        apron_hi = F.max_pool2d(hi[:, None], size, 1, grow)[:, 0]
+        apron_lo = -F.max_pool2d(-lo[:, None], size, 1, grow)[:, 0]
+        active |= ((hi - apron_lo) > accept) & ((lo - apron_hi) < reject)
+    if factor is not None:
+        # Padding past the image with f = 0.5 (rejected) adds no accepted pixel.
+        accepted = blocks_of(F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5)
+        accepted = accepted.any(4).any(2)
+        active &= accepted
+    return active
+
+
+def valley_units_tiled(
+    engine: ValleyEngine,
+    sources: Sequence[torch.Tensor],
+    active: torch.Tensor,
+    pairs: ValleyPairs,
+    reach: int,
+    accept: float,
+    reject: float,
+    tile: int = TILE_SIZE,
+) -> torch.Tensor:
+    """Run ``engine`` on the active tiles only, in chunks of bounded size; other tiles get 0.
+
+    Each active tile is cut out of the padded sources with its apron (one copy), so the engine's
+    passes touch only the active tiles' pixels.
+
+    Args:
+        engine: :func:`valley_units_shift` or :func:`valley_units_unfold`.
+        sources: unpadded sources, each (B, H, W).
+        active: the tiles to compute, (B, ceil(H / tile), ceil(W / tile)).
+        pairs, reach, accept, reject: as for the engines.
+
+    Returns:
+        The valley sums (B, H, W), 0 on inactive tiles.
+    """
+    b, h, w = sources[0].shape
+    hb, wb = active.shape[1:]
+    units = sources[0].new_zeros(b, hb, wb, tile, tile)
+    index = active.nonzero().unbind(1)
+    if index[0].numel():
+        span = tile + 2 * reach
+        tiled = []
+        for src in sources:
+            padded = pad_edge(src, reach, wb * tile - w + reach, reach, hb * tile - h + reach)
+            s0, s1, s2 = padded.stride()
+            # (B, hb, wb, span, span) view: tile (ty, tx) with its apron.
+            tiled.append(padded.as_strided((b, hb, wb, span, span), (s0, tile * s1, tile * s2, s1, s2)))
+        per_chunk = max(1, _CHUNK_PIXELS // (tile * tile))
+        for start in range(0, index[0].numel(), per_chunk):
+            chunk = tuple(i[start : start + per_chunk] for i in index)
+            units[chunk] = engine([t[chunk] for t in tiled], pairs, reach, accept, reject)
+    return units.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
