@@ -94,3 +94,40 @@ def hdao_reference(depth: torch.Tensor, normals: torch.Tensor | None = None, *, 
     if normal_rejection:
         ao = torch.where(f > 0.5, ao, torch.ones_like(ao))
     return ao[:, None]
+
+
+def pcf_reference(shadow_map: torch.Tensor, uvz: torch.Tensor, size: int, weights: torch.Tensor,
+                  depth_bias: float = 0.0) -> torch.Tensor:
+    """PCF.md's reference filter in float64: (N-1)^2 bilinear taps at integer texel offsets
+    k - (N-2)/2, each a clamp-addressed 2x2 comparison blended by its own bilinear fractions."""
+    sm = shadow_map.double()[:, 0]
+    b, hs, ws = sm.shape
+    u, v, z = (uvz.double()[:, i] for i in range(3))
+    px, py = u * ws, v * hs
+    zb = z - depth_bias
+    bidx = torch.arange(b).view(b, 1, 1).expand_as(u)
+
+    def texel(ix, iy):
+        return sm[bidx, iy.clamp(0, hs - 1), ix.clamp(0, ws - 1)]
+
+    acc = torch.zeros_like(u)
+    for j in range(size - 1):
+        for i in range(size - 1):
+            qx = px + (i - (size - 2) / 2)
+            qy = py + (j - (size - 2) / 2)
+            tlx, tly = torch.floor(qx - 0.5), torch.floor(qy - 0.5)
+            fx, fy = qx - 0.5 - tlx, qy - 0.5 - tly
+            tlx, tly = tlx.long(), tly.long()
+            tap = ((1 - fx) * (1 - fy) * (zb <= texel(tlx, tly)).double()
+                   + fx * (1 - fy) * (zb <= texel(tlx + 1, tly)).double()
+                   + (1 - fx) * fy * (zb <= texel(tlx, tly + 1)).double()
+                   + fx * fy * (zb <= texel(tlx + 1, tly + 1)).double())
+            acc = acc + float(weights[j, i]) * tap
+    return (acc / float(weights.sum()))[:, None]
+
+
+def gaussian_taps(size: int, sigma: float | None = None) -> torch.Tensor:
+    sigma = (size - 1) / 4 if sigma is None else sigma
+    off = torch.arange(size - 1, dtype=torch.float64) - (size - 2) / 2
+    x, y = torch.meshgrid(off, off, indexing="xy")
+    return torch.exp(-(x**2 + y**2) / (2 * sigma**2))

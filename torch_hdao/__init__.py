@@ -10,6 +10,7 @@ Batched PyTorch operators, each a functional form and a thin ``nn.Module``:
 from . import scenes
 from .depth import camera_z
 from .hdao import HDAO, HDAOStats, hdao
+from .pcf import PCF, PCFStats, pcf
 
-__all__ = ["camera_z", "hdao", "HDAO", "HDAOStats", "scenes"]
+__all__ = ["camera_z", "hdao", "HDAO", "HDAOStats", "pcf", "PCF", "PCFStats", "scenes"]
 __version__ = "0.1.0"

@@ -1,0 +1,455 @@
+"""High-quality percentage-closer filtering: functional ``pcf`` and module ``PCF``.
+
+The filter is ``(N-1) x (N-1)`` bilinear PCF taps at integer texel offsets (``shared/spec/PCF.md``);
+the methods are the seed talk's ways of computing exactly that filter with fewer samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from . import pcf_sampling as S
+from .check import (
+    check_bool,
+    check_choice,
+    check_image,
+    check_int_range,
+    check_number,
+    check_positive,
+    check_same_batch_device_dtype,
+)
+from .depth import working_dtype
+
+__all__ = ["pcf", "PCF", "PCFStats", "filter_weights", "samples_per_receiver", "METHODS", "KERNELS"]
+
+METHODS = ("auto", "reference", "decomposed", "gather")
+KERNELS = ("uniform", "gaussian")
+# Receivers filtered per chunk: bounds the per-receiver temporaries (about 2 (N + 1) int64 index
+# vectors) whatever the image size.
+_CHUNK = 1 << 16
+
+
+@dataclass(frozen=True)
+class PCFStats:
+    """How much work one ``pcf`` call did (``return_stats=True``).
+
+    Attributes:
+        receivers: receivers in the batch.
+        filtered: receivers the filter ran on; the others were answered 1 or 0 from the min and
+            max of their footprint (``skip=True``) or were NaN (answered 1).
+        method: the method that ran.
+        samples_per_receiver: bilinear samples or gathers per filtered receiver.
+    """
+
+    receivers: int
+    filtered: int
+    method: str
+    samples_per_receiver: int
+
+    @property
+    def skipped_fraction(self) -> float:
+        return 1.0 - self.filtered / self.receivers if self.receivers else 0.0
+
+
+def filter_weights(size: int, kernel: str = "uniform", sigma: float | None = None,
+                   weights: torch.Tensor | None = None) -> torch.Tensor:
+    """The (N-1) x (N-1) tap weights, float64 on the CPU, as ``pcf`` uses them.
+
+    Uniform: all 1. Gaussian: ``exp(-(x^2 + y^2) / (2 sigma^2))`` with (x, y) the tap's offset
+    ``k - (N-2)/2``; ``sigma=None`` means ``(N - 1) / 4``. Explicit ``weights`` win over ``kernel``.
+    """
+    taps = size - 1
+    if weights is not None:
+        return weights.detach().to("cpu", torch.float64)
+    if kernel == "uniform":
+        return torch.ones(taps, taps, dtype=torch.float64)
+    sigma = (size - 1) / 4 if sigma is None else float(sigma)
+    off = torch.arange(taps, dtype=torch.float64) - (size - 2) / 2
+    return torch.exp(-(off[:, None] ** 2 + off[None, :] ** 2) / (2 * sigma**2))
+
+
+def samples_per_receiver(size: int, method: str, separable: bool) -> int:
+    """Bilinear PCF samples (or gathers, for ``"gather"``) one receiver takes."""
+    half = (size + 1) // 2  # N/2, rounded up for odd N (the last texel pairs with a zero weight)
+    if method == "reference":
+        return (size - 1) ** 2
+    if method == "decomposed":
+        return half * half if separable else half * (size - 1)
+    return half * half
+
+
+def _resolve_method(method: str, separable: bool) -> str:
+    if method != "auto":
+        return method
+    # Separable weights: (N/2)^2 bilinear samples, the fewest loads and no per-texel weights.
+    # Unique weights: (N/2)^2 gathers beat (N/2)(N-1) bilinear samples.
+    return "decomposed" if separable else "gather"
+
+
+def _check_pcf_options(kw: dict[str, Any]) -> None:
+    """The checks that need no input tensor: shared by ``pcf`` and ``PCF.__init__``."""
+    size = check_int_range(kw["size"], "size", 2)
+    check_choice(kw["kernel"], "kernel", KERNELS)
+    if kw["sigma"] is not None:
+        check_positive(kw["sigma"], "sigma")
+    w = kw["weights"]
+    if w is not None:
+        if not isinstance(w, torch.Tensor):
+            raise TypeError(f"weights must be a torch.Tensor of shape ({size - 1}, {size - 1}), got {type(w).__name__}")
+        if not w.is_floating_point():
+            raise TypeError(f"weights must have a floating-point dtype, got {w.dtype}")
+        if tuple(w.shape) != (size - 1, size - 1):
+            raise ValueError(f"weights must have shape (size - 1, size - 1) = ({size - 1}, {size - 1}), got {tuple(w.shape)}")
+        if not bool(torch.isfinite(w).all()) or bool((w < 0).any()) or not float(w.sum()) > 0:
+            raise ValueError("weights must be finite, >= 0 and not all 0")
+    check_number(kw["depth_bias"], "depth_bias")
+    check_bool(kw["receiver_plane_bias"], "receiver_plane_bias")
+    check_choice(kw["method"], "method", METHODS)
+    check_bool(kw["skip"], "skip")
+
+
+def _compare_depth(z: torch.Tensor, bias: float) -> torch.Tensor:
+    """``z - bias`` as a threshold in z's dtype whose ``<=`` test gives the exact real decision.
+
+    ``fl(z - bias)`` can round across a texel value; nudging it one ulp up where it rounded down
+    makes ``threshold <= texel`` equal ``z - bias <= texel`` exactly, for every texel of that dtype.
+    """
+    if bias == 0.0:
+        return z
+    if z.dtype == torch.float64:
+        return z - bias
+    rounded = z - bias
+    rounded_down = (rounded.double() < z.double() - bias)
+    return torch.where(rounded_down, torch.nextafter(rounded, torch.full_like(rounded, math.inf)), rounded)
+
+
+def _receiver_plane_bias(uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """d z / d u and d z / d v of the receiver plane, from screen-space forward differences."""
+    d = uvz.double()
+    dx = torch.cat([d[..., 1:] - d[..., :-1], d[..., -1:] - d[..., -2:-1]], -1) if d.shape[-1] > 1 else torch.zeros_like(d)
+    dy = torch.cat([d[..., 1:, :] - d[..., :-1, :], d[..., -1:, :] - d[..., -2:-1, :]], -2) if d.shape[-2] > 1 else torch.zeros_like(d)
+    det = dx[:, 0] * dy[:, 1] - dx[:, 1] * dy[:, 0]
+    bu = (dy[:, 1] * dx[:, 2] - dx[:, 1] * dy[:, 2]) / det
+    bv = (dx[:, 0] * dy[:, 2] - dy[:, 0] * dx[:, 2]) / det
+    # A degenerate plane (no screen-space extent in uv) gets no slope bias.
+    return torch.nan_to_num(bu, nan=0.0, posinf=0.0, neginf=0.0), torch.nan_to_num(bv, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def _axis_weights(w1: list[float], f: torch.Tensor) -> list[torch.Tensor]:
+    """Per-texel weights along one axis: ``t_j = (1 - f) w_j + f w_(j-1)``, j = 0..N (t_N = 0)."""
+    n = len(w1) + 1
+    g0, g1 = 1 - f, f
+    out = []
+    for j in range(n + 1):
+        wj = w1[j] if j < n - 1 else 0.0
+        wm = w1[j - 1] if 0 < j <= n - 1 else 0.0
+        out.append(g0 * wj + g1 * wm)
+    return out
+
+
+def _pairs(t: list[torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Merge texel pairs (2k, 2k+1) into one bilinear sample: (post-weight a + c, fraction c / (a + c))."""
+    out = []
+    for k in range(0, len(t) - 1, 2):
+        post = t[k] + t[k + 1]
+        frac = torch.where(post > 0, t[k + 1] / torch.where(post > 0, post, 1.0), 0.0)
+        out.append((post, frac))
+    return out
+
+
+def _filter_chunk(texels, rows, cols, fx, fy, zc, w2d: torch.Tensor, method: str, separable: bool,
+                  plane: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None) -> torch.Tensor:
+    """Σ w * taps for one chunk of receivers (not yet divided by Σ w).
+
+    ``plane``: per-column and per-row depth offsets of the receiver-plane bias, or None.
+    """
+    if plane is None:
+        def zq(i: int, j: int) -> S.ZCompare:
+            return zc
+    else:
+        dzx, dzy = plane
+
+        def zq(i: int, j: int) -> S.ZCompare:
+            return (zc + dzx[i] + dzy[j], zc + dzx[i + 1] + dzy[j],
+                    zc + dzx[i] + dzy[j + 1], zc + dzx[i + 1] + dzy[j + 1])
+    taps = w2d.shape[0]
+    size = taps + 1
+    W = w2d.tolist()
+    acc = torch.zeros_like(fx)
+    if method == "reference":
+        for j in range(taps):
+            for i in range(taps):
+                if W[j][i] != 0.0:
+                    acc = acc + W[j][i] * S.bilinear_cmp(texels, rows[j], rows[j + 1], cols[i], cols[i + 1], fx, fy, zq(i, j))
+        return acc
+    if method == "decomposed" and separable:
+        wx, wy = _separable_factors(W)
+        px, py = _pairs(_axis_weights(wx, fx)), _pairs(_axis_weights(wy, fy))
+        for ky, (post_y, frac_y) in enumerate(py):
+            for kx, (post_x, frac_x) in enumerate(px):
+                sample = S.bilinear_cmp(texels, rows[2 * ky], rows[2 * ky + 1], cols[2 * kx], cols[2 * kx + 1],
+                                        frac_x, frac_y, zq(2 * kx, 2 * ky))
+                acc = acc + (post_x * post_y) * sample
+        return acc
+    if method == "decomposed":
+        for j in range(taps):  # each tap row keeps its own vertical fraction fy
+            for kx, (post, frac) in enumerate(_pairs(_axis_weights(W[j], fx))):
+                acc = acc + post * S.bilinear_cmp(texels, rows[j], rows[j + 1], cols[2 * kx], cols[2 * kx + 1],
+                                                  frac, fy, zq(2 * kx, j))
+        return acc
+    # gather: (N/2)^2 quads, each texel weighted by t = w convolved with the bilinear fractions.
+    half = (size + 1) // 2
+    if separable:
+        wx, wy = _separable_factors(W)
+        tx, ty = _axis_weights(wx, fx), _axis_weights(wy, fy)
+
+        def texel_weight(x: int, y: int) -> torch.Tensor:
+            return tx[x] * ty[y]
+    else:
+        gx0, gx1, gy0, gy1 = 1 - fx, fx, 1 - fy, fy
+
+        def wt(y: int, x: int) -> float:
+            return W[y][x] if 0 <= y < taps and 0 <= x < taps else 0.0
+
+        def texel_weight(x: int, y: int) -> torch.Tensor:
+            return gy0 * (gx0 * wt(y, x) + gx1 * wt(y, x - 1)) + gy1 * (gx0 * wt(y - 1, x) + gx1 * wt(y - 1, x - 1))
+    for ky in range(half):
+        for kx in range(half):
+            x, y = 2 * kx, 2 * ky
+            cx, cy, cz, cw = S.gather_cmp(texels, rows[y], rows[y + 1], cols[x], cols[x + 1], zq(x, y))
+            acc = (acc + texel_weight(x, y + 1) * cx + texel_weight(x + 1, y + 1) * cy
+                   + texel_weight(x + 1, y) * cz + texel_weight(x, y) * cw)
+    return acc
+
+
+def _separable_factors(W: list[list[float]]) -> tuple[list[float], list[float]]:
+    """1-D factors (wx, wy) of a separable weight matrix W[j][i] = wy[j] * wx[i]."""
+    j0 = max(range(len(W)), key=lambda j: max(W[j]))
+    i0 = max(range(len(W)), key=lambda i: W[j0][i])
+    wx = [W[j0][i] / W[j0][i0] for i in range(len(W))]
+    wy = [W[j][i0] for j in range(len(W))]
+    return wx, wy
+
+
+def _is_separable(w2d: torch.Tensor) -> bool:
+    wx, wy = _separable_factors(w2d.tolist())
+    outer = torch.tensor(wy, dtype=torch.float64)[:, None] * torch.tensor(wx, dtype=torch.float64)[None, :]
+    return bool(torch.allclose(outer, w2d, rtol=1e-14, atol=1e-300))
+
+
+def pcf(
+    shadow_map: torch.Tensor,
+    uvz: torch.Tensor,
+    *,
+    size: int = 8,
+    kernel: str = "uniform",
+    sigma: float | None = None,
+    weights: torch.Tensor | None = None,
+    depth_bias: float = 0.0,
+    receiver_plane_bias: bool = False,
+    method: str = "auto",
+    skip: bool = True,
+    return_stats: bool = False,
+) -> torch.Tensor | tuple[torch.Tensor, PCFStats]:
+    r"""Percentage-closer filtering of a shadow map at every receiver, exactly as ``PCF.md`` defines it.
+
+    The filter is ``(N-1)^2`` bilinear PCF taps at integer texel offsets ``k - (N-2)/2`` around
+    ``p = (u Ws, v Hs)``, weighted by ``w`` and normalised by ``Σ w``. Every method computes that
+    same filter; they differ in how many texture operations one receiver takes:
+
+    ============== ============================ ==========================================
+    method         samples per receiver         how
+    ============== ============================ ==========================================
+    "reference"    (N-1)^2 bilinear PCF          the definition
+    "decomposed"   ceil(N/2)^2 bilinear PCF      separable weights (uniform, Gaussian is not
+                   (uniform weights)             used here): texel pairs merged on both axes
+    "decomposed"   ceil(N/2) (N-1) bilinear PCF  unique weights (Gaussian, explicit): each of
+                   (Gaussian, explicit weights)  the N-1 tap rows merged horizontally
+    "gather"       ceil(N/2)^2 Gather-compare    each texel weighted by w convolved with the
+                                                 bilinear fractions
+    "auto"                                       "decomposed" for uniform, else "gather"
+    ============== ============================ ==========================================
+
+    For odd N the last texel of each axis pairs with a zero weight, hence ``ceil(N/2)``.
+
+    Choices where the spec is silent:
+
+    - Texel coordinates are formed in float64 whatever the input dtype (``u * Ws`` in float32 would
+      move receivers by up to 1e-4 texel on a 2048 map); comparisons and blending run in float32
+      (float64 for float64 input), and ``z - depth_bias`` is rounded so that each comparison is the
+      exact real one. The output has the input's dtype.
+    - A receiver with NaN u, v or z is answered 1 (lit). Infinite u or v clamp to the edge like
+      any coordinate outside [0, 1]. A NaN texel never lights a receiver.
+    - ``receiver_plane_bias=True`` compares each *texel* against ``z - depth_bias + dot(offset,
+      bias_uv)`` with ``offset`` the texel centre's uv offset from ``p``, so that the decomposed
+      methods stay exact; ``bias_uv`` comes from forward differences of ``uvz`` between neighbouring
+      pixels (the last row and column repeat their neighbour's). With it, ``skip`` is off.
+
+    Args:
+        shadow_map: light-space depth per texel, (B, 1, Hs, Ws), floating point.
+        uvz: per receiver (u, v, z): texture coordinates (0 = left/top edge, texel centres at
+            ``(i + 0.5) / size``) and light-space depth, (B, 3, H, W), same dtype and device.
+        size: the footprint N in texels per axis, N >= 2 (N - 1 taps per axis).
+        kernel: ``"uniform"`` or ``"gaussian"``.
+        sigma: the Gaussian's sigma in texels (> 0); None means ``(N - 1) / 4``.
+        weights: an explicit (N - 1, N - 1) tap-weight tensor (>= 0); overrides ``kernel``.
+        depth_bias: subtracted from z before comparing (``z - bias <= texel`` lights).
+        receiver_plane_bias: add the receiver-plane depth bias (see above).
+        method: ``"reference"``, ``"decomposed"``, ``"gather"`` or ``"auto"`` (table above).
+        skip: answer receivers whose compare depth is ``<=`` every texel of their footprint (1) or
+            ``>`` every texel (0) from min/max-pooled maps, without filtering. Same output as
+            ``skip=False`` (up to the last bit of the normalisation).
+        return_stats: also return a :class:`PCFStats`.
+
+    Returns:
+        Visibility in [0, 1], 1 = lit, (B, 1, H, W), dtype and device of ``uvz``; with
+        ``return_stats``, ``(visibility, stats)``.
+
+    Shape:
+        - shadow_map: :math:`(B, 1, H_s, W_s)`
+        - uvz: :math:`(B, 3, H, W)`
+        - output: :math:`(B, 1, H, W)`
+
+    Example:
+        >>> shadow_map = torch.full((1, 1, 16, 16), 0.5)
+        >>> uvz = torch.tensor([0.5, 0.5, 0.4]).view(1, 3, 1, 1)
+        >>> pcf(shadow_map, uvz, size=4).item()
+        1.0
+    """
+    opts = dict(size=size, kernel=kernel, sigma=sigma, weights=weights, depth_bias=depth_bias,
+                receiver_plane_bias=receiver_plane_bias, method=method, skip=skip)
+    check_image(shadow_map, "shadow_map", channels=1)
+    check_image(uvz, "uvz", channels=3)
+    check_same_batch_device_dtype(uvz, "uvz", shadow_map, "shadow_map", same_size=False)
+    if shadow_map.shape[-2] == 0 or shadow_map.shape[-1] == 0:
+        raise ValueError(f"shadow_map must have at least one texel, got shape {tuple(shadow_map.shape)}")
+    _check_pcf_options(opts)
+    check_bool(return_stats, "return_stats")
+
+    w2d = filter_weights(size, kernel, sigma, weights)
+    # Uniform and separable explicit weights merge on both axes; the Gaussian takes the talk's
+    # unique-weights path (per tap row), as PCF.md and the talk present it.
+    separable = kernel == "uniform" if weights is None else _is_separable(w2d)
+    method = _resolve_method(method, separable)
+    n_samples = samples_per_receiver(size, method, separable)
+
+    work = working_dtype(uvz.dtype)
+    b, _, h, w = uvz.shape
+    hs, ws = shadow_map.shape[-2:]
+    texels = shadow_map.to(work).reshape(-1)
+    u, v, z = uvz[:, 0].to(work), uvz[:, 1].to(work), uvz[:, 2].to(work)
+    nan_receiver = torch.isnan(u) | torch.isnan(v) | torch.isnan(z)
+    # Texel coordinates in float64; beyond the map's edge every texel clamps to the edge, so
+    # positions are clamped to a little past it first (this also tames infinities).
+    half_span = (size - 2) / 2
+    limit = size + 2.0
+
+    def base_and_fraction(t: torch.Tensor, extent: int) -> tuple[torch.Tensor, torch.Tensor]:
+        p = torch.nan_to_num(t.double() * extent, nan=0.0).clamp(-limit, extent + limit)
+        start = p - 0.5 - half_span
+        base = torch.floor(start)
+        return base.long(), (start - base).to(work)
+
+    bx, fx = base_and_fraction(u, ws)
+    by, fy = base_and_fraction(v, hs)
+    zc = _compare_depth(z, float(depth_bias))
+    if receiver_plane_bias:
+        bu, bv = _receiver_plane_bias(uvz)
+
+    total = b * h * w
+    vis = torch.ones(b, h, w, dtype=work, device=uvz.device)
+    todo = ~nan_receiver
+    if skip and not receiver_plane_bias and total > 0:
+        lit, dark = _footprint_bounds(shadow_map.to(work), bx, by, zc, size)
+        vis = torch.where(dark & todo, 0.0, vis)
+        todo = todo & ~lit & ~dark
+    index = todo.reshape(-1).nonzero()[:, 0]
+    filtered = int(index.numel())
+    if filtered:
+        batch_offset = (torch.arange(b, device=uvz.device) * (hs * ws)).view(b, 1, 1).expand(b, h, w).reshape(-1)
+        flat = [t.reshape(-1) for t in (bx, by, fx, fy, zc)]
+        out_flat = vis.reshape(-1).clone()
+        inv_total = 1.0 / float(w2d.sum())
+        for start in range(0, filtered, _CHUNK):
+            sel = index[start : start + _CHUNK]
+            cbx, cby, cfx, cfy, czc = (t[sel] for t in flat)
+            off = batch_offset[sel]
+            rows = [off + (cby + j).clamp(0, hs - 1) * ws for j in range(size + 1)]
+            cols = [(cbx + i).clamp(0, ws - 1) for i in range(size + 1)]
+            plane = None
+            if receiver_plane_bias:
+                # Texel i's centre lies (i + 0.5 - frac - 0.5 - half_span) texels from p = its uv
+                # offset times the map size; bias_uv converts uv offsets to depth.
+                plane = ([((i - half_span) - cfx.double()) * (bu.reshape(-1)[sel] / ws) for i in range(size + 1)],
+                         [((j - half_span) - cfy.double()) * (bv.reshape(-1)[sel] / hs) for j in range(size + 1)])
+                plane = ([t.to(work) for t in plane[0]], [t.to(work) for t in plane[1]])
+            acc = _filter_chunk(texels, rows, cols, cfx, cfy, czc, w2d, method, separable, plane)
+            out_flat[sel] = acc * inv_total
+        vis = out_flat.view(b, h, w)
+    out = vis[:, None].to(uvz.dtype)
+    if return_stats:
+        return out, PCFStats(total, filtered, method, n_samples)
+    return out
+
+
+def _footprint_bounds(shadow_map: torch.Tensor, bx: torch.Tensor, by: torch.Tensor, zc: torch.Tensor,
+                      size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(fully lit, fully shadowed) per receiver from the min and max of its N x N footprint.
+
+    Min and max are pooled separably over an edge-padded map, so the window of a footprint that
+    starts at texel ``b`` is the window at ``b + N - 1`` of the padded map, clamped like addressing.
+    NaN texels never light, so they count as -inf for both tests.
+    """
+    b = shadow_map.shape[0]
+    hs, ws = shadow_map.shape[-2:]
+    m = torch.nan_to_num(shadow_map, nan=-math.inf)
+    padded = F.pad(m, (size - 1, size - 1, size - 1, size - 1), mode="replicate")
+    hi = F.max_pool2d(F.max_pool2d(padded, (size, 1), 1), (1, size), 1)[:, 0]
+    lo = -F.max_pool2d(F.max_pool2d(-padded, (size, 1), 1), (1, size), 1)[:, 0]
+    sy = (by + size - 1).clamp(0, hs + size - 2)
+    sx = (bx + size - 1).clamp(0, ws + size - 2)
+    flat = (torch.arange(b, device=bx.device).view(b, 1, 1) * hi.shape[-2] + sy) * hi.shape[-1] + sx
+    lo_r, hi_r = lo.reshape(-1).take(flat), hi.reshape(-1).take(flat)
+    lit = (zc <= lo_r) & (zc > -math.inf)
+    dark = zc > hi_r
+    return lit, dark
+
+
+class PCF(nn.Module):
+    r"""Module form of :func:`pcf`: the keyword arguments are fixed at construction.
+
+    Args:
+        **kwargs: any keyword argument of :func:`pcf` except ``return_stats``. An explicit
+            ``weights`` tensor is kept as a buffer (it follows ``.to()``).
+
+    Shape:
+        - shadow_map: :math:`(B, 1, H_s, W_s)`
+        - uvz: :math:`(B, 3, H, W)`
+        - output: :math:`(B, 1, H, W)`
+
+    Example:
+        >>> m = PCF(size=8, kernel="gaussian")
+        >>> m(torch.rand(2, 1, 32, 32), torch.rand(2, 3, 4, 4)).shape
+        torch.Size([2, 1, 4, 4])
+    """
+
+    def __init__(self, *, size: int = 8, kernel: str = "uniform", sigma: float | None = None,
+                 weights: torch.Tensor | None = None, depth_bias: float = 0.0,
+                 receiver_plane_bias: bool = False, method: str = "auto", skip: bool = True) -> None:
+        super().__init__()
+        self.options: dict[str, Any] = dict(size=size, kernel=kernel, sigma=sigma, depth_bias=depth_bias,
+                                            receiver_plane_bias=receiver_plane_bias, method=method, skip=skip)
+        _check_pcf_options({**self.options, "weights": weights})
+        self.register_buffer("weights", None if weights is None else weights.detach().clone(), persistent=True)
+
+    def forward(self, shadow_map: torch.Tensor, uvz: torch.Tensor) -> torch.Tensor:
+        return pcf(shadow_map, uvz, weights=self.weights, **self.options)
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v!r}" for k, v in self.options.items())
