@@ -97,9 +97,11 @@ def hdao_reference(depth: torch.Tensor, normals: torch.Tensor | None = None, *, 
 
 
 def pcf_reference(shadow_map: torch.Tensor, uvz: torch.Tensor, size: int, weights: torch.Tensor,
-                  depth_bias: float = 0.0) -> torch.Tensor:
+                  depth_bias: float = 0.0, plane_bias: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """PCF.md's reference filter in float64: (N-1)^2 bilinear taps at integer texel offsets
-    k - (N-2)/2, each a clamp-addressed 2x2 comparison blended by its own bilinear fractions."""
+    k - (N-2)/2, each a clamp-addressed 2x2 comparison blended by its own bilinear fractions.
+    ``plane_bias=(bu, bv)``: texel (x, y) compares against z - bias + du * bu + dv * bv, with
+    (du, dv) its centre's uv offset from the receiver."""
     sm = shadow_map.double()[:, 0]
     b, hs, ws = sm.shape
     u, v, z = (uvz.double()[:, i] for i in range(3))
@@ -110,6 +112,12 @@ def pcf_reference(shadow_map: torch.Tensor, uvz: torch.Tensor, size: int, weight
     def texel(ix, iy):
         return sm[bidx, iy.clamp(0, hs - 1), ix.clamp(0, ws - 1)]
 
+    def lit(ix, iy):
+        zc = zb
+        if plane_bias is not None:
+            zc = zb + ((ix + 0.5) / ws - u) * plane_bias[0] + ((iy + 0.5) / hs - v) * plane_bias[1]
+        return (zc <= texel(ix, iy)).double()
+
     acc = torch.zeros_like(u)
     for j in range(size - 1):
         for i in range(size - 1):
@@ -118,10 +126,8 @@ def pcf_reference(shadow_map: torch.Tensor, uvz: torch.Tensor, size: int, weight
             tlx, tly = torch.floor(qx - 0.5), torch.floor(qy - 0.5)
             fx, fy = qx - 0.5 - tlx, qy - 0.5 - tly
             tlx, tly = tlx.long(), tly.long()
-            tap = ((1 - fx) * (1 - fy) * (zb <= texel(tlx, tly)).double()
-                   + fx * (1 - fy) * (zb <= texel(tlx + 1, tly)).double()
-                   + (1 - fx) * fy * (zb <= texel(tlx, tly + 1)).double()
-                   + fx * fy * (zb <= texel(tlx + 1, tly + 1)).double())
+            tap = ((1 - fx) * (1 - fy) * lit(tlx, tly) + fx * (1 - fy) * lit(tlx + 1, tly)
+                   + (1 - fx) * fy * lit(tlx, tly + 1) + fx * fy * lit(tlx + 1, tly + 1))
             acc = acc + float(weights[j, i]) * tap
     return (acc / float(weights.sum()))[:, None]
 
@@ -131,3 +137,15 @@ def gaussian_taps(size: int, sigma: float | None = None) -> torch.Tensor:
     off = torch.arange(size - 1, dtype=torch.float64) - (size - 2) / 2
     x, y = torch.meshgrid(off, off, indexing="xy")
     return torch.exp(-(x**2 + y**2) / (2 * sigma**2))
+
+
+def receiver_plane_slopes(uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """PCF.md's bias_uv from forward screen-space differences (last row/column repeat)."""
+    d = uvz.double()
+    dX = torch.cat([d[..., 1:] - d[..., :-1], d[..., -1:] - d[..., -2:-1]], -1)
+    dY = torch.cat([d[..., 1:, :] - d[..., :-1, :], d[..., -1:, :] - d[..., -2:-1, :]], -2)
+    x, y, z = 0, 1, 2
+    den = dX[:, x] * dY[:, y] - dX[:, y] * dY[:, x]
+    bu = (dY[:, y] * dX[:, z] - dX[:, y] * dY[:, z]) / den
+    bv = (dX[:, x] * dY[:, z] - dY[:, x] * dX[:, z]) / den
+    return bu, bv

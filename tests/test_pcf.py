@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import torch_hdao.pcf_sampling as sampling
-from reference import gaussian_taps, pcf_reference
+from reference import gaussian_taps, pcf_reference, receiver_plane_slopes
 from torch_hdao import PCF, pcf
 from torch_hdao.pcf import samples_per_receiver
 
@@ -158,6 +158,23 @@ def test_receiver_plane_bias_removes_acne_on_a_tilted_receiver():
     for method in ["decomposed", "gather"]:
         torch.testing.assert_close(pcf(sm, uvz, size=8, method=method, receiver_plane_bias=True, depth_bias=1e-9),
                                    biased, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("size", [2, 5, 8])
+def test_receiver_plane_bias_matches_reference(size, fresh_seed):
+    """A smooth receiver surface (so the slopes are tame) over a random map."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    sm = torch.rand(1, 1, 40, 40, generator=g, dtype=torch.float64)
+    ys, xs = torch.meshgrid(torch.linspace(0.1, 0.9, 12, dtype=torch.float64),
+                            torch.linspace(-0.1, 1.1, 15, dtype=torch.float64), indexing="ij")
+    z = 0.3 + 0.3 * xs + 0.2 * ys + 0.05 * torch.sin(7 * xs)
+    uvz = torch.stack([xs + 0.01 * ys, ys, z])[None]
+    want = pcf_reference(sm, uvz, size, gaussian_taps(size), 0.01, plane_bias=receiver_plane_slopes(uvz))
+    for method in ["reference", "decomposed", "gather"]:
+        for skip in (True, False):
+            got = pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=0.01, receiver_plane_bias=True,
+                      method=method, skip=skip)
+            torch.testing.assert_close(got, want, rtol=0, atol=1e-9, msg=f"{method} skip={skip}")
 
 
 def test_module_dtype_device_untouched():

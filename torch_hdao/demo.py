@@ -13,6 +13,8 @@ import torch
 
 from . import scenes
 from .hdao import hdao
+from .lights import light_space_uvz
+from .pcf import pcf
 
 
 def save_png(path: Path, image: torch.Tensor) -> None:
@@ -57,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=768)
     parser.add_argument("--width", type=int, default=1024)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--shadow-map-size", type=int, default=1024)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -79,6 +82,25 @@ def main(argv: list[str] | None = None) -> int:
             save_png(args.out / f"{name}.png", ao[0])
             save_png(args.out / f"shaded_{name}.png", shade(scene, ao=ao)[0])
             print(f"{name:28s} {ms:10.1f} {float(ao.mean()):8.4f} {stats.active_fraction:6.0%}")
+
+    # Shadows: the sun's shadow map ray-cast from the light, receivers from the camera's depth.
+    light = scenes.default_light_view_proj()
+    shadow_map = scenes.render_shadow_map(scene, light, size=args.shadow_map_size)
+    uvz = light_space_uvz(scene.camera_z, scene.intrinsics, scene.cam_to_world, light)
+    covered = ((uvz >= 0) & (uvz <= 1)).all(1, keepdim=True) & scene.hit  # inside the light's frustum
+    ao, _ = timed(lambda: hdao(scene.depth, normals=scene.normals, near=scene.near, far=scene.far))
+    print(f"{'shadow filter':28s} {'time (ms)':>10s} {'lit':>8s} {'filtered':>8s}")
+    for name, opts in [("pcf_2x2_hard", dict(size=2)),
+                       ("pcf_8x8_uniform", dict(size=8, kernel="uniform")),
+                       ("pcf_8x8_gaussian", dict(size=8, kernel="gaussian"))]:
+        def run():
+            return pcf(shadow_map, uvz, depth_bias=2e-4, receiver_plane_bias=True, return_stats=True, **opts)
+
+        (vis, stats), ms = timed(run)
+        vis = torch.where(covered, vis, torch.ones_like(vis))  # outside the map: unshadowed
+        save_png(args.out / f"{name}.png", vis[0])
+        save_png(args.out / f"shaded_{name}.png", shade(scene, ao=ao, visibility=vis)[0])
+        print(f"{name:28s} {ms:10.1f} {float(vis.mean()):8.4f} {stats.filtered / stats.receivers:8.0%}")
     print(f"wrote PNGs to {args.out}/")
     return 0
 

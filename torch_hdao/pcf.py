@@ -302,8 +302,8 @@ def pcf(
         depth_bias: subtracted from z before comparing (``z - bias <= texel`` lights).
         receiver_plane_bias: add the receiver-plane depth bias (see above).
         method: ``"reference"``, ``"decomposed"``, ``"gather"`` or ``"auto"`` (table above).
-        skip: answer receivers whose compare depth is ``<=`` every texel of their footprint (1) or
-            ``>`` every texel (0) from min/max-pooled maps, without filtering. Same output as
+        skip: answer receivers whose compare depths are ``<=`` every texel of their footprint (1)
+            or ``>`` every texel (0) from min/max-pooled maps, without filtering. Same output as
             ``skip=False`` (up to the last bit of the normalisation).
         return_stats: also return a :class:`PCFStats`.
 
@@ -361,12 +361,21 @@ def pcf(
     zc = _compare_depth(z, float(depth_bias))
     if receiver_plane_bias:
         bu, bv = _receiver_plane_bias(uvz)
+        slopes = (bu / ws, bv / hs)  # depth per texel along x and y
 
     total = b * h * w
     vis = torch.ones(b, h, w, dtype=work, device=uvz.device)
     todo = ~nan_receiver
-    if skip and not receiver_plane_bias and total > 0:
-        lit, dark = _footprint_bounds(shadow_map.to(work), bx, by, zc, size)
+    if skip and total > 0:
+        z_lo = z_hi = zc
+        if receiver_plane_bias:
+            # Texel (i, j) compares against (zc + dzx[i]) + dzy[j]; each term is monotonic in its
+            # index and rounding is monotonic, so the end texels bound every compare exactly.
+            ends_x = [_plane_offset(i, half_span, fx, slopes[0]) for i in (0, size - 1)]
+            ends_y = [_plane_offset(j, half_span, fy, slopes[1]) for j in (0, size - 1)]
+            z_lo = (zc + torch.minimum(*ends_x)) + torch.minimum(*ends_y)
+            z_hi = (zc + torch.maximum(*ends_x)) + torch.maximum(*ends_y)
+        lit, dark = _footprint_bounds(shadow_map.to(work), bx, by, z_lo, z_hi, size)
         vis = torch.where(dark & todo, 0.0, vis)
         todo = todo & ~lit & ~dark
     index = todo.reshape(-1).nonzero()[:, 0]
@@ -384,11 +393,9 @@ def pcf(
             cols = [(cbx + i).clamp(0, ws - 1) for i in range(size + 1)]
             plane = None
             if receiver_plane_bias:
-                # Texel i's centre lies (i + 0.5 - frac - 0.5 - half_span) texels from p = its uv
-                # offset times the map size; bias_uv converts uv offsets to depth.
-                plane = ([((i - half_span) - cfx.double()) * (bu.reshape(-1)[sel] / ws) for i in range(size + 1)],
-                         [((j - half_span) - cfy.double()) * (bv.reshape(-1)[sel] / hs) for j in range(size + 1)])
-                plane = ([t.to(work) for t in plane[0]], [t.to(work) for t in plane[1]])
+                slope_x, slope_y = (t.reshape(-1)[sel] for t in slopes)
+                plane = ([_plane_offset(i, half_span, cfx, slope_x) for i in range(size + 1)],
+                         [_plane_offset(j, half_span, cfy, slope_y) for j in range(size + 1)])
             acc = _filter_chunk(texels, rows, cols, cfx, cfy, czc, w2d, method, separable, plane)
             out_flat[sel] = acc * inv_total
         vis = out_flat.view(b, h, w)
@@ -398,8 +405,14 @@ def pcf(
     return out
 
 
-def _footprint_bounds(shadow_map: torch.Tensor, bx: torch.Tensor, by: torch.Tensor, zc: torch.Tensor,
-                      size: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _plane_offset(i: int, half_span: float, frac: torch.Tensor, slope: torch.Tensor) -> torch.Tensor:
+    """Receiver-plane depth offset of footprint texel ``i`` on one axis: its centre lies
+    ``i - half_span - frac`` texels from the receiver, times the plane's depth per texel."""
+    return (((i - half_span) - frac.double()) * slope).to(frac.dtype)
+
+
+def _footprint_bounds(shadow_map: torch.Tensor, bx: torch.Tensor, by: torch.Tensor, z_lo: torch.Tensor,
+                      z_hi: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(fully lit, fully shadowed) per receiver from the min and max of its N x N footprint.
 
     Min and max are pooled separably over an edge-padded map, so the window of a footprint that
@@ -416,8 +429,8 @@ def _footprint_bounds(shadow_map: torch.Tensor, bx: torch.Tensor, by: torch.Tens
     sx = (bx + size - 1).clamp(0, ws + size - 2)
     flat = (torch.arange(b, device=bx.device).view(b, 1, 1) * hi.shape[-2] + sy) * hi.shape[-1] + sx
     lo_r, hi_r = lo.reshape(-1).take(flat), hi.reshape(-1).take(flat)
-    lit = (zc <= lo_r) & (zc > -math.inf)
-    dark = zc > hi_r
+    lit = (z_hi <= lo_r) & (z_lo > -math.inf)
+    dark = z_lo > hi_r
     return lit, dark
 
 

@@ -41,7 +41,9 @@ class Scene:
             +z away; facing the camera means n.z < 0), (B, 3, H, W); (0, 0, -1) for the sky.
         albedo: RGB in [0, 1], (B, 3, H, W).
         hit: True where a primitive was hit within the far plane, (B, 1, H, W).
-        intrinsics: pinhole K in pixels, (B, 3, 3) (kornia's layout).
+        intrinsics: pinhole K in pixels, (B, 3, 3), kornia's layout and convention (pixel centres
+            at integer coordinates: ``kornia.geometry.depth.depth_to_3d_v2(camera_z[:, 0], K)``
+            gives the camera-frame points).
         cam_to_world: camera-to-world rigid transform, (B, 4, 4).
         near, far: the clip planes used for ``depth``.
         primitives: per batch element, the list of primitives (ground first, as None).
@@ -122,7 +124,8 @@ def look_camera(height: int, width: int, *, eye_height: float = 1.6, pitch_deg: 
                 fov_x_deg: float = 70.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Pinhole intrinsics (3, 3) and camera-to-world (4, 4) of the scene's camera, float64."""
     fx = 0.5 * width / math.tan(math.radians(fov_x_deg) / 2)
-    k = torch.tensor([[fx, 0.0, width / 2], [0.0, fx, height / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    # Kornia's convention: pixel (u, v) has its centre at integer coordinates.
+    k = torch.tensor([[fx, 0.0, (width - 1) / 2], [0.0, fx, (height - 1) / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
     t = math.radians(pitch_deg)
     right = (1.0, 0.0, 0.0)
     down = (0.0, -math.sin(t), -math.cos(t))
@@ -228,8 +231,8 @@ def render(height: int = 768, width: int = 1024, *, seed: int = 0, batch: int = 
     if not 0 < near < far:
         raise ValueError(f"need 0 < near < far, got near={near}, far={far}")
     k, pose = look_camera(height, width)
-    ys, xs = torch.meshgrid(torch.arange(height, dtype=torch.float64) + 0.5,
-                            torch.arange(width, dtype=torch.float64) + 0.5, indexing="ij")
+    ys, xs = torch.meshgrid(torch.arange(height, dtype=torch.float64),
+                            torch.arange(width, dtype=torch.float64), indexing="ij")
     # Ray directions in camera coordinates with z = 1, so the hit parameter t is camera Z.
     d_cam = torch.stack([(xs - k[0, 2]) / k[0, 0], (ys - k[1, 2]) / k[1, 1], torch.ones_like(xs)], -1)
     d_world = d_cam @ pose[:3, :3].T
@@ -270,3 +273,40 @@ def render(height: int = 768, width: int = 1024, *, seed: int = 0, batch: int = 
         cam_to_world=pose.expand(batch, 4, 4).to(**conv),
         near=near, far=far, primitives=prims_all,
     )
+
+
+def default_light_view_proj(direction: tuple[float, float, float] = (-0.62, -0.45, 0.64)) -> torch.Tensor:
+    """The scene's sun: a directional light from ``direction`` (towards the light) covering the
+    objects in front of the camera, (4, 4) float64."""
+    from .lights import directional_light
+
+    return directional_light(direction, centre=(0.0, 6.5, 0.5), radius=7.5)
+
+
+def render_shadow_map(scene: Scene, light_view_proj: torch.Tensor | None = None, size: int = 1024,
+                      dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Ray-cast the scene's primitives from the light: a (B, 1, size, size) shadow map of NDC z.
+
+    Texel (i, j) casts the ray through its centre's NDC ``((i + 0.5) / size * 2 - 1,
+    1 - (j + 0.5) / size * 2)`` from the light's z = 0 plane to its z = 1 plane; it stores the light
+    NDC z of the nearest hit, or 1 where nothing lies within the light's depth range. Same
+    conventions as :func:`torch_hdao.lights.light_space_uvz`.
+    """
+    lvp = default_light_view_proj() if light_view_proj is None else light_view_proj.to(torch.float64)
+    inv = torch.linalg.inv(lvp)
+    c = (torch.arange(size, dtype=torch.float64) + 0.5) / size * 2 - 1
+    y, x = torch.meshgrid(-c, c, indexing="ij")  # row 0 at the top: NDC y = +1
+
+    def unproject(zn: float) -> torch.Tensor:
+        pts = torch.stack([x, y, torch.full_like(x, zn), torch.ones_like(x)], -1) @ inv.T
+        return pts[..., :3] / pts[..., 3:]
+
+    p0, p1 = unproject(0.0), unproject(1.0)
+    maps = []
+    for prims in scene.primitives:
+        t, _, _ = cast_rays(p0, p1 - p0, prims)
+        hitp = p0 + t.clamp(max=1.0)[..., None] * (p1 - p0)
+        clip = torch.cat([hitp, torch.ones_like(hitp[..., :1])], -1) @ lvp.T
+        zn = clip[..., 2] / clip[..., 3]
+        maps.append(torch.where(t <= 1.0, zn, torch.ones_like(zn))[None])
+    return torch.stack(maps).to(dtype=dtype, device=scene.depth.device)
