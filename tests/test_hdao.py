@@ -231,9 +231,9 @@ def test_compile_fullgraph_shift():
     depth, normals, s = _noisy_scene(48, 64, seed=7)
     depth, normals = depth.float(), normals.float()
     compiled = torch.compile(hdao, fullgraph=True)
-    for nrm in (None, normals):
-        got = compiled(depth, normals=nrm, near=s.near, far=s.far, engine="shift")
-        want = hdao(depth, normals=nrm, near=s.near, far=s.far, engine="shift")
+    for nrm in (None, normals):  # rings=2 keeps the compile short; the code path is the same
+        got = compiled(depth, normals=nrm, near=s.near, far=s.far, rings=2, engine="shift")
+        want = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=2, engine="shift")
         torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
 
 

@@ -83,8 +83,9 @@ def camera_z(
         t, span_scale = 1.0 - d, 0.5
     n, f = _plane(near, depth), _plane(far, depth)
     near_far, span = n * f, (f - n) * span_scale  # float64 (Python or tensor), formed once
-    if isinstance(near_far, torch.Tensor) or isinstance(span, torch.Tensor) or isinstance(n, torch.Tensor):
-        near_far, span, n = (torch.as_tensor(v, dtype=torch.float64, device=d.device).to(work)
-                             for v in (near_far, span, n))
+    # As tensors of the working dtype: a traced graph would otherwise store Python floats through
+    # float32 (torch.onnx does), and eager arithmetic rounds them to the working dtype anyway.
+    near_far, span, n = (torch.as_tensor(v, dtype=torch.float64, device=d.device).to(work)
+                         for v in (near_far, span, n))
     z = near_far / (n + t * span)
     return z.to(out_dtype)

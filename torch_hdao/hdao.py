@@ -26,7 +26,7 @@ from .pattern import default_kernel_scale, valley_pairs
 
 __all__ = ["hdao", "HDAO", "HDAOStats", "ENGINES"]
 
-ENGINES = ("auto", "shift", "unfold")
+ENGINES = ("auto", "shift", "unfold", "index")
 
 
 @dataclass(frozen=True)
@@ -51,11 +51,18 @@ class HDAOStats:
         return self.tiles_computed / self.tiles_total if self.tiles_total else 1.0
 
 
-def _resolve_engine(engine: str, device: torch.device) -> str:
-    if engine != "auto":
-        return engine
-    # Shift is the fastest exact engine on the CPU and in eager CUDA (no k-fold stack to write).
-    return "shift"
+def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any) -> str:
+    if engine == "auto":
+        # Shift is the fastest exact engine on the CPU and in eager CUDA (no k-fold stack). A
+        # traced graph with the resolution-dependent default scale needs run-time offsets.
+        engine = "index" if kernel_scale is None and torch.compiler.is_exporting() else "shift"
+    if engine == "unfold" and kernel_scale is None and torch.compiler.is_exporting():
+        raise ValueError(
+            "engine='unfold' cannot be exported with kernel_scale=None: its gather offsets are fixed "
+            "when traced, so the graph would only be right at the tracing resolution; pass an "
+            "explicit kernel_scale, or use engine='auto' or 'index'"
+        )
+    return engine
 
 
 def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict[str, Any]) -> None:
@@ -150,7 +157,12 @@ def hdao(
             Non-integer offsets round as Gather does (main quad at ``floor(o + 0.5)``).
         convention: depth convention of :func:`torch_hdao.camera_z`.
         engine: ``"unfold"`` (Gather via unfold, readable, memory grows with the gathers),
-            ``"shift"`` (one pass per pair, memory a small constant times the image) or ``"auto"``.
+            ``"shift"`` (one pass per pair, memory a small constant times the image),
+            ``"index"`` (offsets computed at run time from the size, reads by clamped
+            ``index_select``: what an exported graph with the default kernel scale uses; no tile
+            skipping) or ``"auto"`` (``"shift"``; ``"index"`` under ``torch.export`` with
+            ``kernel_scale=None``). ``"unfold"`` with ``kernel_scale=None`` does not export (its
+            offsets would be frozen at the tracing size) and says so.
         skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
             :func:`torch_hdao.hdao_engines.active_tiles`) and tiles the early-rejection test rejects
             whole. ``skip=False`` computes every tile; the output is bit-identical.
@@ -181,39 +193,56 @@ def hdao(
     _check_hdao_args(depth, normals, args)
     use_normals = normals is not None if use_normals is None else use_normals
     normal_rejection = normals is not None if normal_rejection is None else normal_rejection
-    engine = _resolve_engine(engine, depth.device)
+    engine = _resolve_engine(engine, depth.device, kernel_scale)
     b, _, h, w = depth.shape
-    scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
-    pairs = valley_pairs(rings, scale)
     work = working_dtype(depth.dtype)
 
     z = camera_z(depth, near, far, convention, dtype=work)[:, 0]
+
+    def const(value: float) -> torch.Tensor:
+        """A scalar of the working dtype: exported graphs keep it exact (Python floats they store
+        through float32), and eager arithmetic rounds it the same way."""
+        return torch.tensor(value, dtype=work, device=depth.device)
+
+    accept, reject = const(accept_radius), const(reject_radius)
     sources = [z]
     factor = None
     if use_normals or normal_rejection:
         n = normals.to(work)
         if use_normals:
-            sources.append(z + n[:, 2] * normal_scale)
+            sources.append(z + n[:, 2] * const(normal_scale))
         if normal_rejection:
-            factor = E.rejection_factor(n, accept_angle)
+            factor = E.rejection_factor(n, const(accept_angle))
 
-    reach = pairs.reach
-    valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
     tile = E.TILE_SIZE
     tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
-    if skip and not torch.compiler.is_compiling() and b * h * w > 0:
-        active = E.active_tiles(sources, factor, reach, accept_radius, reject_radius, tile)
-        units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept_radius, reject_radius, tile)
-        tiles_computed = int(active.sum()) if return_stats else -1
-    else:
-        padded = [E.pad_edge(s, reach, reach, reach, reach) for s in sources]
-        units = valley_engine(padded, pairs, reach, accept_radius, reject_radius)
+    if engine == "index":
+        if kernel_scale is None:  # W / 1024, H / 768 as tensors: exact, and alive in a traced graph
+            scale_t = (torch.full((), w, dtype=torch.float64) / 1024.0, torch.full((), h, dtype=torch.float64) / 768.0)
+        else:
+            scale_t = tuple(torch.tensor(float(v), dtype=torch.float64) for v in kernel_scale)
+        units = E.valley_units_index(sources, rings, scale_t, accept, reject)
         tiles_computed = tiles_total
+        total_units = valley_pairs(rings, (1.0, 1.0)).total_units
+    else:
+        scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
+        pairs = valley_pairs(rings, scale)
+        total_units = pairs.total_units
+        reach = pairs.reach
+        valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
+        if skip and not E.tracing() and b * h * w > 0:
+            active = E.active_tiles(sources, factor, reach, accept, reject, tile)
+            units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile)
+            tiles_computed = int(active.sum()) if return_stats else -1
+        else:
+            padded = [E.pad_edge(s, reach, reach, reach, reach) for s in sources]
+            units = valley_engine(padded, pairs, reach, accept, reject)
+            tiles_computed = tiles_total
 
     if factor is not None:
         units = units * factor
     k = 3 if use_normals else 2
-    occlusion = units / float(k * pairs.total_units) * intensity
+    occlusion = units / const(float(k * total_units)) * const(intensity)
     ao = 1.0 - occlusion.clamp(0.0, 1.0)
     if factor is not None:
         ao = torch.where(factor > 0.5, ao, 1.0)

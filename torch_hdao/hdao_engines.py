@@ -25,7 +25,9 @@ __all__ = [
     "rejection_factor",
     "valley_units_shift",
     "valley_units_unfold",
+    "valley_units_index",
     "active_tiles",
+    "tracing",
     "valley_units_tiled",
     "REJECTION_REACH",
 ]
@@ -39,7 +41,14 @@ _CHUNK_PIXELS = 1 << 16
 # The early-rejection loads reach 9 texels (mirror of (8, -1) is (-9, 0)).
 REJECTION_REACH = max(max(abs(c) for c in (px, py, px + 1, py + 1)) for px, py in REJECTION_OFFSETS)
 
-ValleyEngine = Callable[[Sequence[torch.Tensor], ValleyPairs, int, float, float], torch.Tensor]
+def tracing() -> bool:
+    """True under torch.compile and torch.export: no data-dependent shapes, no host syncs."""
+    return torch.compiler.is_compiling() or torch.compiler.is_exporting()
+
+
+# Thresholds are Python floats or 0-d tensors of the sources' dtype.
+Scalar = float | torch.Tensor
+ValleyEngine = Callable[[Sequence[torch.Tensor], ValleyPairs, int, Scalar, Scalar], torch.Tensor]
 
 
 def pad_edge(x: torch.Tensor, left: int, right: int, top: int, bottom: int) -> torch.Tensor:
@@ -49,7 +58,7 @@ def pad_edge(x: torch.Tensor, left: int, right: int, top: int, bottom: int) -> t
     return F.pad(x, (left, right, top, bottom), mode="replicate")
 
 
-def rejection_factor(normals: torch.Tensor, accept_angle: float) -> torch.Tensor:
+def rejection_factor(normals: torch.Tensor, accept_angle: float | torch.Tensor) -> torch.Tensor:
     """The early-rejection factor ``f = 0.5 + 0.25 * s`` of ``HDAO.md`` for every pixel.
 
     ``s`` adds ``1 - |dot| / 4`` for each of the four load pairs ``(p, -(p + 1))`` whose normals
@@ -82,7 +91,7 @@ def _window(src: torch.Tensor, reach: int, dx: int, dy: int, h: int, w: int) -> 
 
 
 def valley_units_shift(
-    sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: float, reject: float
+    sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar
 ) -> torch.Tensor:
     """Valley sums by shifted slices: one pass over the image per valley pair, no k-fold stack.
 
@@ -111,7 +120,7 @@ def valley_units_shift(
 
 
 def valley_units_unfold(
-    sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: float, reject: float
+    sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar
 ) -> torch.Tensor:
     """Valley sums with Gather emulated by unfold, as the shader reads its texels.
 
@@ -157,8 +166,8 @@ def active_tiles(
     sources: Sequence[torch.Tensor],
     factor: torch.Tensor | None,
     reach: int,
-    accept: float,
-    reject: float,
+    accept: Scalar,
+    reject: Scalar,
     tile: int = TILE_SIZE,
 ) -> torch.Tensor:
     """Which tiles can hold a valley: the exact skipping test.
@@ -212,8 +221,8 @@ def valley_units_tiled(
     active: torch.Tensor,
     pairs: ValleyPairs,
     reach: int,
-    accept: float,
-    reject: float,
+    accept: Scalar,
+    reject: Scalar,
     tile: int = TILE_SIZE,
 ) -> torch.Tensor:
     """Run ``engine`` on the active tiles only, in chunks of bounded size; other tiles get 0.
@@ -247,3 +256,59 @@ def valley_units_tiled(
             chunk = tuple(i[start : start + per_chunk] for i in index)
             units[chunk] = engine([t[chunk] for t in tiled], pairs, reach, accept, reject)
     return units.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
+
+
+def valley_units_index(
+    sources: Sequence[torch.Tensor],
+    rings: int,
+    kernel_scale: tuple[torch.Tensor, torch.Tensor],
+    accept: Scalar,
+    reject: Scalar,
+) -> torch.Tensor:
+    """Valley sums with the texel offsets as tensors, computed at run time from ``kernel_scale``.
+
+    The other engines turn the pattern into Python integers once per call, which a traced graph
+    would freeze at the tracing resolution. Here ``o = s * pattern``, ``floor(o + 0.5)`` and
+    ``floor(-o - 0.5)`` are float64 tensor ops (the same IEEE arithmetic as ``pattern.py``), and the
+    eight texels of a gather location (its main and twin quads) are read in one clamped gather, so
+    one exported graph serves every size and stays small (temporaries of eight image planes).
+
+    Args:
+        sources: unpadded sources, each (N, H, W).
+        rings: 1 to 4.
+        kernel_scale: (sx, sy) as float64 0-d tensors.
+        accept, reject: the accept and reject radii.
+
+    Returns:
+        The valley sums in ``WEIGHT_UNITS``, (N, H, W).
+    """
+    from .pattern import GATHER_LOCATIONS, RING_GATHER_COUNTS, RING_WEIGHTS, WEIGHT_UNITS
+
+    first = sources[0]
+    n, h, w = first.shape
+    device = first.device
+    count = RING_GATHER_COUNTS[rings - 1]
+    pattern = torch.tensor(GATHER_LOCATIONS[:count], dtype=torch.float64, device=device)  # (G, 2)
+    offset = pattern * torch.stack([kernel_scale[0], kernel_scale[1]]).to(device)
+    main_tl = torch.floor(offset + 0.5).long()
+    twin_tl = torch.floor(-offset - 0.5).long()
+    comp = torch.tensor(COMPONENT_OFFSETS, device=device)  # (4, 2): xyzw as (dx, dy)
+    twin_comp = comp[list(TWIN_COMPONENT)]
+    # Texel offsets of every pair, main then twin per gather location: (G, 8, 2).
+    texel = torch.cat([main_tl[:, None] + comp[None], twin_tl[:, None] + twin_comp[None]], 1)
+    cols = (torch.arange(w, device=device) + texel[..., :1]).clamp(0, w - 1)  # (G, 8, W)
+    rows = (torch.arange(h, device=device) + texel[..., 1:]).clamp(0, h - 1)  # (G, 8, H)
+    units = torch.zeros(n, h, w, dtype=first.dtype, device=device)
+    weights = torch.tensor([[round(v / WEIGHT_UNITS) for v in RING_WEIGHTS[g]] for g in range(count)],
+                           dtype=first.dtype, device=device).view(count, 1, 4, 1, 1)
+    for src in sources:
+        flat = src.reshape(n, h * w)
+        centre = src[:, None, None]
+        for g in range(count):
+            # The 4 main and 4 twin texels of gather location g, clamped, in one gather.
+            index = (rows[g][:, :, None] * w + cols[g][:, None, :]).reshape(1, -1).expand(n, -1)
+            texels = flat.gather(1, index).view(n, 2, 4, h, w)
+            diff = centre - texels
+            valley = (torch.minimum(diff[:, 0], diff[:, 1]) > accept) & (torch.maximum(diff[:, 0], diff[:, 1]) < reject)
+            units = units + (valley * weights[g]).sum(1)
+    return units

@@ -25,8 +25,9 @@ from .check import (
     check_same_batch_device_dtype,
 )
 from .depth import working_dtype
+from .hdao_engines import tracing
 
-__all__ = ["pcf", "PCF", "PCFStats", "filter_weights", "samples_per_receiver", "METHODS", "KERNELS"]
+__all__ = ["pcf", "PCF", "PCFStats", "filter_weights", "tap_weights", "samples_per_receiver", "METHODS", "KERNELS"]
 
 METHODS = ("auto", "reference", "decomposed", "gather")
 KERNELS = ("uniform", "gaussian")
@@ -57,21 +58,27 @@ class PCFStats:
         return 1.0 - self.filtered / self.receivers if self.receivers else 0.0
 
 
-def filter_weights(size: int, kernel: str = "uniform", sigma: float | None = None,
-                   weights: torch.Tensor | None = None) -> torch.Tensor:
-    """The (N-1) x (N-1) tap weights, float64 on the CPU, as ``pcf`` uses them.
+def tap_weights(size: int, kernel: str = "uniform", sigma: float | None = None,
+                weights: torch.Tensor | list[list[float]] | None = None) -> list[list[float]]:
+    """The (N-1) x (N-1) tap weights ``w[j][i]`` as Python floats (constants of the filter).
 
     Uniform: all 1. Gaussian: ``exp(-(x^2 + y^2) / (2 sigma^2))`` with (x, y) the tap's offset
     ``k - (N-2)/2``; ``sigma=None`` means ``(N - 1) / 4``. Explicit ``weights`` win over ``kernel``.
     """
     taps = size - 1
     if weights is not None:
-        return weights.detach().to("cpu", torch.float64)
+        return weights.detach().cpu().double().tolist() if isinstance(weights, torch.Tensor) else [list(map(float, r)) for r in weights]
     if kernel == "uniform":
-        return torch.ones(taps, taps, dtype=torch.float64)
+        return [[1.0] * taps for _ in range(taps)]
     sigma = (size - 1) / 4 if sigma is None else float(sigma)
-    off = torch.arange(taps, dtype=torch.float64) - (size - 2) / 2
-    return torch.exp(-(off[:, None] ** 2 + off[None, :] ** 2) / (2 * sigma**2))
+    off = [k - (size - 2) / 2 for k in range(taps)]
+    return [[math.exp(-(x * x + y * y) / (2 * sigma * sigma)) for x in off] for y in off]
+
+
+def filter_weights(size: int, kernel: str = "uniform", sigma: float | None = None,
+                   weights: torch.Tensor | None = None) -> torch.Tensor:
+    """:func:`tap_weights` as a float64 (N-1, N-1) tensor on the CPU."""
+    return torch.tensor(tap_weights(size, kernel, sigma, weights), dtype=torch.float64)
 
 
 def samples_per_receiver(size: int, method: str, separable: bool) -> int:
@@ -99,6 +106,11 @@ def _check_pcf_options(kw: dict[str, Any]) -> None:
     if kw["sigma"] is not None:
         check_positive(kw["sigma"], "sigma")
     w = kw["weights"]
+    if isinstance(w, (list, tuple)):
+        try:
+            w = torch.tensor(w, dtype=torch.float64)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"weights must be a tensor or a table of numbers of shape ({size - 1}, {size - 1})") from exc
     if w is not None:
         if not isinstance(w, torch.Tensor):
             raise TypeError(f"weights must be a torch.Tensor of shape ({size - 1}, {size - 1}), got {type(w).__name__}")
@@ -106,7 +118,7 @@ def _check_pcf_options(kw: dict[str, Any]) -> None:
             raise TypeError(f"weights must have a floating-point dtype, got {w.dtype}")
         if tuple(w.shape) != (size - 1, size - 1):
             raise ValueError(f"weights must have shape (size - 1, size - 1) = ({size - 1}, {size - 1}), got {tuple(w.shape)}")
-        if not bool(torch.isfinite(w).all()) or bool((w < 0).any()) or not float(w.sum()) > 0:
+        if not tracing() and (not bool(torch.isfinite(w).all()) or bool((w < 0).any()) or not float(w.sum()) > 0):
             raise ValueError("weights must be finite, >= 0 and not all 0")
     check_number(kw["depth_bias"], "depth_bias")
     check_bool(kw["receiver_plane_bias"], "receiver_plane_bias")
@@ -123,7 +135,7 @@ def _compare_depth(z: torch.Tensor, bias: float) -> torch.Tensor:
     if bias == 0.0:
         return z
     if z.dtype == torch.float64:
-        return z - bias
+        return z - torch.tensor(bias, dtype=torch.float64, device=z.device)  # exact in a traced graph too
     rounded = z - bias
     rounded_down = (rounded.double() < z.double() - bias)
     return torch.where(rounded_down, torch.nextafter(rounded, torch.full_like(rounded, math.inf)), rounded)
@@ -163,7 +175,7 @@ def _pairs(t: list[torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor]]:
     return out
 
 
-def _filter_chunk(texels, rows, cols, fx, fy, zc, w2d: torch.Tensor, method: str, separable: bool,
+def _filter_chunk(texels, rows, cols, fx, fy, zc, W: list[list[float]], method: str, separable: bool,
                   plane: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None) -> torch.Tensor:
     """Σ w * taps for one chunk of receivers (not yet divided by Σ w).
 
@@ -178,9 +190,8 @@ def _filter_chunk(texels, rows, cols, fx, fy, zc, w2d: torch.Tensor, method: str
         def zq(i: int, j: int) -> S.ZCompare:
             return (zc + dzx[i] + dzy[j], zc + dzx[i + 1] + dzy[j],
                     zc + dzx[i] + dzy[j + 1], zc + dzx[i + 1] + dzy[j + 1])
-    taps = w2d.shape[0]
+    taps = len(W)
     size = taps + 1
-    W = w2d.tolist()
     acc = torch.zeros_like(fx)
     if method == "reference":
         for j in range(taps):
@@ -228,6 +239,42 @@ def _filter_chunk(texels, rows, cols, fx, fy, zc, w2d: torch.Tensor, method: str
     return acc
 
 
+def _filter_traced(texels, bx, by, fx, fy, zc, W: list[list[float]], hs: int, ws: int, plane) -> torch.Tensor:
+    """Σ w * taps for every receiver at once, in the compact form used inside traced graphs.
+
+    Each footprint row of N texels is read once and weighted per texel by ``t = w`` convolved
+    with the bilinear fractions (PCF.md's equivalent form), whatever the method: the graph then has
+    O(N) nodes instead of O(N^2) samples, and computes the same filter.
+    """
+    taps = len(W)
+    size = taps + 1
+    b = bx.shape[0]
+    batch_offset = (torch.arange(b, device=bx.device) * (hs * ws)).view(b, 1, 1)
+    cols = torch.stack([(bx + i).clamp(0, ws - 1) for i in range(size)])  # (N, B, H, W)
+    gx0, gx1 = (1 - fx)[None], fx[None]
+
+    def row_weights(r: int) -> torch.Tensor | None:  # horizontal texel weights of tap row r
+        if not 0 <= r < taps:
+            return None
+        here = torch.tensor(W[r] + [0.0], dtype=fx.dtype, device=fx.device).view(size, 1, 1, 1)
+        left = torch.tensor([0.0] + W[r], dtype=fx.dtype, device=fx.device).view(size, 1, 1, 1)
+        return gx0 * here + gx1 * left
+
+    acc = torch.zeros_like(fx)
+    below = row_weights(0)
+    above = None
+    for y in range(size):
+        t = (1 - fy)[None] * below if below is not None else None
+        if above is not None:
+            t = fy[None] * above if t is None else t + fy[None] * above
+        rows = batch_offset + (by + y).clamp(0, hs - 1) * ws
+        z_row = zc[None] if plane is None else zc[None] + plane[0] + plane[1][y][None]
+        lit = (z_row <= texels.take(rows[None] + cols)).to(fx.dtype)
+        acc = acc + (t * lit).sum(0)
+        above, below = below, row_weights(y + 1)
+    return acc
+
+
 def _separable_factors(W: list[list[float]]) -> tuple[list[float], list[float]]:
     """1-D factors (wx, wy) of a separable weight matrix W[j][i] = wy[j] * wx[i]."""
     j0 = max(range(len(W)), key=lambda j: max(W[j]))
@@ -237,10 +284,9 @@ def _separable_factors(W: list[list[float]]) -> tuple[list[float], list[float]]:
     return wx, wy
 
 
-def _is_separable(w2d: torch.Tensor) -> bool:
-    wx, wy = _separable_factors(w2d.tolist())
-    outer = torch.tensor(wy, dtype=torch.float64)[:, None] * torch.tensor(wx, dtype=torch.float64)[None, :]
-    return bool(torch.allclose(outer, w2d, rtol=1e-14, atol=1e-300))
+def _is_separable(W: list[list[float]]) -> bool:
+    wx, wy = _separable_factors(W)
+    return all(abs(wy[j] * wx[i] - W[j][i]) <= 1e-14 * abs(W[j][i]) for j in range(len(W)) for i in range(len(W)))
 
 
 def pcf(
@@ -250,7 +296,7 @@ def pcf(
     size: int = 8,
     kernel: str = "uniform",
     sigma: float | None = None,
-    weights: torch.Tensor | None = None,
+    weights: torch.Tensor | list[list[float]] | None = None,
     depth_bias: float = 0.0,
     receiver_plane_bias: bool = False,
     method: str = "auto",
@@ -298,14 +344,20 @@ def pcf(
         size: the footprint N in texels per axis, N >= 2 (N - 1 taps per axis).
         kernel: ``"uniform"`` or ``"gaussian"``.
         sigma: the Gaussian's sigma in texels (> 0); None means ``(N - 1) / 4``.
-        weights: an explicit (N - 1, N - 1) tap-weight tensor (>= 0); overrides ``kernel``.
+        weights: an explicit (N - 1, N - 1) tap-weight tensor (>= 0), or the same as a nested
+            list; overrides ``kernel``.
         depth_bias: subtracted from z before comparing (``z - bias <= texel`` lights).
         receiver_plane_bias: add the receiver-plane depth bias (see above).
         method: ``"reference"``, ``"decomposed"``, ``"gather"`` or ``"auto"`` (table above).
         skip: answer receivers whose compare depths are ``<=`` every texel of their footprint (1)
             or ``>`` every texel (0) from min/max-pooled maps, without filtering. Same output as
             ``skip=False`` (up to the last bit of the normalisation).
-        return_stats: also return a :class:`PCFStats`.
+        return_stats: also return a :class:`PCFStats` (not under torch.compile / torch.export).
+
+    Under ``torch.compile`` and ``torch.export`` (ONNX), every receiver is filtered in one pass,
+    nothing is skipped, and each method is evaluated in the compact form of
+    ``_filter_traced``: every footprint texel read once and weighted by ``t``. The sample counts
+    above are those of eager execution.
 
     Returns:
         Visibility in [0, 1], 1 = lit, (B, 1, H, W), dtype and device of ``uvz``; with
@@ -332,10 +384,11 @@ def pcf(
     _check_pcf_options(opts)
     check_bool(return_stats, "return_stats")
 
-    w2d = filter_weights(size, kernel, sigma, weights)
+    W = tap_weights(size, kernel, sigma, weights)
+    inv_total = 1.0 / math.fsum([math.fsum(row) for row in W])
     # Uniform and separable explicit weights merge on both axes; the Gaussian takes the talk's
     # unique-weights path (per tap row), as PCF.md and the talk present it.
-    separable = kernel == "uniform" if weights is None else _is_separable(w2d)
+    separable = kernel == "uniform" if weights is None else _is_separable(W)
     method = _resolve_method(method, separable)
     n_samples = samples_per_receiver(size, method, separable)
 
@@ -345,27 +398,43 @@ def pcf(
     texels = shadow_map.to(work).reshape(-1)
     u, v, z = uvz[:, 0].to(work), uvz[:, 1].to(work), uvz[:, 2].to(work)
     nan_receiver = torch.isnan(u) | torch.isnan(v) | torch.isnan(z)
-    # Texel coordinates in float64; beyond the map's edge every texel clamps to the edge, so
-    # positions are clamped to a little past it first (this also tames infinities).
+    # Texel coordinates in float64. Positions are clamped to 2**24 texels past the edge, which tames
+    # infinities and leaves every result unchanged: there every texel is the edge texel, and the
+    # receiver-plane offsets (texel slot minus position) keep their exact fractions.
     half_span = (size - 2) / 2
-    limit = size + 2.0
+    limit = float(2**24)
 
-    def base_and_fraction(t: torch.Tensor, extent: int) -> tuple[torch.Tensor, torch.Tensor]:
-        p = torch.nan_to_num(t.double() * extent, nan=0.0).clamp(-limit, extent + limit)
+    # Sizes as float64 tensors: a traced graph would otherwise carry them as float32 scalars.
+    ws_t, hs_t = (torch.full((), e, dtype=torch.float64, device=uvz.device) for e in (ws, hs))
+
+    def base_and_fraction(t: torch.Tensor, extent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        p = torch.minimum(torch.nan_to_num(t.double() * extent, nan=0.0).clamp(min=-limit), extent + limit)
         start = p - 0.5 - half_span
         base = torch.floor(start)
         return base.long(), (start - base).to(work)
 
-    bx, fx = base_and_fraction(u, ws)
-    by, fy = base_and_fraction(v, hs)
+    bx, fx = base_and_fraction(u, ws_t)
+    by, fy = base_and_fraction(v, hs_t)
+    traced = tracing()
+    if traced and work == torch.float32 and float(depth_bias) != 0.0:
+        # Exported graphs have no nextafter: compare in float64, which is exact for float32 data.
+        z, texels = z.double(), shadow_map.double().reshape(-1)
     zc = _compare_depth(z, float(depth_bias))
     if receiver_plane_bias:
         bu, bv = _receiver_plane_bias(uvz)
-        slopes = (bu / ws, bv / hs)  # depth per texel along x and y
+        slopes = (bu / ws_t, bv / hs_t)  # depth per texel along x and y
 
     total = b * h * w
     vis = torch.ones(b, h, w, dtype=work, device=uvz.device)
     todo = ~nan_receiver
+    if traced:  # one pass over every receiver: no data-dependent selection in a traced graph
+        plane = None
+        if receiver_plane_bias:
+            plane = (torch.stack([_plane_offset(i, half_span, fx, slopes[0]) for i in range(size)]),
+                     [_plane_offset(j, half_span, fy, slopes[1]) for j in range(size)])
+        acc = _filter_traced(texels, bx, by, fx, fy, zc, W, hs, ws, plane)
+        vis = torch.where(nan_receiver, 1.0, acc * torch.tensor(inv_total, dtype=acc.dtype, device=acc.device))
+        return vis[:, None].to(uvz.dtype)
     if skip and total > 0:
         z_lo = z_hi = zc
         if receiver_plane_bias:
@@ -384,7 +453,6 @@ def pcf(
         batch_offset = (torch.arange(b, device=uvz.device) * (hs * ws)).view(b, 1, 1).expand(b, h, w).reshape(-1)
         flat = [t.reshape(-1) for t in (bx, by, fx, fy, zc)]
         out_flat = vis.reshape(-1).clone()
-        inv_total = 1.0 / float(w2d.sum())
         for start in range(0, filtered, _CHUNK):
             sel = index[start : start + _CHUNK]
             cbx, cby, cfx, cfy, czc = (t[sel] for t in flat)
@@ -396,7 +464,7 @@ def pcf(
                 slope_x, slope_y = (t.reshape(-1)[sel] for t in slopes)
                 plane = ([_plane_offset(i, half_span, cfx, slope_x) for i in range(size + 1)],
                          [_plane_offset(j, half_span, cfy, slope_y) for j in range(size + 1)])
-            acc = _filter_chunk(texels, rows, cols, cfx, cfy, czc, w2d, method, separable, plane)
+            acc = _filter_chunk(texels, rows, cols, cfx, cfy, czc, W, method, separable, plane)
             out_flat[sel] = acc * inv_total
         vis = out_flat.view(b, h, w)
     out = vis[:, None].to(uvz.dtype)
@@ -439,7 +507,7 @@ class PCF(nn.Module):
 
     Args:
         **kwargs: any keyword argument of :func:`pcf` except ``return_stats``. An explicit
-            ``weights`` tensor is kept as a buffer (it follows ``.to()``).
+            ``weights`` tensor is copied into a Python table of constants.
 
     Shape:
         - shadow_map: :math:`(B, 1, H_s, W_s)`
@@ -459,7 +527,9 @@ class PCF(nn.Module):
         self.options: dict[str, Any] = dict(size=size, kernel=kernel, sigma=sigma, depth_bias=depth_bias,
                                             receiver_plane_bias=receiver_plane_bias, method=method, skip=skip)
         _check_pcf_options({**self.options, "weights": weights})
-        self.register_buffer("weights", None if weights is None else weights.detach().clone(), persistent=True)
+        # The weights are constants of the filter: kept as a Python table, so that a traced or
+        # exported graph bakes them in.
+        self.weights = None if weights is None else tap_weights(size, weights=weights)
 
     def forward(self, shadow_map: torch.Tensor, uvz: torch.Tensor) -> torch.Tensor:
         return pcf(shadow_map, uvz, weights=self.weights, **self.options)
