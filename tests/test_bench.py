@@ -1,0 +1,80 @@
+"""The benchmark tool: its ground truth, its metrics and its output."""
+
+import json
+import math
+
+import pytest
+import torch
+
+from torch_hdao import bench, groundtruth, metrics, scenes, ssao
+
+
+@pytest.mark.parametrize("d, h", [(0.25, 1.0), (1.0, 1.0), (2.0, 0.5)])
+def test_ground_truth_wall(d, h):
+    """A point on the ground at distance d from the foot of an infinitely long wall of height h is
+    occluded by 0.5 (1 - d / sqrt(d^2 + h^2)) under cosine weighting."""
+    wall = scenes.Box((-1e5, 2.0, 0.0), (1e5, 2.05, h))
+    p = torch.tensor([[0.0, 2.0 - d, 0.0]], dtype=torch.float64)
+    n = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+    rays = 4096
+    occluded = 1 - groundtruth.ao_at_points(p, n, [wall], rays=rays).item()
+    want = 0.5 * (1 - d / math.sqrt(d * d + h * h))
+    assert abs(occluded - want) < 4 * math.sqrt(want * (1 - want) / rays) + 1e-3
+
+
+def test_ground_truth_open_sky_and_max_distance():
+    p = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
+    n = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+    wall = scenes.Box((-1e5, 2.0, 0.0), (1e5, 2.05, 1.0))
+    assert groundtruth.ao_at_points(p, n, [], rays=256).item() == 1.0
+    assert groundtruth.ao_at_points(p, n, [wall], rays=256, max_distance=1.5).item() == 1.0  # wall 2 away
+    assert groundtruth.monte_carlo_rmse(torch.full((4,), 0.5), 100) == pytest.approx(0.05)
+
+
+def test_metrics_on_known_inputs():
+    a = torch.tensor([0.0, 0.0, 1.0, 1.0])
+    b = torch.tensor([3.0, 4.0, 1.0, 1.0])
+    assert metrics.rmse(a, b) == pytest.approx(math.sqrt((9 + 16) / 4))
+    assert metrics.mae(a, b) == pytest.approx(7 / 4)
+    assert metrics.max_abs(a, b) == 4.0
+    assert metrics.max_abs(torch.tensor([math.nan]), torch.tensor([1.0])) == math.inf
+    img = torch.rand(1, 1, 32, 32, generator=torch.Generator().manual_seed(0))
+    assert metrics.ssim(img, img) == pytest.approx(1.0)
+    assert metrics.ssim(img, 1 - img) < 0.5
+    assert metrics.ssim(img, torch.full_like(img, img.mean().item())) < 0.2
+
+
+def test_ssao_baseline_shape_and_range():
+    s = scenes.render(48, 64, seed=0)
+    ao = ssao.ssao(s.camera_z, s.intrinsics, samples=16)
+    assert ao.shape == (1, 1, 48, 64) and bool(((ao >= 0) & (ao <= 1)).all())
+    assert (ao < 1).any()
+
+
+def test_pareto_front():
+    pts = [(1.0, 5.0), (2.0, 1.0), (3.0, 3.0), (0.5, 9.0)]
+    assert sorted(bench.pareto_front(pts)) == [0, 1, 3]
+
+
+def test_quick_writes_well_formed_output(tmp_path):
+    out = tmp_path / "bench"
+    assert bench.main(["--quick", "--out", str(out), "--cache", str(tmp_path / "cache")]) == 0
+    records = json.loads((out / "results.json").read_text())
+    for name in ("results.csv", "results.md"):
+        assert (out / name).stat().st_size > 0
+    assert list(out.glob("pareto_*.png"))
+    keys = {"op", "variant", "rings", "size", "normals", "kernel", "dtype", "shape", "device", "compiled",
+            "time_ms", "peak_mem_mb", "err_vs_exact", "rmse_vs_gt", "mae_vs_gt", "ssim_vs_gt"}
+    assert all(keys <= set(r) for r in records)
+    ran = [r for r in records if r["time_ms"] is not None]
+    assert {r["variant"] for r in ran if r["op"] == "hdao"} == {"shift", "index", "unfold"}
+    assert {r["variant"] for r in ran if r["op"] == "pcf"} == {"reference", "decomposed", "gather"}
+    assert {r["op"] for r in ran} == {"hdao", "pcf", "ssao", "baseline"}
+    for r in ran:
+        assert r["time_ms"] > 0 and r["peak_mem_mb"] >= 0
+        if r["op"] in ("hdao", "pcf"):
+            assert r["err_vs_exact"] is not None and r["err_vs_exact"] < 1e-3
+        if r["op"] in ("hdao", "ssao"):
+            assert 0 <= r["rmse_vs_gt"] <= 1 and 0 <= r["mae_vs_gt"] <= 1 and -1 <= r["ssim_vs_gt"] <= 1
+    hd = [r for r in ran if r["op"] == "hdao" and r["dtype"] == "float32"]
+    assert all(r["gt_own_rmse"] < 0.005 for r in hd)

@@ -1,0 +1,390 @@
+"""Benchmark: run time against error, for every engine and method, on the device it runs on.
+
+    python -m torch_hdao.bench --quick --out out/bench       # under a minute on a 2-core CPU
+    python -m torch_hdao.bench --out out/bench               # the full matrix (long on a CPU)
+
+Writes ``results.json`` (a list of records), ``results.csv``, ``results.md`` and a plot
+``pareto_<device>.png`` (time, log scale, against error, with the Pareto front) into ``--out``.
+
+Timing: median over repeated calls after warm-up (CUDA: events after a synchronise). Memory: on
+CUDA the peak of ``torch.cuda.max_memory_allocated`` above the inputs; on the CPU the peak growth
+of the process's resident set, sampled every 0.2 ms (large tensors are mmap'd, so it tracks them).
+Errors: ``err_vs_exact`` is the max abs difference from the float64 evaluation of the spec (HDAO
+with the shift engine in float64, PCF with the reference method in float64, whose equality with the
+tests' independent float64 references is what the test suite checks); AO records also have RMSE,
+MAE and SSIM against ray-traced cosine-weighted AO of the built-in scene (``groundtruth.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import statistics
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+from . import __version__, lights, metrics, scenes
+from .groundtruth import scene_ground_truth
+from .hdao import hdao
+from .pcf import pcf
+from .ssao import ssao
+
+GT_RAYS = 1600
+GT_DISTANCE = 0.5  # world units, about the sample's reject radius (0.43 in camera Z)
+
+
+@dataclass
+class Config:
+    op: str
+    variant: str
+    fn: Callable[[], torch.Tensor]
+    exact: Callable[[], torch.Tensor] | None
+    shape: tuple[int, int, int]
+    dtype: torch.dtype
+    compiled: bool
+    rings: int | None = None
+    size: int | None = None
+    normals: bool | None = None
+    kernel: str | None = None
+    gt: torch.Tensor | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class _RssSampler:
+    """Peak resident-set growth during a block (CPU memory)."""
+
+    def __init__(self) -> None:
+        self.page = os.sysconf("SC_PAGE_SIZE")
+
+    def rss(self) -> int:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * self.page
+
+    def __enter__(self):
+        self.base = self.peak = self.rss()
+        self._stop = False
+
+        def run():
+            while not self._stop:
+                self.peak = max(self.peak, self.rss())
+                time.sleep(0.0002)
+
+        self.thread = threading.Thread(target=run, daemon=True)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop = True
+        self.thread.join()
+        self.peak = max(self.peak, self.rss())
+
+    @property
+    def extra_mb(self) -> float:
+        return (self.peak - self.base) / 2**20
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def measure(fn: Callable[[], torch.Tensor], device: torch.device, repeats: int, min_time: float) -> tuple[torch.Tensor, float, float]:
+    """(output, median ms, peak extra MB) of ``fn`` after a warm-up call."""
+    out = fn()  # warm-up (and compilation)
+    _sync(device)
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < repeats or (time.perf_counter() - start < min_time and len(times) < 50):
+        if device.type == "cuda":
+            a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+            a.record()
+            out = fn()
+            b.record()
+            torch.cuda.synchronize(device)
+            times.append(a.elapsed_time(b))
+        else:
+            t0 = time.perf_counter()
+            out = fn()
+            times.append((time.perf_counter() - t0) * 1e3)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+        torch.cuda.reset_peak_memory_stats(device)
+        base = torch.cuda.memory_allocated(device)
+        del out
+        out = fn()
+        torch.cuda.synchronize(device)
+        peak = (torch.cuda.max_memory_allocated(device) - base) / 2**20
+    else:
+        del out
+        with _RssSampler() as s:
+            out = fn()
+        peak = s.extra_mb
+    return out, statistics.median(times), max(0.0, peak)
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return f"CPU ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+
+
+def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -> list[Config]:
+    """The benchmark matrix (``--quick`` is a subset that still covers every engine and method)."""
+    if args.quick:
+        shapes = [(1, 144, 192)]
+        rings_list, pcf_sizes = [1, 4], [2, 8]
+        dtypes = [torch.float32, torch.float16]
+    else:
+        shapes = [(1, 480, 640), (1, 1080, 1920), (8, 480, 640)]
+        rings_list, pcf_sizes = [1, 2, 3, 4], [2, 4, 8, 16]
+        dtypes = [torch.float32, torch.float16, torch.bfloat16]
+    hdao_engines = ["shift", "index", "unfold"]
+
+    def compiled_modes(rings: int | None = None, size: int | None = None, normals: bool = False,
+                       method: str = "", kernel: str = "") -> list[bool]:
+        # Compiling costs seconds to tens of seconds a configuration on a CPU: --quick compiles
+        # one HDAO and one PCF configuration.
+        if args.quick:
+            return [False, True] if (rings == 4 and not normals) or (size == 8 and method == "gather" and kernel == "gaussian") else [False]
+        return [False, True]
+
+    configs: list[Config] = []
+    for b, h, w in shapes:
+        scene = scenes.render(h, w, seed=0, dtype=torch.float64)
+        gt, gt_rmse = scene_ground_truth(scene, rays=GT_RAYS, max_distance=GT_DISTANCE, cache_dir=cache)
+        gt_b = gt.to(device).expand(b, 1, h, w)
+        depth64 = scene.depth.to(device).expand(b, 1, h, w).contiguous()
+        normals64 = scene.normals.to(device).expand(b, 3, h, w).contiguous()
+        z64 = scene.camera_z.to(device).expand(b, 1, h, w).contiguous()
+        k64 = scene.intrinsics.to(device).expand(b, 3, 3)
+        near, far = scene.near, scene.far
+        for normals in (False, True):
+            for rings in rings_list:
+                exact_cache: dict[Any, torch.Tensor] = {}
+
+                def exact(dtype, rings=rings, normals=normals, exact_cache=exact_cache):
+                    """float64 evaluation of the same (dtype-rounded) inputs: the computation's error."""
+                    if dtype not in exact_cache:
+                        d = depth64.to(dtype).double()
+                        n = normals64.to(dtype).double() if normals else None
+                        exact_cache[dtype] = hdao(d, normals=n, rings=rings, near=near, far=far, engine="shift")
+                    return exact_cache[dtype]
+
+                for engine in hdao_engines:
+                    for dtype in dtypes:
+                        if args.quick and dtype != torch.float32 and engine != "shift":
+                            continue
+                        for compiled in compiled_modes(rings=rings, normals=normals):
+                            if compiled and (dtype != torch.float32 or engine == "unfold"):
+                                continue  # compiled: the engines meant for graphs, in float32
+                            if engine == "unfold" and b * h * w * 160 * 4 * 6 > args.memory_limit_gb * 2**30:
+                                configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled, rings=rings,
+                                                      normals=normals, extra={"skipped": "unfold stack over --memory-limit-gb"}))
+                                continue
+                            d, n = depth64.to(dtype), normals64.to(dtype)
+                            base = hdao
+                            if compiled:
+                                base = torch.compile(hdao, fullgraph=True, dynamic=False)
+
+                            def fn(base=base, d=d, n=n, rings=rings, normals=normals, engine=engine):
+                                return base(d, normals=n if normals else None, rings=rings, near=near, far=far, engine=engine)
+
+                            configs.append(Config("hdao", engine, fn, lambda dtype=dtype, exact=exact: exact(dtype),
+                                                  (b, h, w), dtype, compiled, rings=rings,
+                                                  normals=normals, gt=gt_b, extra={"gt_own_rmse": gt_rmse}))
+        for samples in (8, 16, 32):
+            def fn(samples=samples):
+                return ssao(z64.float(), k64.float(), samples=samples, radius=GT_DISTANCE)
+
+            configs.append(Config("ssao", f"sphere{samples}", fn, None, (b, h, w), torch.float32, False,
+                                  gt=gt_b, extra={"samples": samples, "gt_own_rmse": gt_rmse}))
+        image = scene.albedo.to(device).expand(b, 3, h, w).contiguous().float()
+
+        def blur(image=image):
+            from kornia.filters import gaussian_blur2d
+
+            return gaussian_blur2d(image, (11, 11), (2.0, 2.0))
+
+        configs.append(Config("baseline", "kornia.gaussian_blur2d_11x11", blur, None, (b, h, w), torch.float32, False))
+        # PCF on the scene's shadow map, receivers from the camera.
+        light = scenes.default_light_view_proj()
+        sm64 = scenes.render_shadow_map(scene, light, size=1024 if h >= 480 else 256, dtype=torch.float64).to(device)
+        uvz64 = lights.light_space_uvz(scene.camera_z, scene.intrinsics, scene.cam_to_world, light).to(device)
+        sm64, uvz64 = sm64.expand(b, -1, -1, -1).contiguous(), uvz64.expand(b, -1, -1, -1).contiguous()
+        for size in pcf_sizes:
+            for kernel in ("uniform", "gaussian"):
+                exact_cache = {}
+
+                def exact(size=size, kernel=kernel, exact_cache=exact_cache):
+                    if "v" not in exact_cache:  # float64 on the float32 inputs the methods get
+                        exact_cache["v"] = pcf(sm64.float().double(), uvz64.float().double(), size=size, kernel=kernel,
+                                               depth_bias=2e-4, method="reference", skip=False)
+                    return exact_cache["v"]
+
+                for method in ("reference", "decomposed", "gather"):
+                    for compiled in compiled_modes(size=size, method=method, kernel=kernel):
+                        base = torch.compile(pcf, fullgraph=True, dynamic=False) if compiled else pcf
+
+                        def fn(base=base, size=size, kernel=kernel, method=method):
+                            return base(sm64.float(), uvz64.float(), size=size, kernel=kernel, depth_bias=2e-4, method=method)
+
+                        configs.append(Config("pcf", method, fn, exact, (b, h, w), torch.float32, compiled, size=size,
+                                              kernel=kernel))
+    return configs
+
+
+def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    # Every configuration compiles its own graph of the same functions.
+    torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 512)
+    if hasattr(torch._dynamo.config, "recompile_limit"):
+        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 512)
+    cache = Path(args.cache)
+    configs = build_configs(args, device, cache)
+    records = []
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        def tqdm(x, **k):
+            return x
+    dname = _device_name(device)
+    for c in tqdm(configs, desc="bench", unit="config"):
+        rec: dict[str, Any] = dict(op=c.op, variant=c.variant, rings=c.rings, size=c.size, normals=c.normals,
+                                   kernel=c.kernel, dtype=str(c.dtype).replace("torch.", ""), shape=list(c.shape),
+                                   device=dname, compiled=c.compiled, time_ms=None, peak_mem_mb=None,
+                                   err_vs_exact=None, rmse_vs_gt=None, mae_vs_gt=None, ssim_vs_gt=None, **c.extra)
+        if c.fn is None:
+            records.append(rec)
+            continue
+        try:
+            out, ms, mem = measure(c.fn, device, args.repeats, args.min_time)
+        except Exception as exc:  # a configuration that cannot run here is recorded, not fatal
+            rec["skipped"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+            records.append(rec)
+            continue
+        rec["time_ms"], rec["peak_mem_mb"] = ms, mem
+        if c.exact is not None:
+            rec["err_vs_exact"] = metrics.max_abs(out, c.exact())
+            if c.op == "hdao":
+                rec["differing_fraction"] = float(((out.double() - c.exact()).abs() > 1e-5).double().mean())
+        if c.gt is not None:
+            o = out[:1].double()
+            g = c.gt[:1]
+            rec["rmse_vs_gt"], rec["mae_vs_gt"], rec["ssim_vs_gt"] = metrics.rmse(o, g), metrics.mae(o, g), metrics.ssim(o, g)
+        records.append(rec)
+        del out
+    return records
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points no other point beats in both time and error (lower is better)."""
+    front = []
+    for i, (t, e) in enumerate(points):
+        if not any((t2 <= t and e2 <= e) and (t2 < t or e2 < e) for j, (t2, e2) in enumerate(points) if j != i):
+            front.append(i)
+    return front
+
+
+def write_outputs(records: list[dict[str, Any]], out: Path, meta: dict[str, Any]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(records, indent=1))
+    (out / "meta.json").write_text(json.dumps(meta, indent=1))
+    keys: list[str] = []
+    for r in records:
+        keys += [k for k in r if k not in keys]
+    with open(out / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(records)
+    cols = ["op", "variant", "rings", "size", "normals", "kernel", "dtype", "shape", "compiled", "time_ms",
+            "peak_mem_mb", "err_vs_exact", "rmse_vs_gt", "mae_vs_gt", "ssim_vs_gt"]
+
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return "" if v is None else str(v)
+
+    lines = [f"Device: {meta['device']}; {meta['date']}; torch {meta['torch']}; command `{meta['command']}`", "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in records:
+        lines.append("| " + " | ".join(cell(r.get(c)) for c in cols) + " |" + (f" skipped: {r['skipped']}" if r.get("skipped") else ""))
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    _plot(records, out, meta)
+
+
+def _plot(records: list[dict[str, Any]], out: Path, meta: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    devices = sorted({r["device"] for r in records})
+    for dev in devices:
+        fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+        for ax, ops, err_key, title in [(axes[0], ("hdao", "ssao"), "rmse_vs_gt", "AO: RMSE vs ray-traced ground truth"),
+                                        (axes[1], ("pcf",), "err_vs_exact", "PCF: max |error| vs float64 reference")]:
+            pts, labels = [], []
+            for r in records:
+                if r["device"] == dev and r["op"] in ops and r.get("time_ms") and r.get(err_key) is not None:
+                    pts.append((r["time_ms"], max(r[err_key], 1e-12)))
+                    lab = r["variant"] + (f" r{r['rings']}" if r.get("rings") else "") + (f" N{r['size']}" if r.get("size") else "")
+                    labels.append(lab + (" n" if r.get("normals") else "") + (" c" if r.get("compiled") else ""))
+            if not pts:
+                continue
+            front = pareto_front(pts)
+            ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=12, alpha=0.5, label="configurations")
+            fp = sorted(pts[i] for i in front)
+            ax.plot([p[0] for p in fp], [p[1] for p in fp], "r-o", ms=4, label="Pareto front")
+            for i in front:
+                ax.annotate(labels[i], pts[i], fontsize=6)
+            ax.set_xscale("log")
+            if err_key == "err_vs_exact":
+                ax.set_yscale("log")
+            ax.set_xlabel("time (ms, log)")
+            ax.set_ylabel(err_key)
+            ax.set_title(title, fontsize=10)
+            ax.legend(fontsize=7)
+        fig.suptitle(f"{dev} - {meta['date']}", fontsize=10)
+        fig.tight_layout()
+        safe = "".join(ch if ch.isalnum() else "_" for ch in dev)[:40].strip("_")
+        fig.savefig(out / f"pareto_{safe}.png", dpi=110)
+        plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m torch_hdao.bench", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=Path("out/bench"))
+    p.add_argument("--quick", action="store_true", help="a small matrix, under a minute on a 2-core CPU")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--repeats", type=int, default=None, help="timed calls per configuration (at least)")
+    p.add_argument("--min-time", type=float, default=None, help="keep timing until this many seconds (max 50 calls)")
+    p.add_argument("--memory-limit-gb", type=float, default=8.0, help="skip unfold configurations whose stack exceeds this")
+    p.add_argument("--cache", default=os.environ.get("TORCH_HDAO_CACHE", str(Path.home() / ".cache" / "torch_hdao")),
+                   help="where the ray-traced ground truth is cached")
+    args = p.parse_args(argv)
+    if args.repeats is None:
+        args.repeats = 2 if args.quick else 5
+    if args.min_time is None:
+        args.min_time = 0.0 if args.quick else 0.5
+    t0 = time.time()
+    records = run(args)
+    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    meta = dict(device=_device_name(device), date=time.strftime("%Y-%m-%d"), torch=torch.__version__,
+                torch_hdao=__version__, python=platform.python_version(), command="python -m torch_hdao.bench " + " ".join(argv if argv is not None else os.sys.argv[1:]),
+                seconds=round(time.time() - t0, 1), gt_rays=GT_RAYS, gt_max_distance=GT_DISTANCE)
+    write_outputs(records, args.out, meta)
+    print(f"{len(records)} records in {meta['seconds']} s -> {args.out}/results.{{json,csv,md}}, pareto_*.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
