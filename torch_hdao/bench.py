@@ -158,6 +158,8 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
         return [False, True]
 
     configs: list[Config] = []
+    # Every closure below binds its shape's tensors as default arguments: they run after the
+    # whole matrix is built.
     for b, h, w in shapes:
         scene = scenes.render(h, w, seed=0, dtype=torch.float64)
         gt, gt_rmse = scene_ground_truth(scene, rays=GT_RAYS, max_distance=GT_DISTANCE, cache_dir=cache)
@@ -171,7 +173,8 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
             for rings in rings_list:
                 exact_cache: dict[Any, torch.Tensor] = {}
 
-                def exact(dtype, rings=rings, normals=normals, exact_cache=exact_cache):
+                def exact(dtype, rings=rings, normals=normals, exact_cache=exact_cache, depth64=depth64,
+                          normals64=normals64, near=near, far=far):
                     """float64 evaluation of the same (dtype-rounded) inputs: the computation's error."""
                     if dtype not in exact_cache:
                         d = depth64.to(dtype).double()
@@ -195,15 +198,15 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                             if compiled:
                                 base = torch.compile(hdao, fullgraph=True, dynamic=False)
 
-                            def fn(base=base, d=d, n=n, rings=rings, normals=normals, engine=engine):
+                            def fn(base=base, d=d, n=n, rings=rings, normals=normals, engine=engine, near=near, far=far):
                                 return base(d, normals=n if normals else None, rings=rings, near=near, far=far, engine=engine)
 
                             configs.append(Config("hdao", engine, fn, lambda dtype=dtype, exact=exact: exact(dtype),
                                                   (b, h, w), dtype, compiled, rings=rings,
                                                   normals=normals, gt=gt_b, extra={"gt_own_rmse": gt_rmse}))
         for samples in (8, 16, 32):
-            def fn(samples=samples):
-                return ssao(z64.float(), k64.float(), samples=samples, radius=GT_DISTANCE)
+            def fn(samples=samples, z32=z64.float(), k32=k64.float()):
+                return ssao(z32, k32, samples=samples, radius=GT_DISTANCE)
 
             configs.append(Config("ssao", f"sphere{samples}", fn, None, (b, h, w), torch.float32, False,
                                   gt=gt_b, extra={"samples": samples, "gt_own_rmse": gt_rmse}))
@@ -224,7 +227,7 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
             for kernel in ("uniform", "gaussian"):
                 exact_cache = {}
 
-                def exact(size=size, kernel=kernel, exact_cache=exact_cache):
+                def exact(size=size, kernel=kernel, exact_cache=exact_cache, sm64=sm64, uvz64=uvz64):
                     if "v" not in exact_cache:  # float64 on the float32 inputs the methods get
                         exact_cache["v"] = pcf(sm64.float().double(), uvz64.float().double(), size=size, kernel=kernel,
                                                depth_bias=2e-4, method="reference", skip=False)
@@ -234,12 +237,43 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                     for compiled in compiled_modes(size=size, method=method, kernel=kernel):
                         base = torch.compile(pcf, fullgraph=True, dynamic=False) if compiled else pcf
 
-                        def fn(base=base, size=size, kernel=kernel, method=method):
-                            return base(sm64.float(), uvz64.float(), size=size, kernel=kernel, depth_bias=2e-4, method=method)
+                        def fn(base=base, size=size, kernel=kernel, method=method, sm32=sm64.float(), uvz32=uvz64.float()):
+                            return base(sm32, uvz32, size=size, kernel=kernel, depth_bias=2e-4, method=method)
 
                         configs.append(Config("pcf", method, fn, exact, (b, h, w), torch.float32, compiled, size=size,
                                               kernel=kernel))
     return configs
+
+
+def augment_configs(device: torch.device, batch: int = 8, h: int = 480, w: int = 640) -> list[Config]:
+    """Throughput of the augmentations beside kornia's RandomPlasmaShadow and (when installed,
+    ``pip install torch-hdao[bench]``) albumentations' RandomShadow, on the same RGB-D batch."""
+    import kornia.augmentation as K
+
+    from .augment import RandomAmbientOcclusion, RandomCastShadow
+
+    s = scenes.render(h, w, seed=0, batch=batch)
+    img, z, k = s.albedo.to(device), s.camera_z.to(device), s.intrinsics.to(device)
+    shape = (batch, h, w)
+    ao, cs, plasma = RandomAmbientOcclusion(p=1.0), RandomCastShadow(p=1.0), K.RandomPlasmaShadow(p=1.0)
+    out = [Config("augment", "torch_hdao.RandomAmbientOcclusion", lambda: ao(img, depth=z), None, shape, torch.float32, False),
+           Config("augment", "torch_hdao.RandomCastShadow", lambda: cs(img, depth=z, camera_matrix=k), None, shape, torch.float32, False),
+           Config("augment", "kornia.RandomPlasmaShadow", lambda: plasma(img), None, shape, torch.float32, False)]
+    try:
+        import albumentations as A
+        import numpy as np
+
+        shadow = A.RandomShadow(p=1.0)
+        frames = [(img[i].permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8) for i in range(batch)]
+
+        def albu():
+            return torch.from_numpy(np.stack([shadow(image=f)["image"] for f in frames]))
+
+        out.append(Config("augment", "albumentations.RandomShadow (numpy uint8)", albu, None, shape, torch.uint8, False))
+    except ImportError:
+        out.append(Config("augment", "albumentations.RandomShadow", None, None, shape, torch.uint8, False,
+                          extra={"skipped": "albumentations not installed (pip install torch-hdao[bench])"}))
+    return out
 
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -249,7 +283,9 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     if hasattr(torch._dynamo.config, "recompile_limit"):
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 512)
     cache = Path(args.cache)
-    configs = build_configs(args, device, cache)
+    configs = [] if args.augment_only else build_configs(args, device, cache)
+    if not args.quick:
+        configs += augment_configs(device)
     records = []
     try:
         from tqdm import tqdm
@@ -272,6 +308,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             records.append(rec)
             continue
         rec["time_ms"], rec["peak_mem_mb"] = ms, mem
+        if c.op == "augment":
+            rec["images_per_s"] = c.shape[0] / (ms / 1e3)
         if c.exact is not None:
             rec["err_vs_exact"] = metrics.max_abs(out, c.exact())
             if c.op == "hdao":
@@ -306,7 +344,7 @@ def write_outputs(records: list[dict[str, Any]], out: Path, meta: dict[str, Any]
         writer.writeheader()
         writer.writerows(records)
     cols = ["op", "variant", "rings", "size", "normals", "kernel", "dtype", "shape", "compiled", "time_ms",
-            "peak_mem_mb", "err_vs_exact", "rmse_vs_gt", "mae_vs_gt", "ssim_vs_gt"]
+            "peak_mem_mb", "err_vs_exact", "rmse_vs_gt", "mae_vs_gt", "ssim_vs_gt", "images_per_s"]
 
     def cell(v):
         if isinstance(v, float):
@@ -367,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
     p.add_argument("--repeats", type=int, default=None, help="timed calls per configuration (at least)")
     p.add_argument("--min-time", type=float, default=None, help="keep timing until this many seconds (max 50 calls)")
+    p.add_argument("--augment-only", action="store_true", help="only the augmentation throughput (640x480, batch 8)")
     p.add_argument("--memory-limit-gb", type=float, default=8.0, help="skip unfold configurations whose stack exceeds this")
     p.add_argument("--cache", default=os.environ.get("TORCH_HDAO_CACHE", str(Path.home() / ".cache" / "torch_hdao")),
                    help="where the ray-traced ground truth is cached")
