@@ -150,17 +150,19 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
     hdao_engines = ["shift", "index", "unfold"]
 
     def compiled_modes(rings: int | None = None, size: int | None = None, normals: bool = False,
-                       method: str = "", kernel: str = "") -> list[bool]:
+                       method: str = "", kernel: str = "", first_shape: bool = True) -> list[bool]:
         # Compiling costs seconds to tens of seconds a configuration on a CPU: --quick compiles
-        # one HDAO and one PCF configuration.
+        # one HDAO and one PCF configuration, the full CPU run every configuration at the first
+        # shape; on CUDA every configuration at every shape.
         if args.quick:
             return [False, True] if (rings == 4 and not normals) or (size == 8 and method == "gather" and kernel == "gaussian") else [False]
-        return [False, True]
+        return [False, True] if (device.type == "cuda" or first_shape) else [False]
 
     configs: list[Config] = []
     # Every closure below binds its shape's tensors as default arguments: they run after the
     # whole matrix is built.
-    for b, h, w in shapes:
+    for shape_index, (b, h, w) in enumerate(shapes):
+        first = shape_index == 0
         scene = scenes.render(h, w, seed=0, dtype=torch.float64)
         gt, gt_rmse = scene_ground_truth(scene, rays=GT_RAYS, max_distance=GT_DISTANCE, cache_dir=cache)
         gt_b = gt.to(device).expand(b, 1, h, w)
@@ -184,9 +186,9 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
 
                 for engine in hdao_engines:
                     for dtype in dtypes:
-                        if args.quick and dtype != torch.float32 and engine != "shift":
-                            continue
-                        for compiled in compiled_modes(rings=rings, normals=normals):
+                        if dtype != torch.float32 and engine != "shift":
+                            continue  # half inputs are widened on entry: one engine shows their cost
+                        for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first):
                             if compiled and (dtype != torch.float32 or engine == "unfold"):
                                 continue  # compiled: the engines meant for graphs, in float32
                             if engine == "unfold" and b * h * w * 160 * 4 * 6 > args.memory_limit_gb * 2**30:
@@ -234,7 +236,7 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                     return exact_cache["v"]
 
                 for method in ("reference", "decomposed", "gather"):
-                    for compiled in compiled_modes(size=size, method=method, kernel=kernel):
+                    for compiled in compiled_modes(size=size, method=method, kernel=kernel, first_shape=first):
                         base = torch.compile(pcf, fullgraph=True, dynamic=False) if compiled else pcf
 
                         def fn(base=base, size=size, kernel=kernel, method=method, sm32=sm64.float(), uvz32=uvz64.float()):

@@ -37,9 +37,11 @@ def camera_z(
     depth's distance from the far plane in [0, 1] (``1 - d`` for Direct3D, ``d`` for reversed-Z,
     ``(1 - d) / 2`` for OpenGL). This is the spec's ``Q n / (Q - d)`` rearranged so that nothing
     cancels: ``1 - d`` is exact for ``d`` in [0.5, 1] (Sterbenz), the denominator is a sum of
-    non-negative terms, and ``n f`` and ``f - n`` are formed once in float64. The result carries a
-    few ulps of relative error at every depth, where ``Q - d`` loses all digits of ``Q``'s rounding
-    near the far plane (``python -m torch_hdao.stress`` measures both).
+    non-negative terms, and ``n f`` and ``f - n`` are formed once in float64. Measured by
+    ``python -m torch_hdao.stress`` (STABILITY.md): in float32 the largest relative error over the
+    whole range is 1.3e-7 to 1.9e-7 (1-2 ulps) for every convention at every far/near from 1e1 to
+    1e7, where the spec's ``Q n / (Q - d)`` in float32 reaches 6.6e-5 (d3d) and 3.5e-4 (reversed,
+    OpenGL) at 1e4 and 0.16-0.27 at 1e7.
 
     Args:
         depth: depth buffer, floating point, shape (B, C, H, W) (C is usually 1).

@@ -132,8 +132,16 @@ def hdao(
 
     - Precision: the comparisons run in float32 (float64 for float64 input); float16 and bfloat16
       inputs are widened, and the output has the input's dtype.
-    - NaN depth never forms a valley: a NaN centre gets AO = 1, a NaN sample counts as no valley.
-      With early rejection, a NaN normal rejects the pixels that load it (AO = 1).
+    - Non-finite and out-of-range depth (the policy ``python -m torch_hdao.stress`` and the tests
+      check): nothing raises and no output is NaN or infinite. NaN depth never forms a valley: a
+      NaN pixel gets AO = 1, and as a sample it forms no valley for its neighbours. Depth outside
+      the convention's range is extrapolated by :func:`camera_z` (camera Z beyond far or below
+      near, possibly infinite or negative) and compared as any other value; infinite differences
+      never lie inside the radii, so such pixels get AO = 1 and occlude nothing. The far plane
+      (sky) and the near plane are ordinary values. A NaN normal gives its own pixel no normal
+      valley and has no vote in the early-rejection pairs that load it.
+    - Planes give AO = 1 except within the pattern's reach of the border, where clamp-to-edge
+      addressing (the spec's) folds a slope back on itself and can form valleys.
     - The occlusion sum is accumulated in integer units of the 1e-5 weights, so it is exact and
       every engine and tiling gives the same bits.
     - Under ``torch.compile`` the tile skipping is bypassed (its tile count is data-dependent); the

@@ -63,8 +63,8 @@ def rejection_factor(normals: torch.Tensor, accept_angle: float | torch.Tensor) 
 
     ``s`` adds ``1 - |dot| / 4`` for each of the four load pairs ``(p, -(p + 1))`` whose normals
     disagree (``dot <= accept_angle``). Pixels with ``f == 0.5`` (all pairs agree: a flat area) are
-    rejected. A NaN normal makes its dot NaN, so the pixels that load it get ``f`` NaN and are
-    rejected too (``f > 0.5`` is false).
+    rejected. A pair with a NaN normal has no vote (it adds 0, as agreeing normals do), so a NaN
+    normal changes no other pixel's factor beyond removing that pair.
 
     Args:
         normals: camera-space normals in the working dtype, (B, 3, H, W).
@@ -82,7 +82,7 @@ def rejection_factor(normals: torch.Tensor, accept_angle: float | torch.Tensor) 
         n1 = padded[:, :, r + py : r + py + h, r + px : r + px + w]
         n2 = padded[:, :, r + my : r + my + h, r + mx : r + mx + w]
         dot = n1[:, 0] * n2[:, 0] + n1[:, 1] * n2[:, 1] + n1[:, 2] * n2[:, 2]
-        s = s + torch.where(dot > accept_angle, 0.0, 1.0 - dot.abs() * 0.25)
+        s = s + torch.where((dot > accept_angle) | torch.isnan(dot), 0.0, 1.0 - dot.abs() * 0.25)
     return 0.5 + s * 0.25
 
 
