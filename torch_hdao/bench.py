@@ -147,16 +147,19 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
         shapes = [(1, 480, 640), (1, 1080, 1920), (8, 480, 640)]
         rings_list, pcf_sizes = [1, 2, 3, 4], [2, 4, 8, 16]
         dtypes = [torch.float32, torch.float16, torch.bfloat16]
-    hdao_engines = ["shift", "index", "unfold"]
+    hdao_engines = ["shift", "index", "unfold"] + (["triton"] if device.type == "cuda" else [])
 
     def compiled_modes(rings: int | None = None, size: int | None = None, normals: bool = False,
                        method: str = "", kernel: str = "", first_shape: bool = True) -> list[bool]:
         # Compiling costs seconds to tens of seconds a configuration on a CPU: --quick compiles
         # one HDAO and one PCF configuration, the full CPU run every configuration at the first
         # shape; on CUDA every configuration at every shape.
-        if args.quick:
-            return [False, True] if (rings == 4 and not normals) or (size == 8 and method == "gather" and kernel == "gaussian") else [False]
-        return [False, True] if (device.type == "cuda" or first_shape) else [False]
+        few = (rings == 4 and not normals) or (size == 8 and method == "gather" and kernel == "gaussian")
+        if args.quick or args.compile == "few":
+            return [False, True] if few and (args.quick or first_shape) else [False]
+        if args.compile == "none":
+            return [False]
+        return [False, True] if (args.compile == "all" or first_shape) else [False]
 
     configs: list[Config] = []
     # Every closure below binds its shape's tensors as default arguments: they run after the
@@ -189,7 +192,7 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                         if dtype != torch.float32 and engine != "shift":
                             continue  # half inputs are widened on entry: one engine shows their cost
                         for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first):
-                            if compiled and (dtype != torch.float32 or engine == "unfold"):
+                            if compiled and (dtype != torch.float32 or engine in ("unfold", "triton")):
                                 continue  # compiled: the engines meant for graphs, in float32
                             if engine == "unfold" and b * h * w * 160 * 4 * 6 > args.memory_limit_gb * 2**30:
                                 configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled, rings=rings,
@@ -235,8 +238,11 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                                                depth_bias=2e-4, method="reference", skip=False)
                     return exact_cache["v"]
 
-                for method in ("reference", "decomposed", "gather"):
+                methods = ["reference", "decomposed", "gather"] + (["triton"] if device.type == "cuda" else [])
+                for method in methods:
                     for compiled in compiled_modes(size=size, method=method, kernel=kernel, first_shape=first):
+                        if compiled and method == "triton":
+                            continue
                         base = torch.compile(pcf, fullgraph=True, dynamic=False) if compiled else pcf
 
                         def fn(base=base, size=size, kernel=kernel, method=method, sm32=sm64.float(), uvz32=uvz64.float()):
@@ -278,6 +284,34 @@ def augment_configs(device: torch.device, batch: int = 8, h: int = 480, w: int =
     return out
 
 
+def active_fraction_depth(fraction: float, h: int, w: int, seed: int = 0) -> torch.Tensor:
+    """NDC depth (1, 1, H, W) whose tile columns are the built-in scene on ``fraction`` of the
+    width (structure: valleys possible) and a fronto-parallel wall elsewhere (no valley can exist)."""
+    s = scenes.render(h, w, seed=seed, dtype=torch.float64)
+    wall = torch.full_like(s.depth, float(s.depth[s.hit].median()))
+    cols = int(round(fraction * w / 32)) * 32
+    out = wall.clone()
+    out[..., :cols] = s.depth[..., :cols]
+    return out
+
+
+def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> list[Config]:
+    """HDAO with and without skipping against the active fraction of tiles (same inputs)."""
+    configs = []
+    for b, h, w in shapes:
+        for fraction in (0.1, 0.3, 0.5, 1.0):
+            d = active_fraction_depth(fraction, h, w).to(device).float().expand(b, 1, h, w).contiguous()
+            _, stats = hdao(d, return_stats=True)
+            for skip in (True, False):
+                def fn(d=d, skip=skip):
+                    return hdao(d, skip=skip)
+
+                configs.append(Config("hdao", "auto", fn, None, (b, h, w), torch.float32, False, rings=4, normals=False,
+                                      extra={"skip": skip, "active_fraction": stats.active_fraction,
+                                             "sweep": "active_fraction"}))
+    return configs
+
+
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     # Every configuration compiles its own graph of the same functions.
@@ -286,6 +320,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 512)
     cache = Path(args.cache)
     configs = [] if args.augment_only else build_configs(args, device, cache)
+    if not args.augment_only:
+        configs += skip_configs(device, [(1, 144, 192)] if args.quick else [(1, 1080, 1920)])
     if not args.quick:
         configs += augment_configs(device)
     records = []
@@ -407,6 +443,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
     p.add_argument("--repeats", type=int, default=None, help="timed calls per configuration (at least)")
     p.add_argument("--min-time", type=float, default=None, help="keep timing until this many seconds (max 50 calls)")
+    p.add_argument("--compile", choices=["all", "first-shape", "few", "none"], default="first-shape",
+                   help="which configurations also run under torch.compile (compiling takes seconds each)")
     p.add_argument("--augment-only", action="store_true", help="only the augmentation throughput (640x480, batch 8)")
     p.add_argument("--memory-limit-gb", type=float, default=8.0, help="skip unfold configurations whose stack exceeds this")
     p.add_argument("--cache", default=os.environ.get("TORCH_HDAO_CACHE", str(Path.home() / ".cache" / "torch_hdao")),

@@ -26,7 +26,7 @@ from .pattern import default_kernel_scale, valley_pairs
 
 __all__ = ["hdao", "HDAO", "HDAOStats", "ENGINES"]
 
-ENGINES = ("auto", "shift", "unfold", "index")
+ENGINES = ("auto", "shift", "unfold", "index", "triton")
 
 
 @dataclass(frozen=True)
@@ -51,11 +51,23 @@ class HDAOStats:
         return self.tiles_computed / self.tiles_total if self.tiles_total else 1.0
 
 
-def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any) -> str:
+def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any, work: torch.dtype) -> str:
     if engine == "auto":
-        # Shift is the fastest exact engine on the CPU and in eager CUDA (no k-fold stack). A
-        # traced graph with the resolution-dependent default scale needs run-time offsets.
-        engine = "index" if kernel_scale is None and torch.compiler.is_exporting() else "shift"
+        # CUDA with Triton: the fused kernel. Elsewhere shift is the fastest exact engine (no
+        # k-fold stack). A traced graph with the resolution-dependent default scale needs run-time
+        # offsets.
+        if torch.compiler.is_exporting():
+            engine = "index" if kernel_scale is None else "shift"
+        elif device.type == "cuda" and work == torch.float32 and not torch.compiler.is_compiling() and _triton_ok():
+            engine = "triton"
+        else:
+            engine = "shift"
+    if engine == "triton":
+        if device.type != "cuda" or not _triton_ok():
+            raise ValueError(f"engine='triton' needs a CUDA device and an importable Triton; got device {device}")
+        if work != torch.float32:
+            raise ValueError("engine='triton' computes in float32; pass float32, float16 or bfloat16 depth, "
+                             "or use engine='shift' for float64")
     if engine == "unfold" and kernel_scale is None and torch.compiler.is_exporting():
         raise ValueError(
             "engine='unfold' cannot be exported with kernel_scale=None: its gather offsets are fixed "
@@ -63,6 +75,12 @@ def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any) -> str
             "explicit kernel_scale, or use engine='auto' or 'index'"
         )
     return engine
+
+
+def _triton_ok() -> bool:
+    from .triton_kernels import available  # lazy: CPU installs never import Triton
+
+    return available()
 
 
 def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict[str, Any]) -> None:
@@ -166,10 +184,12 @@ def hdao(
         convention: depth convention of :func:`torch_hdao.camera_z`.
         engine: ``"unfold"`` (Gather via unfold, readable, memory grows with the gathers),
             ``"shift"`` (one pass per pair, memory a small constant times the image),
-            ``"index"`` (offsets computed at run time from the size, reads by clamped
-            ``index_select``: what an exported graph with the default kernel scale uses; no tile
-            skipping) or ``"auto"`` (``"shift"``; ``"index"`` under ``torch.export`` with
-            ``kernel_scale=None``). ``"unfold"`` with ``kernel_scale=None`` does not export (its
+            ``"index"`` (offsets computed at run time from the size, reads by clamped gathers:
+            what an exported graph with the default kernel scale uses; no tile skipping),
+            ``"triton"`` (CUDA: one fused kernel for the valley sums, float32, inactive tiles exit
+            at once; bit-identical to ``"shift"``) or ``"auto"`` (``"triton"`` on CUDA when Triton
+            imports and the input is not float64, else ``"shift"``; ``"index"`` under
+            ``torch.export`` with ``kernel_scale=None``). ``"unfold"`` with ``kernel_scale=None`` does not export (its
             offsets would be frozen at the tracing size) and says so.
         skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
             :func:`torch_hdao.hdao_engines.active_tiles`) and tiles the early-rejection test rejects
@@ -201,9 +221,9 @@ def hdao(
     _check_hdao_args(depth, normals, args)
     use_normals = normals is not None if use_normals is None else use_normals
     normal_rejection = normals is not None if normal_rejection is None else normal_rejection
-    engine = _resolve_engine(engine, depth.device, kernel_scale)
     b, _, h, w = depth.shape
     work = working_dtype(depth.dtype)
+    engine = _resolve_engine(engine, depth.device, kernel_scale, work)
 
     z = camera_z(depth, near, far, convention, dtype=work)[:, 0]
 
@@ -238,7 +258,13 @@ def hdao(
         total_units = pairs.total_units
         reach = pairs.reach
         valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
-        if skip and not E.tracing() and b * h * w > 0:
+        if engine == "triton":
+            from .triton_kernels import valley_units_triton
+
+            active = E.active_tiles(sources, factor, reach, accept, reject, tile) if skip and b * h * w > 0 else None
+            units = valley_units_triton(sources, pairs, accept, reject, active, tile) if b * h * w > 0 else z.clone()
+            tiles_computed = (int(active.sum()) if active is not None else tiles_total) if return_stats else -1
+        elif skip and not E.tracing() and b * h * w > 0:
             active = E.active_tiles(sources, factor, reach, accept, reject, tile)
             units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile)
             tiles_computed = int(active.sum()) if return_stats else -1

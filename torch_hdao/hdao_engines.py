@@ -119,6 +119,27 @@ def valley_units_shift(
     return units
 
 
+def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
+                             reject: Scalar) -> torch.Tensor:
+    """:func:`valley_units_shift` on (h + 2 reach, w + 2 reach, N) sources: the same operations in
+    the same order on a layout with the batch innermost; returns (h, w, N)."""
+    first = sources[0]
+    h, w = first.shape[0] - 2 * reach, first.shape[1] - 2 * reach
+    units = torch.zeros(h, w, first.shape[2], dtype=first.dtype, device=first.device)
+
+    def window(src: torch.Tensor, dx: int, dy: int) -> torch.Tensor:
+        return src[reach + dy : reach + dy + h, reach + dx : reach + dx + w]
+
+    for src in sources:
+        centre = window(src, 0, 0)
+        for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
+            to_main = centre - window(src, mdx, mdy)
+            to_twin = centre - window(src, tdx, tdy)
+            valley = (torch.minimum(to_main, to_twin) > accept) & (torch.maximum(to_main, to_twin) < reject)
+            units.add_(valley, alpha=weight)
+    return units
+
+
 def valley_units_unfold(
     sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar
 ) -> torch.Tensor:
@@ -254,7 +275,13 @@ def valley_units_tiled(
         per_chunk = max(1, _CHUNK_PIXELS // (tile * tile))
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
-            units[chunk] = engine([t[chunk] for t in tiled], pairs, reach, accept, reject)
+            if engine is valley_units_shift:
+                # Tiles innermost, (span, span, n): a window's row is one contiguous run of
+                # tile * n values, which the CPU's vector loops (and the GPU's) stream well.
+                last = [t[chunk].permute(1, 2, 0).contiguous() for t in tiled]
+                units[chunk] = _valley_units_shift_last(last, pairs, reach, accept, reject).permute(2, 0, 1)
+            else:
+                units[chunk] = engine([t[chunk] for t in tiled], pairs, reach, accept, reject)
     return units.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
 
 

@@ -29,7 +29,7 @@ from .hdao_engines import tracing
 
 __all__ = ["pcf", "PCF", "PCFStats", "filter_weights", "tap_weights", "samples_per_receiver", "METHODS", "KERNELS"]
 
-METHODS = ("auto", "reference", "decomposed", "gather")
+METHODS = ("auto", "reference", "decomposed", "gather", "triton")
 KERNELS = ("uniform", "gaussian")
 # Receivers filtered per chunk: bounds the per-receiver temporaries (about 2 (N + 1) int64 index
 # vectors) whatever the image size.
@@ -91,9 +91,23 @@ def samples_per_receiver(size: int, method: str, separable: bool) -> int:
     return half * half
 
 
-def _resolve_method(method: str, separable: bool) -> str:
+def _resolve_method(method: str, separable: bool, device: torch.device | None = None,
+                    receiver_plane_bias: bool = False) -> str:
+    if method == "triton":
+        from .triton_kernels import available
+
+        if device is None or device.type != "cuda" or not available():
+            raise ValueError(f"method='triton' needs a CUDA device and an importable Triton; got device {device}")
+        if receiver_plane_bias:
+            raise ValueError("method='triton' does not implement receiver_plane_bias; use method='gather'")
+        return method
     if method != "auto":
         return method
+    if device is not None and device.type == "cuda" and not receiver_plane_bias and not tracing():
+        from .triton_kernels import available
+
+        if available():
+            return "triton"
     # Separable weights: (N/2)^2 bilinear samples, the fewest loads and no per-texel weights.
     # Unique weights: (N/2)^2 gathers beat (N/2)(N-1) bilinear samples.
     return "decomposed" if separable else "gather"
@@ -319,7 +333,11 @@ def pcf(
                    (Gaussian, explicit weights)  the N-1 tap rows merged horizontally
     "gather"       ceil(N/2)^2 Gather-compare    each texel weighted by w convolved with the
                                                  bilinear fractions
-    "auto"                                       "decomposed" for uniform, else "gather"
+    "triton"       (N)^2 texel reads, fused     CUDA: one kernel, every footprint texel read
+                                                 once and weighted by t (float32)
+    "auto"                                       "triton" on CUDA when Triton imports (and no
+                                                 receiver-plane bias), else "decomposed" for
+                                                 uniform and "gather" for unique weights
     ============== ============================ ==========================================
 
     For odd N the last texel of each axis pairs with a zero weight, hence ``ceil(N/2)``.
@@ -389,8 +407,8 @@ def pcf(
     # Uniform and separable explicit weights merge on both axes; the Gaussian takes the talk's
     # unique-weights path (per tap row), as PCF.md and the talk present it.
     separable = kernel == "uniform" if weights is None else _is_separable(W)
-    method = _resolve_method(method, separable)
-    n_samples = samples_per_receiver(size, method, separable)
+    method = _resolve_method(method, separable, uvz.device, receiver_plane_bias)
+    n_samples = samples_per_receiver(size, method if method != "triton" else "gather", separable)
 
     work = working_dtype(uvz.dtype)
     b, _, h, w = uvz.shape
@@ -447,6 +465,18 @@ def pcf(
         lit, dark = _footprint_bounds(shadow_map.to(work), bx, by, z_lo, z_hi, size)
         vis = torch.where(dark & todo, 0.0, vis)
         todo = todo & ~lit & ~dark
+    if method == "triton":  # one fused kernel over every receiver still to filter
+        from .triton_kernels import pcf_triton
+
+        batch_offset = (torch.arange(b, device=uvz.device) * (hs * ws)).view(b, 1, 1).expand(b, h, w).reshape(-1)
+        acc = pcf_triton(texels.float().contiguous(), batch_offset.contiguous(), bx.reshape(-1).contiguous(),
+                         by.reshape(-1).contiguous(), fx.float().reshape(-1).contiguous(), fy.float().reshape(-1).contiguous(),
+                         zc.float().reshape(-1).contiguous(), todo.reshape(-1).to(torch.int8).contiguous(), W, hs, ws, inv_total)
+        vis = torch.where(todo, acc.view(b, h, w).to(work), vis)
+        out = vis[:, None].to(uvz.dtype)
+        if return_stats:
+            return out, PCFStats(total, int(todo.sum()), method, n_samples)
+        return out
     index = todo.reshape(-1).nonzero()[:, 0]
     filtered = int(index.numel())
     if filtered:
