@@ -51,9 +51,10 @@ def _kernels():
         xs = tx * TILE + tl.arange(0, TILE)[None, :]
         inside = (ys < H) & (xs < W)
         acc = tl.zeros((TILE, TILE), dtype=tl.float32)
-        go = True
         if USE_ACTIVE:
-            go = tl.load(active_ptr + tile) != 0
+            go = tl.load(active_ptr + tile) != 0  # an inactive tile's sums are 0: skip its loads
+        else:
+            go = tile >= 0
         if go:
             centre = (ys + R) * Wp + (xs + R)
             base = src_ptr + b * plane
