@@ -90,6 +90,25 @@ def _window(src: torch.Tensor, reach: int, dx: int, dy: int, h: int, w: int) -> 
     return src[:, reach + dy : reach + dy + h, reach + dx : reach + dx + w]
 
 
+def _window_last(src: torch.Tensor, reach: int, dx: int, dy: int, h: int, w: int) -> torch.Tensor:
+    return src[reach + dy : reach + dy + h, reach + dx : reach + dx + w]
+
+
+def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar,
+                units: torch.Tensor, window: Callable[..., torch.Tensor], h: int, w: int) -> torch.Tensor:
+    """The shift engine's loop, for either layout (``window`` picks the shifted view)."""
+    for src in sources:
+        centre = window(src, reach, 0, 0, h, w)
+        for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
+            to_main = centre - window(src, reach, mdx, mdy, h, w)
+            to_twin = centre - window(src, reach, tdx, tdy, h, w)
+            # min/max pick one of the two differences exactly (and propagate NaN), so this is the
+            # spec's four comparisons in five operations instead of seven.
+            valley = (torch.minimum(to_main, to_twin) > accept) & (torch.maximum(to_main, to_twin) < reject)
+            units.add_(valley, alpha=weight)
+    return units
+
+
 def valley_units_shift(
     sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar
 ) -> torch.Tensor:
@@ -107,37 +126,17 @@ def valley_units_shift(
     first = sources[0]
     h, w = first.shape[-2] - 2 * reach, first.shape[-1] - 2 * reach
     units = torch.zeros(first.shape[0], h, w, dtype=first.dtype, device=first.device)
-    for src in sources:
-        centre = _window(src, reach, 0, 0, h, w)
-        for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
-            to_main = centre - _window(src, reach, mdx, mdy, h, w)
-            to_twin = centre - _window(src, reach, tdx, tdy, h, w)
-            # min/max pick one of the two differences exactly (and propagate NaN), so this is the
-            # spec's four comparisons in five operations instead of seven.
-            valley = (torch.minimum(to_main, to_twin) > accept) & (torch.maximum(to_main, to_twin) < reject)
-            units.add_(valley, alpha=weight)
-    return units
+    return _shift_sums(sources, pairs, reach, accept, reject, units, _window, h, w)
 
 
 def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
                              reject: Scalar) -> torch.Tensor:
-    """:func:`valley_units_shift` on (h + 2 reach, w + 2 reach, N) sources: the same operations in
-    the same order on a layout with the batch innermost; returns (h, w, N)."""
+    """:func:`valley_units_shift` on (h + 2 reach, w + 2 reach, N) sources, batch innermost;
+    returns (h, w, N)."""
     first = sources[0]
     h, w = first.shape[0] - 2 * reach, first.shape[1] - 2 * reach
     units = torch.zeros(h, w, first.shape[2], dtype=first.dtype, device=first.device)
-
-    def window(src: torch.Tensor, dx: int, dy: int) -> torch.Tensor:
-        return src[reach + dy : reach + dy + h, reach + dx : reach + dx + w]
-
-    for src in sources:
-        centre = window(src, 0, 0)
-        for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
-            to_main = centre - window(src, mdx, mdy)
-            to_twin = centre - window(src, tdx, tdy)
-            valley = (torch.minimum(to_main, to_twin) > accept) & (torch.maximum(to_main, to_twin) < reject)
-            units.add_(valley, alpha=weight)
-    return units
+    return _shift_sums(sources, pairs, reach, accept, reject, units, _window_last, h, w)
 
 
 def valley_units_unfold(
