@@ -436,6 +436,77 @@ def _plot(records: list[dict[str, Any]], out: Path, meta: dict[str, Any]) -> Non
         plt.close(fig)
 
 
+def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    """Condensed markdown of a run: the tables BENCHMARKS.md quotes."""
+    def f(v, d=3):
+        return "" if v is None else (f"{v:.{d}g}" if isinstance(v, float) else str(v))
+
+    out = [f"Command `{meta.get('command')}`; {meta.get('device')}; {meta.get('date')}; torch {meta.get('torch')}; "
+           f"ground truth {meta.get('gt_rays')} rays within {meta.get('gt_max_distance')}.", ""]
+    shapes = sorted({tuple(r["shape"]) for r in records if r["op"] == "hdao" and not r.get("sweep")})
+    for shape in shapes:
+        out += [f"**HDAO, float32, shape {list(shape)}** (ms; compiled in brackets; err = max |AO - float64 spec|)", "",
+                "| rings | normals | " + " | ".join(e for e in ("shift", "index", "unfold", "triton")) + " | err | RMSE vs GT | SSIM vs GT |",
+                "|---|---|---|---|---|---|---|---|---|"]
+        for normals in (False, True):
+            for rings in (1, 2, 3, 4):
+                sel = [r for r in records if r["op"] == "hdao" and tuple(r["shape"]) == shape and r["rings"] == rings
+                       and r["normals"] == normals and r["dtype"] == "float32" and not r.get("sweep")]
+                if not sel:
+                    continue
+                cells = []
+                for e in ("shift", "index", "unfold", "triton"):
+                    eager = [r for r in sel if r["variant"] == e and not r["compiled"] and r["time_ms"]]
+                    comp = [r for r in sel if r["variant"] == e and r["compiled"] and r["time_ms"]]
+                    c = f(eager[0]["time_ms"]) if eager else ("skipped" if any(r["variant"] == e for r in sel) else "-")
+                    if comp:
+                        c += f" ({f(comp[0]['time_ms'])})"
+                    cells.append(c)
+                ref = next((r for r in sel if r["time_ms"]), None)
+                out.append(f"| {rings} | {'yes' if normals else 'no'} | " + " | ".join(cells) +
+                           f" | {f(max((r['err_vs_exact'] or 0) for r in sel))} | {f(ref and ref['rmse_vs_gt'])} | {f(ref and ref['ssim_vs_gt'])} |")
+        out.append("")
+    ss = [r for r in records if r["op"] == "ssao" and r["time_ms"]]
+    if ss:
+        out += ["**Conventional SSAO (the talk's baseline) and a yardstick**", "", "| variant | shape | ms | RMSE vs GT | SSIM vs GT |", "|---|---|---|---|---|"]
+        out += [f"| {r['variant']} | {r['shape']} | {f(r['time_ms'])} | {f(r['rmse_vs_gt'])} | {f(r['ssim_vs_gt'])} |" for r in ss]
+        out += [f"| {r['variant']} | {r['shape']} | {f(r['time_ms'])} | | |" for r in records if r["op"] == "baseline" and r["time_ms"]]
+        out.append("")
+    pc = [r for r in records if r["op"] == "pcf" and r["time_ms"]]
+    if pc:
+        methods = sorted({r["variant"] for r in pc})
+        out += ["**PCF, float32** (ms; compiled in brackets; err = max |vis - float64 reference|)", "",
+                "| shape | N | kernel | " + " | ".join(methods) + " | err |", "|---|---|---|" + "---|" * (len(methods) + 1)]
+        for shape in sorted({tuple(r["shape"]) for r in pc}):
+            for size in sorted({r["size"] for r in pc}):
+                for kernel in ("uniform", "gaussian"):
+                    sel = [r for r in pc if tuple(r["shape"]) == shape and r["size"] == size and r["kernel"] == kernel]
+                    if not sel:
+                        continue
+                    cells = []
+                    for m in methods:
+                        e = [r for r in sel if r["variant"] == m and not r["compiled"]]
+                        c = [r for r in sel if r["variant"] == m and r["compiled"]]
+                        cells.append((f(e[0]["time_ms"]) if e else "-") + (f" ({f(c[0]['time_ms'])})" if c else ""))
+                    out.append(f"| {list(shape)} | {size} | {kernel} | " + " | ".join(cells) + f" | {f(max(r['err_vs_exact'] or 0 for r in sel))} |")
+        out.append("")
+    sw = [r for r in records if r.get("sweep") == "active_fraction" and r["time_ms"]]
+    if sw:
+        out += ["**Skipping against the active fraction** (HDAO ring 4, depth only, engine auto)", "",
+                "| shape | active tiles | skip=True ms | skip=False ms | ratio |", "|---|---|---|---|---|"]
+        for frac in sorted({r["active_fraction"] for r in sw}):
+            on = next(r for r in sw if r["active_fraction"] == frac and r["skip"])
+            off = next(r for r in sw if r["active_fraction"] == frac and not r["skip"])
+            out.append(f"| {on['shape']} | {frac:.2f} | {f(on['time_ms'])} | {f(off['time_ms'])} | {on['time_ms'] / off['time_ms']:.2f} |")
+        out.append("")
+    au = [r for r in records if r["op"] == "augment"]
+    if au:
+        out += ["**Augmentation throughput** (640x480, batch 8)", "", "| augmentation | images/s |", "|---|---|"]
+        out += [f"| {r['variant']} | {f(r.get('images_per_s')) or r.get('skipped', '')} |" for r in au]
+        out.append("")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m torch_hdao.bench", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("out/bench"))
@@ -449,7 +520,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-limit-gb", type=float, default=8.0, help="skip unfold configurations whose stack exceeds this")
     p.add_argument("--cache", default=os.environ.get("TORCH_HDAO_CACHE", str(Path.home() / ".cache" / "torch_hdao")),
                    help="where the ray-traced ground truth is cached")
+    p.add_argument("--summary", type=Path, default=None, help="print the condensed tables of an earlier run's folder and exit")
     args = p.parse_args(argv)
+    if args.summary is not None:
+        records = json.loads((args.summary / "results.json").read_text())
+        meta = json.loads((args.summary / "meta.json").read_text())
+        text = summary(records, meta)
+        (args.summary / "summary.md").write_text(text + "\n")
+        print(text)
+        return 0
     if args.repeats is None:
         args.repeats = 2 if args.quick else 5
     if args.min_time is None:
