@@ -67,6 +67,9 @@ def test_quick_writes_well_formed_output(tmp_path):
             "time_ms", "peak_mem_mb", "err_vs_exact", "rmse_vs_gt", "mae_vs_gt", "ssim_vs_gt"}
     assert all(keys <= set(r) for r in records)
     ran = [r for r in records if r["time_ms"] is not None]
+    sweep = [r for r in ran if r.get("sweep") == "active_fraction"]
+    assert {r["skip"] for r in sweep} == {True, False} and len({r["active_fraction"] for r in sweep}) >= 3
+    ran = [r for r in ran if not r.get("sweep")]
     assert {r["variant"] for r in ran if r["op"] == "hdao"} == {"shift", "index", "unfold"}
     assert {r["variant"] for r in ran if r["op"] == "pcf"} == {"reference", "decomposed", "gather"}
     assert {r["op"] for r in ran} == {"hdao", "pcf", "ssao", "baseline"}

@@ -445,9 +445,10 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
            f"ground truth {meta.get('gt_rays')} rays within {meta.get('gt_max_distance')}.", ""]
     shapes = sorted({tuple(r["shape"]) for r in records if r["op"] == "hdao" and not r.get("sweep")})
     for shape in shapes:
-        out += [f"**HDAO, float32, shape {list(shape)}** (ms; compiled in brackets; err = max |AO - float64 spec|)", "",
-                "| rings | normals | " + " | ".join(e for e in ("shift", "index", "unfold", "triton")) + " | err | RMSE vs GT | SSIM vs GT |",
-                "|---|---|---|---|---|---|---|---|---|"]
+        out += [f"**HDAO, float32, shape {list(shape)}** (ms; compiled in brackets; err = max |AO - float64 spec|, "
+                "differing = fraction of pixels off by more than 1e-5, i.e. threshold flips)", "",
+                "| rings | normals | " + " | ".join(e for e in ("shift", "index", "unfold", "triton")) + " | err | differing | RMSE vs GT | SSIM vs GT |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
         for normals in (False, True):
             for rings in (1, 2, 3, 4):
                 sel = [r for r in records if r["op"] == "hdao" and tuple(r["shape"]) == shape and r["rings"] == rings
@@ -464,7 +465,8 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                     cells.append(c)
                 ref = next((r for r in sel if r["time_ms"]), None)
                 out.append(f"| {rings} | {'yes' if normals else 'no'} | " + " | ".join(cells) +
-                           f" | {f(max((r['err_vs_exact'] or 0) for r in sel))} | {f(ref and ref['rmse_vs_gt'])} | {f(ref and ref['ssim_vs_gt'])} |")
+                           f" | {f(max((r['err_vs_exact'] or 0) for r in sel))} | {f(max((r.get('differing_fraction') or 0) for r in sel))}"
+                           f" | {f(ref and ref['rmse_vs_gt'])} | {f(ref and ref['ssim_vs_gt'])} |")
         out.append("")
     ss = [r for r in records if r["op"] == "ssao" and r["time_ms"]]
     if ss:
