@@ -230,7 +230,10 @@ def test_half_inputs_keep_dtype(dtype):
 def test_compile_fullgraph_shift():
     depth, normals, s = _noisy_scene(48, 64, seed=7)
     depth, normals = depth.float(), normals.float()
-    compiled = torch.compile(hdao, fullgraph=True)
+    # A fresh cache and static shapes: other tests compile hdao at other sizes in this process,
+    # after which dynamo would retrace with symbolic shapes (slow to compile, same result).
+    torch._dynamo.reset()
+    compiled = torch.compile(hdao, fullgraph=True, dynamic=False)
     for nrm in (None, normals):  # rings=2 keeps the compile short; the code path is the same
         got = compiled(depth, normals=nrm, near=s.near, far=s.far, rings=2, engine="shift")
         want = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=2, engine="shift")
