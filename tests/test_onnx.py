@@ -57,8 +57,9 @@ def test_hdao_export_float64_and_float16(tmp_path):
 
 
 def test_hdao_unfold_refuses_default_scale_but_exports_fixed_scale(tmp_path):
-    with pytest.raises(RuntimeError, match="kernel_scale"):
-        export_onnx(HDAO(engine="unfold", rings=1), tmp_path / "u.onnx")
+    for engine in ("unfold", "shift"):
+        with pytest.raises(RuntimeError, match="kernel_scale"):
+            export_onnx(HDAO(engine=engine, rings=1), tmp_path / "u.onnx")
     module = HDAO(engine="shift", rings=2, kernel_scale=(1.0, 1.0))
     check_onnx(export_onnx(module, tmp_path / "s.onnx"), module)
 

@@ -68,12 +68,16 @@ def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any, work: 
         if work != torch.float32:
             raise ValueError("engine='triton' computes in float32; pass float32, float16 or bfloat16 depth, "
                              "or use engine='shift' for float64")
-    if engine == "unfold" and kernel_scale is None and torch.compiler.is_exporting():
-        raise ValueError(
-            "engine='unfold' cannot be exported with kernel_scale=None: its gather offsets are fixed "
-            "when traced, so the graph would only be right at the tracing resolution; pass an "
-            "explicit kernel_scale, or use engine='auto' or 'index'"
-        )
+    if torch.compiler.is_exporting():
+        if engine == "triton":
+            raise ValueError("engine='triton' does not export (a Triton kernel is not an ONNX/export op); "
+                             "use engine='auto', 'index' or 'shift'")
+        if engine in ("unfold", "shift") and kernel_scale is None:
+            raise ValueError(
+                f"engine='{engine}' cannot be exported with kernel_scale=None: its texel offsets are fixed "
+                "when traced, so the graph would only be right at the tracing resolution; pass an "
+                "explicit kernel_scale, or use engine='auto' or 'index'"
+            )
     return engine
 
 

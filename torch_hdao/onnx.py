@@ -7,9 +7,10 @@
 Every graph has dynamic batch, height and width (and the shadow map's size for PCF); the module's
 settings are baked in as constants. What does not export, and why:
 
-- HDAO ``engine="unfold"`` with ``kernel_scale=None``: its gather offsets depend on the image size
-  and would be frozen at the tracing size; it raises. ``engine="auto"`` exports the ``"index"``
-  engine in that case (offsets computed in the graph), and ``"shift"`` with a fixed kernel scale.
+- HDAO ``engine="unfold"`` or ``"shift"`` with ``kernel_scale=None``: their texel offsets depend on
+  the image size and would be frozen at the tracing size; they raise. ``engine="auto"`` exports the
+  ``"index"`` engine in that case (offsets computed in the graph), and ``"shift"`` with a fixed
+  kernel scale. ``engine="triton"`` / ``method="triton"`` (CUDA kernels) do not export and say so.
 - Skipping (tiles, receivers) is data-dependent and is not part of a graph: exported graphs compute
   everything, which gives the same output.
 - PCF with ``depth_bias != 0`` in float32 compares in float64 inside the graph (ONNX has no

@@ -94,6 +94,9 @@ def samples_per_receiver(size: int, method: str, separable: bool) -> int:
 def _resolve_method(method: str, separable: bool, device: torch.device | None = None,
                     receiver_plane_bias: bool = False) -> str:
     if method == "triton":
+        if tracing():
+            raise ValueError("method='triton' does not compile or export (a Triton kernel is not an export op); "
+                             "use method='auto', 'reference', 'decomposed' or 'gather'")
         from .triton_kernels import available
 
         if device is None or device.type != "cuda" or not available():
