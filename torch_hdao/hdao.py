@@ -266,7 +266,10 @@ def hdao(
             from .triton_kernels import valley_units_triton
 
             active = E.active_tiles(sources, factor, reach, accept, reject, tile) if skip and b * h * w > 0 else None
-            units = valley_units_triton(sources, pairs, accept, reject, active, tile) if b * h * w > 0 else z.clone()
+            # The radii as float32 values formed on the host: the same numbers as the 0-d tensors,
+            # without a device sync to read those back.
+            acc32, rej32 = (float(torch.tensor(v, dtype=torch.float32)) for v in (accept_radius, reject_radius))
+            units = valley_units_triton(sources, pairs, acc32, rej32, active, tile) if b * h * w > 0 else z.clone()
             tiles_computed = (int(active.sum()) if active is not None else tiles_total) if return_stats else -1
         elif skip and not E.tracing() and b * h * w > 0:
             active = E.active_tiles(sources, factor, reach, accept, reject, tile)

@@ -117,8 +117,8 @@ def _kernels():
     return hdao_units, pcf_filter
 
 
-def valley_units_triton(sources: list[torch.Tensor], pairs: ValleyPairs, accept: torch.Tensor,
-                        reject: torch.Tensor, active: torch.Tensor | None, tile: int) -> torch.Tensor:
+def valley_units_triton(sources: list[torch.Tensor], pairs: ValleyPairs, accept: float | torch.Tensor,
+                        reject: float | torch.Tensor, active: torch.Tensor | None, tile: int) -> torch.Tensor:
     """Valley sums of unpadded (B, H, W) float32 CUDA sources; ``active`` (B, ty, tx) or None."""
     hdao_units, _ = _kernels()
     r = pairs.reach
