@@ -130,7 +130,7 @@ def valley_units_triton(sources: list[torch.Tensor], pairs: ValleyPairs, accept:
     offs = torch.tensor([[my * wp + mx, ty * wp + tx] for (mx, my), (tx, ty) in zip(pairs.main, pairs.twin)],
                         dtype=torch.int32, device=first.device).reshape(-1)
     wts = torch.tensor(pairs.weight_units, dtype=torch.float32, device=first.device)
-    tiles_y, tiles_x = -(-h // tile), -(-w // tile)
+    tiles_y, tiles_x = _cdiv(h, tile), _cdiv(w, tile)
     out = torch.empty(b, h, w, dtype=torch.float32, device=first.device)
     act = active.reshape(-1).to(torch.int8).contiguous() if active is not None else out
     grid = (b * tiles_y * tiles_x,)
@@ -157,10 +157,10 @@ def pcf_triton(texels: torch.Tensor, batch_offset: torch.Tensor, bx: torch.Tenso
     n = fx.numel()
     out = torch.zeros(n, dtype=torch.float32, device=texels.device)
     block = 256
-    pcf_filter[(triton_cdiv(n, block),)](texels, batch_offset, bx, by, fx, fy, zc, todo, wt, out, n, hs, ws, inv_total,
+    pcf_filter[(_cdiv(n, block),)](texels, batch_offset, bx, by, fx, fy, zc, todo, wt, out, n, hs, ws, inv_total,
                                         SIZE=size, BLOCK=block, num_warps=4)
     return out
 
 
-def triton_cdiv(a: int, b: int) -> int:
+def _cdiv(a: int, b: int) -> int:
     return -(-a // b)
