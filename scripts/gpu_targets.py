@@ -1,18 +1,24 @@
 """Issue 7's targets on CUDA, with the baselines in the same run (median of CUDA-event timings).
 
-    python scripts/gpu_targets.py > targets.txt
+    python scripts/gpu_targets.py [--sweep] [--json OUT.json]
+
+``--sweep`` first times the Triton engine's build variants (vector width of the shifted copies,
+warps, fence spacing) at 1920x1080 ring 4 and keeps the fastest for the rest of the run.
 """
 
+import argparse
 import json
 import statistics
 import sys
+import time
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from torch_hdao import hdao, pcf, scenes  # noqa: E402
+from torch_hdao import hdao, lights, pcf, scenes  # noqa: E402
+from torch_hdao import triton_kernels as TK  # noqa: E402
 from torch_hdao.bench import active_fraction_depth  # noqa: E402
 
 
@@ -31,57 +37,112 @@ def timed(fn, repeats=50):
     return statistics.median(times)
 
 
+def kernel_times(fn):
+    """Per-kernel CUDA time (us) of one call, from the profiler."""
+    from torch.profiler import ProfilerActivity, profile
+
+    fn()
+    torch.cuda.synchronize()
+    with profile(activities=[ProfilerActivity.CUDA]) as prof:
+        for _ in range(10):
+            fn()
+        torch.cuda.synchronize()
+    out = {}
+    for e in prof.key_averages():
+        if e.device_type.name == "CUDA" or getattr(e, "self_device_time_total", 0) > 0:
+            total = getattr(e, "self_device_time_total", None) or getattr(e, "self_cuda_time_total", 0)
+            if total > 0:
+                out[e.key[:60]] = round(total / 10, 1)
+    return out
+
+
 def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sweep", action="store_true")
+    ap.add_argument("--json")
+    args = ap.parse_args()
     dev = torch.device("cuda")
     rows = []
     s = scenes.render(1080, 1920, seed=0)
     d1 = s.depth.to(dev)
     n1 = s.normals.to(dev)
     d8, n8 = d1.expand(8, -1, -1, -1).contiguous(), n1.expand(8, -1, -1, -1).contiguous()
-
-    def add(name, fn, repeats=50):
-        us = timed(fn, repeats)
-        rows.append({"case": name, "us": us})
-        print(f"{name:70s} {us:10.1f} us", flush=True)
-
     kw = dict(near=s.near, far=s.far)
+
+    def add(name, fn, repeats=50, **extra):
+        us = timed(fn, repeats)
+        rows.append({"case": name, "us": round(us, 1), **extra})
+        print(f"{name:72s} {us:10.1f} us", flush=True)
+        return us
+
+    want = hdao(d1, engine="shift", skip=False, **kw)
+    want_n = hdao(d1, normals=n1, engine="shift", skip=False, **kw)
+    if args.sweep:
+        best = None
+        for v, warps, fence in [(1, 8, 8), (2, 8, 8), (2, 8, 16), (4, 8, 8), (2, 4, 8)]:
+            TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE = v, warps, fence
+            t0 = time.time()
+            same = torch.equal(hdao(d1, engine="triton", skip=False, **kw), want)
+            compile_s = time.time() - t0
+            us = add(f"sweep V={v} warps={warps} fence={fence} ring4 depth b1 skip=False", 
+                     lambda: hdao(d1, engine="triton", skip=False, **kw), 30, exact=same, compile_s=round(compile_s, 1))
+            if same and (best is None or us < best[0]):
+                best = (us, v, warps, fence)
+        _, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE = best
+        print(f"best variant: VECTOR={TK.VECTOR} HDAO_WARPS={TK.HDAO_WARPS} HDAO_FENCE={TK.HDAO_FENCE}", flush=True)
+        rows.append({"case": "best variant", "VECTOR": TK.VECTOR, "HDAO_WARPS": TK.HDAO_WARPS, "HDAO_FENCE": TK.HDAO_FENCE})
+
+    assert torch.equal(hdao(d1, engine="triton", **kw), want)
+    assert torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n)
     add("hdao ring4 depth b1 triton skip=True (default)", lambda: hdao(d1, engine="triton", **kw))
     add("hdao ring4 depth b1 triton skip=False", lambda: hdao(d1, engine="triton", skip=False, **kw))
     add("hdao ring4 depth b8 triton skip=True", lambda: hdao(d8, engine="triton", **kw), 20)
     add("hdao ring4 depth b8 triton skip=False", lambda: hdao(d8, engine="triton", skip=False, **kw), 20)
     add("hdao ring4 normals b1 triton skip=True", lambda: hdao(d1, normals=n1, engine="triton", **kw))
     add("hdao ring4 normals b1 triton skip=False", lambda: hdao(d1, normals=n1, engine="triton", skip=False, **kw))
+    for name, fn in [("depth b1", lambda: hdao(d1, engine="triton", **kw)),
+                     ("normals b1", lambda: hdao(d1, normals=n1, engine="triton", **kw))]:
+        torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(200):
+            fn()
+        host = (time.perf_counter() - t0) / 200 * 1e6
+        torch.cuda.synchronize()
+        rows.append({"case": f"host time per call, {name} (no sync)", "us": round(host, 1)})
+        print(rows[-1], flush=True)
+    rows.append({"case": "kernels ring4 depth b1 skip=False", "kernels_us": kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))})
+    rows.append({"case": "kernels ring4 normals b1 skip=True", "kernels_us": kernel_times(lambda: hdao(d1, normals=n1, engine="triton", **kw))})
+    print(rows[-2], rows[-1], flush=True)
     add("hdao ring4 depth b1 shift eager skip=False", lambda: hdao(d1, engine="shift", skip=False, **kw), 10)
     add("hdao ring4 depth b1 shift eager skip=True", lambda: hdao(d1, engine="shift", **kw), 10)
     comp = torch.compile(hdao, fullgraph=True, dynamic=False)
     add("hdao ring4 depth b1 shift torch.compile", lambda: comp(d1, engine="shift", **kw), 20)
     add("hdao ring4 depth b1 unfold eager skip=False", lambda: hdao(d1, engine="unfold", skip=False, **kw), 5)
-    # Kernel alone (the valley sums), to separate it from the torch prologue and epilogue.
-    from torch_hdao import hdao_engines as E
-    from torch_hdao.depth import camera_z
-    from torch_hdao.pattern import default_kernel_scale, valley_pairs
-    from torch_hdao.triton_kernels import valley_units_triton
-    z = camera_z(d1, s.near, s.far, dtype=torch.float32)[:, 0]
-    pairs = valley_pairs(4, default_kernel_scale(1080, 1920))
-    acc, rej = torch.tensor(0.00312, device=dev), torch.tensor(0.43, device=dev)
-    add("valley-sum kernel alone b1 (no skip)", lambda: valley_units_triton([z], pairs, acc, rej, None, E.TILE_SIZE))
     # PCF 8x8 Gaussian at 1920x1080 receivers.
     light = scenes.default_light_view_proj()
     sm = scenes.render_shadow_map(s, light, size=2048).to(dev)
-    from torch_hdao import lights
     uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
-    add("pcf 8x8 gaussian triton skip=True", lambda: pcf(sm, uvz, size=8, kernel="gaussian", depth_bias=2e-4, method="triton"))
-    add("pcf 8x8 gaussian triton skip=False", lambda: pcf(sm, uvz, size=8, kernel="gaussian", depth_bias=2e-4, method="triton", skip=False))
-    add("pcf 8x8 gaussian gather eager", lambda: pcf(sm, uvz, size=8, kernel="gaussian", depth_bias=2e-4, method="gather"), 10)
+    pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
+    add("pcf 8x8 gaussian triton skip=True", lambda: pcf(sm, uvz, method="triton", **pk))
+    add("pcf 8x8 gaussian triton skip=False", lambda: pcf(sm, uvz, method="triton", skip=False, **pk))
+    add("pcf 8x8 gaussian gather eager", lambda: pcf(sm, uvz, method="gather", **pk), 10)
+    rows.append({"case": "kernels pcf 8x8 triton skip=True", "kernels_us": kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))})
+    print(rows[-1], flush=True)
     # Skipping against the active fraction (1920x1080, ring 4, depth only).
     for frac in (0.1, 0.3, 0.5, 1.0):
         dd = active_fraction_depth(frac, 1080, 1920).float().to(dev)
         _, st = hdao(dd, return_stats=True)
+        assert torch.equal(hdao(dd, engine="triton"), hdao(dd, engine="triton", skip=False))
         on = timed(lambda: hdao(dd, engine="triton"))
         off = timed(lambda: hdao(dd, engine="triton", skip=False))
-        rows.append({"case": f"skip sweep active={st.active_fraction:.2f}", "skip_us": on, "full_us": off, "ratio": on / off})
+        rows.append({"case": f"skip sweep active={st.active_fraction:.2f}", "skip_us": round(on, 1), "full_us": round(off, 1),
+                     "ratio": round(on / off, 3)})
         print(f"skip sweep: active tiles {st.active_fraction:.2f}: skip {on:.1f} us, full {off:.1f} us, ratio {on / off:.2f}", flush=True)
-    print(json.dumps({"device": torch.cuda.get_device_name(), "torch": torch.__version__, "rows": rows}))
+    result = {"device": torch.cuda.get_device_name(), "torch": torch.__version__, "triton": __import__("triton").__version__,
+              "date": time.strftime("%Y-%m-%d"), "rows": rows}
+    print(json.dumps(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

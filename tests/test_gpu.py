@@ -20,9 +20,11 @@ def _scene(h, w, seed, batch=1):
     return depth.float().cuda(), s.normals.float().cuda(), s
 
 
-@pytest.mark.parametrize("hw, batch", [((768, 1024), 1), ((1080, 1920), 1), ((389, 500), 3), ((700, 1300), 2)])
+# Each (shape, rings, normals, skip) is a kernel compile: the matrix covers every branch of the
+# kernel (rings 1 and 4, depth only and normals, partial tiles, batches) and fits one device call.
+@pytest.mark.parametrize("hw, batch", [((1080, 1920), 1), ((389, 500), 3), ((700, 1300), 2)])
 @pytest.mark.parametrize("with_normals", [False, True])
-@pytest.mark.parametrize("rings", [1, 2, 3, 4])
+@pytest.mark.parametrize("rings", [1, 4])
 def test_triton_equals_shift(hw, batch, with_normals, rings):
     depth, normals, s = _scene(*hw, seed=rings + 10 * batch, batch=batch)
     nrm = normals if with_normals else None
@@ -33,6 +35,25 @@ def test_triton_equals_shift(hw, batch, with_normals, rings):
     assert (want < 1).any()
 
 
+def test_triton_equals_shift_on_noise_and_odd_inputs():
+    g = torch.Generator().manual_seed(5)
+    # Uniform noise in camera Z: valleys everywhere, every pair's comparison exercised.
+    z = (1.0 + 0.2 * torch.rand(2, 1, 203, 317, generator=g)).cuda()
+    nrm = torch.nn.functional.normalize(torch.randn(2, 3, 203, 317, generator=g), dim=1).cuda()
+    for opts in [dict(), dict(normals=nrm), dict(normals=nrm, use_normals=False), dict(rings=3, kernel_scale=(1.3, 2.2))]:
+        want = hdao(z, convention="linear", engine="shift", **opts)
+        got = hdao(z, convention="linear", engine="triton", **opts)
+        assert torch.equal(got, want), opts
+        assert (want < 1).float().mean() > 0.2
+    # Non-contiguous (a strided view) and NaN / inf depth.
+    view = z.transpose(2, 3).contiguous().transpose(2, 3)
+    bad = z.clone()
+    bad[0, 0, 10:20, 10:20] = float("nan")
+    bad[1, 0, 50:60, 40:50] = float("inf")
+    for zz in (view, bad):
+        assert torch.equal(hdao(zz, convention="linear", engine="triton"), hdao(zz, convention="linear", engine="shift"))
+
+
 def test_triton_kernel_scale_and_auto():
     depth, normals, s = _scene(300, 410, seed=3)
     for scale in [(0.7, 1.3), (2.5, 0.4)]:
@@ -41,10 +62,26 @@ def test_triton_kernel_scale_and_auto():
         assert torch.equal(a, b)
     _, stats = hdao(depth, near=s.near, far=s.far, return_stats=True)
     assert stats.engine == "triton"
-    assert hdao(depth.half(), near=s.near, far=s.far).dtype == torch.float16
+    half = hdao(depth.half(), near=s.near, far=s.far)
+    assert half.dtype == torch.float16
+    assert torch.equal(half, hdao(depth.half(), near=s.near, far=s.far, engine="shift"))
 
 
-@pytest.mark.parametrize("size", [2, 3, 5, 8, 11, 16])
+def test_augmentations_on_cuda():
+    from torch_hdao.augment import RandomAmbientOcclusion, RandomCastShadow
+
+    s = scenes.render(90, 120, seed=4, batch=2)
+    ao = RandomAmbientOcclusion(p=1.0, intensity=(2.0, 2.0), reject_radius=(0.4, 0.4), rings=(4, 4))
+    cs = RandomCastShadow(p=1.0, elevation=(40.0, 40.0), azimuth=(30.0, 30.0), size=(3, 3), strength=(0.5, 0.5))
+    for aug, kw in [(ao, {}), (cs, dict(camera_matrix=s.intrinsics))]:
+        cpu = aug(s.albedo, depth=s.camera_z, **kw)
+        gpu = aug(s.albedo.cuda(), depth=s.camera_z.cuda(), **{k: v.cuda() for k, v in kw.items()})
+        assert gpu.device.type == "cuda" and gpu.dtype == cpu.dtype
+        torch.testing.assert_close(gpu.cpu(), cpu, rtol=0, atol=1e-4)
+        assert (cpu < s.albedo).any()
+
+
+@pytest.mark.parametrize("size", [2, 5, 8, 16])
 @pytest.mark.parametrize("kind", ["uniform", "gaussian", "explicit"])
 def test_pcf_triton_matches_reference(size, kind):
     g = torch.Generator().manual_seed(size)

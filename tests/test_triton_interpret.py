@@ -18,26 +18,37 @@ SCRIPT = textwrap.dedent('''
     import sys
     sys.path.insert(0, "tests")
     import torch
-    from torch_hdao import hdao_engines as E, scenes
-    from torch_hdao.depth import camera_z
-    from torch_hdao.pattern import valley_pairs, default_kernel_scale
+    from torch_hdao import scenes
     from torch_hdao.pcf import tap_weights
-    from torch_hdao.triton_kernels import valley_units_triton, pcf_triton
+    from torch_hdao.triton_kernels import pcf_triton
     from reference import pcf_reference
 
+    from torch_hdao import hdao
     s = scenes.render(40, 70, seed=2)
-    z = camera_z(s.depth, s.near, s.far, dtype=torch.float32)[:, 0]
-    zn = z + s.normals[:, 2] * torch.tensor(0.3)
-    acc, rej = torch.tensor(0.00312), torch.tensor(0.43)
-    for rings, srcs, scale in [(1, [z], (1.0, 1.0)), (4, [z, zn], default_kernel_scale(40, 70)), (4, [z], (1.7, 0.6))]:
-        pairs = valley_pairs(rings, scale)
-        r = pairs.reach
-        full = E.valley_units_shift([E.pad_edge(t, r, r, r, r) for t in srcs], pairs, r, acc, rej)
-        assert torch.equal(valley_units_triton(srcs, pairs, acc, rej, None, E.TILE_SIZE), full)
-        active = E.active_tiles(srcs, None, r, acc, rej, E.TILE_SIZE)
-        tiled = E.valley_units_tiled(E.valley_units_shift, srcs, active, pairs, r, acc, rej)
-        assert torch.equal(valley_units_triton(srcs, pairs, acc, rej, active, E.TILE_SIZE), tiled)
-        assert full.sum() > 0
+    g = torch.Generator().manual_seed(1)
+    noisy = (s.depth + 1e-4 * torch.rand(s.depth.shape, generator=g)).clamp(0, 1)
+    flat_top = noisy.clone()
+    flat_top[..., :32, :] = 0.5  # a tile row with no valley, so skipping has something to skip
+    cases = [
+        dict(depth=noisy, rings=1),
+        dict(depth=flat_top, normals=s.normals, rings=4),
+        dict(depth=noisy, rings=4, kernel_scale=(1.7, 0.6)),
+        dict(depth=noisy, normals=s.normals, rings=2, use_normals=False),
+        dict(depth=(1 - noisy).half(), rings=3, convention="reversed"),
+        dict(depth=torch.cat([noisy, flat_top]), normals=torch.cat([s.normals] * 2), rings=4,
+             near=torch.tensor([0.1, 0.5]), far=torch.tensor([100.0, 80.0]), convention="opengl"),
+    ]
+    for case in cases:
+        opts = dict(near=s.near, far=s.far) | case
+        want = hdao(**opts, engine="shift", skip=False)
+        assert (want < 1).any()
+        for skip in (True, False):
+            got, stats = hdao(**opts, engine="triton", skip=skip, return_stats=True)
+            assert got.dtype == want.dtype and torch.equal(got, want), (case.get("rings"), skip)
+            if not skip:
+                assert stats.tiles_computed == stats.tiles_total
+    _, stats = hdao(flat_top, near=s.near, far=s.far, engine="triton", return_stats=True)
+    assert stats.tiles_computed < stats.tiles_total
     g = torch.Generator().manual_seed(0)
     for size, kernel in [(2, "uniform"), (5, "gaussian")]:
         sm = torch.rand(2, 1, 20, 24, generator=g)

@@ -331,7 +331,11 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         def tqdm(x, **k):
             return x
     dname = _device_name(device)
-    for c in tqdm(configs, desc="bench", unit="config"):
+    partial = Path(args.out) / "results.partial.json"
+    for index, c in enumerate(tqdm(configs, desc="bench", unit="config")):
+        if index % 10 == 0 and records:  # what a run cut short still leaves behind
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            partial.write_text(json.dumps(records))
         rec: dict[str, Any] = dict(op=c.op, variant=c.variant, rings=c.rings, size=c.size, normals=c.normals,
                                    kernel=c.kernel, dtype=str(c.dtype).replace("torch.", ""), shape=list(c.shape),
                                    device=dname, compiled=c.compiled, time_ms=None, peak_mem_mb=None,
@@ -542,6 +546,7 @@ def main(argv: list[str] | None = None) -> int:
                 torch_hdao=__version__, python=platform.python_version(), command="python -m torch_hdao.bench " + " ".join(argv if argv is not None else os.sys.argv[1:]),
                 seconds=round(time.time() - t0, 1), gt_rays=GT_RAYS, gt_max_distance=GT_DISTANCE)
     write_outputs(records, args.out, meta)
+    (args.out / "results.partial.json").unlink(missing_ok=True)
     print(f"{len(records)} records in {meta['seconds']} s -> {args.out}/results.{{json,csv,md}}, pareto_*.png")
     return 0
 

@@ -6,7 +6,7 @@ import torch
 
 from .check import check_choice, check_image, check_near_far
 
-__all__ = ["camera_z", "CONVENTIONS", "working_dtype"]
+__all__ = ["camera_z", "CONVENTIONS", "working_dtype", "plane_constants"]
 
 CONVENTIONS = ("d3d", "reversed", "opengl", "linear")
 
@@ -21,6 +21,20 @@ def _plane(value: float | torch.Tensor, like: torch.Tensor) -> float | torch.Ten
     if isinstance(value, torch.Tensor):
         return value.to(torch.float64).reshape(-1, 1, 1, 1)
     return float(value)
+
+
+def plane_constants(near: float | torch.Tensor, far: float | torch.Tensor, convention: str, batch: int,
+                    device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """The constants of :func:`camera_z`'s ``z = n f / (n + t span)`` per batch element, (B, 3).
+
+    Columns ``n f``, ``span`` (``f - n``, halved for OpenGL) and ``n``, formed in float64 exactly as
+    :func:`camera_z` forms them and then rounded to ``dtype``: a fused kernel that evaluates the
+    formula with these values and the same float32 operations gives :func:`camera_z`'s bits.
+    """
+    span_scale = 0.5 if convention == "opengl" else 1.0
+    n = torch.as_tensor(near, dtype=torch.float64, device=device).reshape(-1).expand(batch)
+    f = torch.as_tensor(far, dtype=torch.float64, device=device).reshape(-1).expand(batch)
+    return torch.stack([n * f, (f - n) * span_scale, n], 1).to(dtype)
 
 
 def camera_z(

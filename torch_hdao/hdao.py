@@ -56,19 +56,19 @@ def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any, work: 
         # CUDA with Triton: the fused kernel. Elsewhere shift is the fastest exact engine (no
         # k-fold stack). A traced graph with the resolution-dependent default scale needs run-time
         # offsets.
-        if torch.compiler.is_exporting():
+        if E.exporting():
             engine = "index" if kernel_scale is None else "shift"
         elif device.type == "cuda" and work == torch.float32 and not torch.compiler.is_compiling() and _triton_ok():
             engine = "triton"
         else:
             engine = "shift"
     if engine == "triton":
-        if device.type != "cuda" or not _triton_ok():
+        if not ((device.type == "cuda" and _triton_ok()) or _triton_interpreting()):
             raise ValueError(f"engine='triton' needs a CUDA device and an importable Triton; got device {device}")
         if work != torch.float32:
             raise ValueError("engine='triton' computes in float32; pass float32, float16 or bfloat16 depth, "
                              "or use engine='shift' for float64")
-    if torch.compiler.is_exporting():
+    if E.exporting():
         if engine == "triton":
             raise ValueError("engine='triton' does not export (a Triton kernel is not an ONNX/export op); "
                              "use engine='auto', 'index' or 'shift'")
@@ -85,6 +85,12 @@ def _triton_ok() -> bool:
     from .triton_kernels import available  # lazy: CPU installs never import Triton
 
     return available()
+
+
+def _triton_interpreting() -> bool:
+    from .triton_kernels import interpreting
+
+    return interpreting()
 
 
 def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict[str, Any]) -> None:
@@ -229,6 +235,29 @@ def hdao(
     work = working_dtype(depth.dtype)
     engine = _resolve_engine(engine, depth.device, kernel_scale, work)
 
+    tile = E.TILE_SIZE
+    tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
+    if engine == "triton" and b * h * w > 0:
+        # Depth in, AO out, in two kernels (camera Z, then everything else per tile).
+        from .depth import plane_constants
+        from .triton_kernels import f32, hdao_triton
+
+        scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
+        if isinstance(near, torch.Tensor) or isinstance(far, torch.Tensor):
+            planes = plane_constants(near, far, convention, b, depth.device, torch.float32)
+        else:  # the same float64 arithmetic on the host, no tensors: the call stays two launches
+            span = (float(far) - float(near)) * (0.5 if convention == "opengl" else 1.0)
+            planes = (f32(float(near) * float(far)), f32(span), f32(float(near)))
+        # Thresholds as the float32 values the 0-d tensors of the other engines hold.
+        ao, flags = hdao_triton(
+            depth, normals if (use_normals or normal_rejection) else None, planes, rings, scale,
+            convention=convention, use_normals=use_normals, normal_rejection=normal_rejection,
+            accept=f32(accept_radius), reject=f32(reject_radius), accept_angle=f32(accept_angle),
+            normal_scale=f32(normal_scale), intensity=f32(intensity), skip=skip, tile=tile)
+        if return_stats:
+            return ao, HDAOStats(tiles_total, int(flags.sum()), tile, engine)
+        return ao
+
     z = camera_z(depth, near, far, convention, dtype=work)[:, 0]
 
     def const(value: float) -> torch.Tensor:
@@ -246,8 +275,6 @@ def hdao(
         if normal_rejection:
             factor = E.rejection_factor(n, const(accept_angle))
 
-    tile = E.TILE_SIZE
-    tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
     if engine == "index":
         if kernel_scale is None:  # W / 1024, H / 768 as tensors: exact, and alive in a traced graph
             scale_t = (torch.full((), w, dtype=torch.float64) / 1024.0, torch.full((), h, dtype=torch.float64) / 768.0)
@@ -262,16 +289,7 @@ def hdao(
         total_units = pairs.total_units
         reach = pairs.reach
         valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
-        if engine == "triton":
-            from .triton_kernels import valley_units_triton
-
-            active = E.active_tiles(sources, factor, reach, accept, reject, tile) if skip and b * h * w > 0 else None
-            # The radii as float32 values formed on the host: the same numbers as the 0-d tensors,
-            # without a device sync to read those back.
-            acc32, rej32 = (float(torch.tensor(v, dtype=torch.float32)) for v in (accept_radius, reject_radius))
-            units = valley_units_triton(sources, pairs, acc32, rej32, active, tile) if b * h * w > 0 else z.clone()
-            tiles_computed = (int(active.sum()) if active is not None else tiles_total) if return_stats else -1
-        elif skip and not E.tracing() and b * h * w > 0:
+        if skip and not E.tracing() and b * h * w > 0:
             active = E.active_tiles(sources, factor, reach, accept, reject, tile)
             units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile)
             tiles_computed = int(active.sum()) if return_stats else -1

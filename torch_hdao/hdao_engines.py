@@ -28,6 +28,7 @@ __all__ = [
     "valley_units_index",
     "active_tiles",
     "tracing",
+    "exporting",
     "valley_units_tiled",
     "REJECTION_REACH",
 ]
@@ -35,15 +36,28 @@ __all__ = [
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
 TILE_SIZE = 32
-# Pixels a chunk of tiles covers at most: bounds the engines' temporaries (about 1 MB per float32
-# temporary) whatever the image size.
-_CHUNK_PIXELS = 1 << 16
+# Pixels a chunk of tiles covers at most: bounds the engines' temporaries whatever the image size.
+# On the CPU 64 Ki pixels (about 1 MB per float32 temporary) stay in cache; on a GPU each chunk
+# costs a launch per operation and pair, so chunks are 4 Mi pixels (16 MB per temporary, all the
+# active tiles of a 1920x1080 image in one or two chunks).
+_CHUNK_PIXELS = {"cpu": 1 << 16}
+_CHUNK_PIXELS_OTHER = 1 << 22
 # The early-rejection loads reach 9 texels (mirror of (8, -1) is (-9, 0)).
 REJECTION_REACH = max(max(abs(c) for c in (px, py, px + 1, py + 1)) for px, py in REJECTION_OFFSETS)
 
+def exporting() -> bool:
+    """True under ``torch.export`` (and the ONNX export built on it), False under plain ``torch.compile``.
+
+    Reads the flag export sets: in torch 2.11 Dynamo answers ``torch.compiler.is_exporting()``
+    with True under every ``torch.compile`` (fixed in later releases, which read the same flag).
+    """
+    flag = getattr(torch.compiler, "_is_exporting_flag", None)
+    return torch.compiler.is_exporting() if flag is None else bool(flag)
+
+
 def tracing() -> bool:
     """True under torch.compile and torch.export: no data-dependent shapes, no host syncs."""
-    return torch.compiler.is_compiling() or torch.compiler.is_exporting()
+    return torch.compiler.is_compiling() or exporting()
 
 
 # Thresholds are Python floats or 0-d tensors of the sources' dtype.
@@ -271,7 +285,7 @@ def valley_units_tiled(
             s0, s1, s2 = padded.stride()
             # (B, hb, wb, span, span) view: tile (ty, tx) with its apron.
             tiled.append(padded.as_strided((b, hb, wb, span, span), (s0, tile * s1, tile * s2, s1, s2)))
-        per_chunk = max(1, _CHUNK_PIXELS // (tile * tile))
+        per_chunk = max(1, _CHUNK_PIXELS.get(sources[0].device.type, _CHUNK_PIXELS_OTHER) // (tile * tile))
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             if engine is valley_units_shift:

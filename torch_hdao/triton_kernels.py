@@ -11,12 +11,27 @@ float32 and the comparisons are the same float32 subtractions and compares.
 from __future__ import annotations
 
 import functools
+import math
+import os
+import struct
 
 import torch
 
-from .pattern import ValleyPairs
+from .pattern import REJECTION_OFFSETS, valley_pairs
 
-__all__ = ["available", "valley_units_triton", "pcf_triton"]
+__all__ = ["available", "interpreting", "hdao_triton", "pcf_triton"]
+
+
+def interpreting() -> bool:
+    """True under Triton's CPU interpreter (``TRITON_INTERPRET=1``): the kernels run on CPU tensors,
+    which is how CI checks them without a GPU."""
+    if os.environ.get("TRITON_INTERPRET") != "1":
+        return False
+    try:
+        import triton  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 @functools.lru_cache(maxsize=1)
@@ -38,48 +53,125 @@ def _kernels():
     import triton.language as tl
 
     @triton.jit
-    def hdao_units(src_ptr, src2_ptr, out_ptr, active_ptr, offs_ptr, wts_ptr,
-                   H, W, Wp, plane, tiles_x, tiles_per_image, accept, reject,
-                   R: tl.constexpr, N_PAIRS: tl.constexpr, TWO: tl.constexpr, USE_ACTIVE: tl.constexpr,
-                   TILE: tl.constexpr):
+    def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
+                     sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
+                     WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
+                     SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr):
+        # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
+        # the padded map shifted left by k texels, so every texel offset of the pattern is an
+        # aligned vector load from one of them.
+        b = tl.program_id(2)
+        py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None]
+        px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :]
+        m = (py < HP) & (px < WP)
+        y = tl.minimum(tl.maximum(py - R, 0), H - 1)  # clamp-to-edge addressing
+        if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
+            near_far = tl.load(consts_ptr + 3 * b)
+            span = tl.load(consts_ptr + 3 * b + 1)
+            near = tl.load(consts_ptr + 3 * b + 2)
+        for k in tl.static_range(V):
+            x = tl.minimum(tl.maximum(px - R + k, 0), W - 1)
+            d = tl.load(depth_ptr + b * sd_b + y * sd_y + x * sd_x).to(tl.float32)
+            # camera_z's operations in its order, each rounded (fp fusion is off): its bits.
+            if CONVENTION == 3:
+                z = d
+            else:
+                if CONVENTION == 1:
+                    t = d
+                else:
+                    t = 1.0 - d
+                z = tl.math.div_rn(near_far, near + t * span)
+            dst = out_ptr + b * plane + k * copy_stride + py * WP + px
+            tl.store(dst, z, mask=m)
+            if SOURCES == 2:
+                nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
+                tl.store(dst + source_stride, z + nz * normal_scale, mask=m)
+
+    @triton.jit
+    def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
+                tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
+                accept, reject, accept_angle, norm, intensity,
+                WP: tl.constexpr, R: tl.constexpr, PAIRS: tl.constexpr, CENTRE: tl.constexpr,
+                SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, SKIP: tl.constexpr,
+                APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr):
         tile = tl.program_id(0)
         b = tile // tiles_per_image
         t = tile % tiles_per_image
-        ty = t // tiles_x
-        tx = t % tiles_x
-        ys = ty * TILE + tl.arange(0, TILE)[:, None]
-        xs = tx * TILE + tl.arange(0, TILE)[None, :]
+        y0 = (t // tiles_x) * T
+        x0 = (t % tiles_x) * T
+        ys = y0 + tl.arange(0, T)[:, None]
+        xs = x0 + tl.arange(0, T)[None, :]
         inside = (ys < H) & (xs < W)
-        acc = tl.zeros((TILE, TILE), dtype=tl.float32)
-        if USE_ACTIVE:
-            go = tl.load(active_ptr + tile) != 0  # an inactive tile's sums are 0: skip its loads
-        else:
-            go = tile >= 0
+        go = tile >= 0
+        factor = tl.zeros((T, T), dtype=tl.float32)
+        if REJECT:
+            # rejection_factor's operations in its order.
+            s = tl.zeros((T, T), dtype=tl.float32)
+            nb = normal_ptr + b * sn_b
+            for i in tl.static_range(4):
+                p1 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][1], 0), H - 1) * sn_y \
+                    + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][0], 0), W - 1) * sn_x
+                p2 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][3], 0), H - 1) * sn_y \
+                    + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][2], 0), W - 1) * sn_x
+                dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
+                    + tl.load(p1 + sn_c).to(tl.float32) * tl.load(p2 + sn_c).to(tl.float32)
+                dot = dot + tl.load(p1 + 2 * sn_c).to(tl.float32) * tl.load(p2 + 2 * sn_c).to(tl.float32)
+                s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
+            factor = 0.5 + s * 0.25
+            if SKIP:  # the kernel runs only where f > 0.5: a tile with no such pixel is done
+                go = tl.max((inside & (factor > 0.5)).to(tl.int32)) > 0
+        if SKIP:
+            # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
+            # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
+            # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
+            hit = tile < 0
+            for si in tl.static_range(SOURCES):
+                base = src_ptr + b * plane + si * source_stride
+                c = tl.load(base + (ys + R) * WP + (xs + R))
+                ok = inside & (c == c)
+                c_hi = tl.max(tl.where(ok, c, float("-inf")))
+                c_lo = tl.min(tl.where(ok, c, float("inf")))
+                a_lo = tl.full((T, T), float("inf"), tl.float32)
+                a_hi = tl.full((T, T), float("-inf"), tl.float32)
+                for by in tl.static_range(APRON_BLOCKS):
+                    for bx in tl.static_range(APRON_BLOCKS):
+                        ry = ys + by * T
+                        rx = xs + bx * T
+                        m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
+                        a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
+                        a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
+                        a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
+                hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
+            go = go & hit
+        units = tl.zeros((T, T), dtype=tl.float32)
         if go:
-            centre = (ys + R) * Wp + (xs + R)
-            base = src_ptr + b * plane
-            c = tl.load(base + centre, mask=inside, other=0.0)
-            if TWO:
-                base2 = src2_ptr + b * plane
-                c2 = tl.load(base2 + centre, mask=inside, other=0.0)
-            for p in tl.static_range(N_PAIRS):
-                m_off = tl.load(offs_ptr + 2 * p)
-                t_off = tl.load(offs_ptr + 2 * p + 1)
-                wt = tl.load(wts_ptr + p)
-                a = tl.load(base + centre + m_off, mask=inside, other=0.0)
-                bb = tl.load(base + centre + t_off, mask=inside, other=0.0)
-                da = c - a
-                db = c - bb
-                v = (tl.minimum(da, db) > accept) & (tl.maximum(da, db) < reject)
-                acc += tl.where(v, wt, 0.0)
-                if TWO:
-                    a2 = tl.load(base2 + centre + m_off, mask=inside, other=0.0)
-                    b2 = tl.load(base2 + centre + t_off, mask=inside, other=0.0)
-                    da2 = c2 - a2
-                    db2 = c2 - b2
-                    v2 = (tl.minimum(da2, db2) > accept) & (tl.maximum(da2, db2) < reject)
-                    acc += tl.where(v2, wt, 0.0)
-        tl.store(out_ptr + b * H * W + ys * W + xs, acc, mask=inside)
+            row = (ys + R) * WP + xs
+            for si in tl.static_range(SOURCES):
+                base = src_ptr + b * plane + si * source_stride
+                c = tl.load(base + CENTRE[1] * copy_stride + row + CENTRE[0])
+                for p in tl.static_range(len(PAIRS)):
+                    # PAIRS[p]: main offset, main copy, twin offset, twin copy, weight units.
+                    a = tl.load(base + PAIRS[p][1] * copy_stride + row + PAIRS[p][0])
+                    bb = tl.load(base + PAIRS[p][3] * copy_stride + row + PAIRS[p][2])
+                    da = c - a
+                    db = c - bb
+                    valley = (tl.minimum(da, db) > accept) & (tl.maximum(da, db) < reject)
+                    units += tl.where(valley, PAIRS[p][4], 0.0)
+                    if FENCE > 0 and p % FENCE == FENCE - 1:
+                        # The arithmetic is pure, so the compiler would sink all of it below
+                        # the last load and keep every loaded value alive (spilling). Passing
+                        # the sum through an opaque move every FENCE pairs pins it here.
+                        units = tl.inline_asm_elementwise("mov.b32 $0, $1;", "=r,r", [units], dtype=tl.float32,
+                                                          is_pure=False, pack=1)
+        # hdao's epilogue, operation for operation.
+        if REJECT:
+            units = units * factor
+        occlusion = tl.math.div_rn(units, norm) * intensity
+        ao = 1.0 - tl.minimum(tl.maximum(occlusion, 0.0), 1.0)
+        if REJECT:
+            ao = tl.where(factor > 0.5, ao, 1.0)
+        tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=inside)
+        tl.store(flag_ptr + tile, go.to(tl.int8))
 
     @triton.jit
     def pcf_filter(tex_ptr, boff_ptr, bx_ptr, by_ptr, fx_ptr, fy_ptr, z_ptr, todo_ptr, w_ptr, out_ptr,
@@ -114,30 +206,108 @@ def _kernels():
                 acc += tl.where(zc <= tex, tw, 0.0)
         tl.store(out_ptr + i, acc * inv_total, mask=mm)
 
-    return hdao_units, pcf_filter
+    return hdao_sources, hdao_ao, pcf_filter
 
 
-def valley_units_triton(sources: list[torch.Tensor], pairs: ValleyPairs, accept: float | torch.Tensor,
-                        reject: float | torch.Tensor, active: torch.Tensor | None, tile: int) -> torch.Tensor:
-    """Valley sums of unpadded (B, H, W) float32 CUDA sources; ``active`` (B, ty, tx) or None."""
-    hdao_units, _ = _kernels()
+# Copies of the padded camera Z, shifted by 0..VECTOR-1 texels, so that every pair's loads are
+# aligned VECTOR-wide vector loads (see TRITON_NOTES.md); the scratch is VECTOR x sources x the
+# padded image.
+VECTOR = 2
+HDAO_WARPS = 8
+HDAO_FENCE = 8
+_CONVENTION_CODES = {"d3d": 0, "reversed": 1, "opengl": 2, "linear": 3}
+
+
+def f32(value: float) -> float:
+    """``value`` rounded to float32 (nearest, as ``torch.tensor(value, dtype=torch.float32)``)."""
+    try:
+        return struct.unpack("f", struct.pack("f", value))[0]
+    except OverflowError:  # beyond float32's range: torch rounds it to an infinity
+        return math.copysign(math.inf, value)
+
+
+@functools.lru_cache(maxsize=64)
+def _hdao_plan(h: int, w: int, rings: int, scale: tuple[float, float], sources: int, tile: int, vector: int) -> dict:
+    """Everything about a launch that depends only on the shape and the pattern, computed once:
+    the per-call cost on the host is then two kernel launches."""
+    pairs = valley_pairs(rings, scale)
     r = pairs.reach
-    first = sources[0]
-    b, h, w = first.shape
-    padded = [torch.nn.functional.pad(s[:, None], (r, r, r, r), mode="replicate")[:, 0].contiguous() for s in sources]
-    wp = w + 2 * r
-    # Each pair as two flat offsets from the centre texel of the padded map, and its weight.
-    offs = torch.tensor([[my * wp + mx, ty * wp + tx] for (mx, my), (tx, ty) in zip(pairs.main, pairs.twin)],
-                        dtype=torch.int32, device=first.device).reshape(-1)
-    wts = torch.tensor(pairs.weight_units, dtype=torch.float32, device=first.device)
     tiles_y, tiles_x = _cdiv(h, tile), _cdiv(w, tile)
-    out = torch.empty(b, h, w, dtype=torch.float32, device=first.device)
-    act = active.reshape(-1).to(torch.int8).contiguous() if active is not None else out
-    grid = (b * tiles_y * tiles_x,)
-    hdao_units[grid](padded[0], padded[-1], out, act, offs, wts, h, w, wp, (h + 2 * r) * wp, tiles_x,
-                     tiles_y * tiles_x, float(accept), float(reject), R=r, N_PAIRS=len(pairs), TWO=len(padded) == 2,
-                     USE_ACTIVE=active is not None, TILE=tile, num_warps=4)
-    return out
+    hp = tiles_y * tile + 2 * r  # every load of every tile, partial ones too, lies inside: no masks
+    wp = _cdiv(tiles_x * tile + 2 * r, 16) * 16
+
+    def texel(dx: int, dy: int) -> tuple[int, int]:
+        """A texel's (offset from the pixel's row start, copy) in the shifted copies."""
+        k = (r + dx) % vector
+        return dy * wp + r + dx - k, k
+
+    table = tuple((*texel(*m), *texel(*t), float(u)) for m, t, u in zip(pairs.main, pairs.twin, pairs.weight_units))
+    plane = hp * wp
+    per_image = sources * vector * plane
+    if per_image > 2**31 - 1:
+        raise ValueError(f"depth of {h}x{w} is too large for engine='triton' (int32 offsets); use engine='shift'")
+    return dict(total_units=pairs.total_units, r=r, tiles=tiles_y * tiles_x, tiles_x=tiles_x, hp=hp, wp=wp, plane=plane, table=table,
+                centre=texel(0, 0), apron_blocks=_cdiv(tile + 2 * r, tile), chunk=max(1, (2**31 - 1) // per_image),
+                reject_pairs=tuple((px, py, -(px + 1), -(py + 1)) for px, py in REJECTION_OFFSETS))
+
+
+def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple[float, float, float] | torch.Tensor,
+                rings: int, kernel_scale: tuple[float, float], *, convention: str, use_normals: bool,
+                normal_rejection: bool, accept: float, reject: float, accept_angle: float, normal_scale: float,
+                intensity: float, skip: bool, tile: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The whole of ``hdao`` in two kernels: depth in, AO out, bit-identical to the shift engine.
+
+    ``hdao_sources`` writes camera Z (and the normal-offset Z) of the edge-padded map in
+    :data:`VECTOR` shifted copies; ``hdao_ao`` runs per tile: early-rejection factor, the exact
+    tile test, the valley sums (texel offsets as compile-time constants) and the normalisation.
+    The float32 operations are the torch engines' in the same order, with fp contraction off and
+    IEEE division, so every rounding is the same.
+
+    Args:
+        depth: (B, 1, H, W) depth, any float dtype but float64, on CUDA (or the CPU under the
+            interpreter).
+        normals: (B, 3, H, W) or None.
+        planes: :func:`torch_hdao.depth.plane_constants` as float32 values: three floats shared
+            by the batch, or a (B, 3) float32 tensor on the depth's device.
+        rings, kernel_scale: the pattern (:func:`torch_hdao.pattern.valley_pairs`).
+        accept, reject, accept_angle, normal_scale, intensity: float32 values (see :func:`f32`).
+        skip, tile: tile skipping and the tile side.
+
+    Returns:
+        AO (B, 1, H, W) in ``depth``'s dtype, and a (B * tiles) int8 tensor: 1 where a tile was computed.
+    """
+    sources_k, ao_k, _ = _kernels()
+    b, _, h, w = depth.shape
+    v, sources = VECTOR, 2 if use_normals else 1
+    plan = _hdao_plan(h, w, rings, kernel_scale, sources, tile, v)
+    norm = float((3 if use_normals else 2) * plan["total_units"])
+    hp, wp, plane, tiles = plan["hp"], plan["wp"], plan["plane"], plan["tiles"]
+    out = torch.empty_like(depth)
+    flags = torch.empty(b * tiles, dtype=torch.int8, device=depth.device)
+    nrm = normals if normals is not None else depth
+    per_batch = isinstance(planes, torch.Tensor)
+    scalars = (0.0, 0.0, 0.0) if per_batch else planes
+    fence = 0 if interpreting() else HDAO_FENCE
+    chunk = plan["chunk"]
+    for b0 in range(0, b, chunk):
+        nb = min(chunk, b - b0)
+        d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
+        consts = planes[b0:b0 + nb] if per_batch else depth
+        scratch = torch.empty(sources * v * nb * plane, dtype=torch.float32, device=depth.device)
+        copy_stride, source_stride = nb * plane, v * nb * plane
+        sources_k[(_cdiv(wp, 128), _cdiv(hp, 8), nb)](
+            d, n, consts, scratch, h, w, hp, plane, copy_stride, source_stride,
+            d.stride(0), d.stride(2), d.stride(3), n.stride(0), n.stride(1), n.stride(2), n.stride(3), normal_scale,
+            *scalars, WP=wp, R=plan["r"], V=v, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
+            PER_BATCH=per_batch, BY=8, BX=128, num_warps=4, enable_fp_fusion=False)
+        ao_k[(nb * tiles,)](
+            scratch, n, o, flags[b0 * tiles:], h, w, plane, copy_stride, source_stride,
+            plan["tiles_x"], tiles, n.stride(0), n.stride(1), n.stride(2), n.stride(3),
+            o.stride(0), o.stride(2), o.stride(3), accept, reject, accept_angle, norm, intensity,
+            WP=wp, R=plan["r"], PAIRS=plan["table"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
+            REJECT_PAIRS=plan["reject_pairs"], SKIP=skip, APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
+            num_warps=HDAO_WARPS, enable_fp_fusion=False)
+    return out, flags
 
 
 def pcf_triton(texels: torch.Tensor, batch_offset: torch.Tensor, bx: torch.Tensor, by: torch.Tensor, fx: torch.Tensor,
@@ -149,7 +319,7 @@ def pcf_triton(texels: torch.Tensor, batch_offset: torch.Tensor, bx: torch.Tenso
     the flattened maps, ``bx``, ``by`` the footprint's base texel, ``fx``, ``fy`` the bilinear
     fractions (float32), ``zc`` the compare depth (float32).
     """
-    _, pcf_filter = _kernels()
+    _, _, pcf_filter = _kernels()
     size = len(W) + 1
     padded = torch.zeros(size + 1, size + 1, dtype=torch.float64)
     padded[1:size, 1:size] = torch.tensor(W, dtype=torch.float64)
