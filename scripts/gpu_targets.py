@@ -84,8 +84,11 @@ def main():
             t0 = time.time()
             same = torch.equal(hdao(d1, engine="triton", skip=False, **kw), want)
             compile_s = time.time() - t0
-            us = add(f"sweep V={v} warps={warps} fence={fence} ring4 depth b1 skip=False", 
-                     lambda: hdao(d1, engine="triton", skip=False, **kw), 30, exact=same, compile_s=round(compile_s, 1))
+            kern = kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))
+            us = sum(t for k, t in kern.items() if k.startswith("hdao_"))
+            rows.append({"case": f"sweep V={v} warps={warps} fence={fence} ring4 depth b1 skip=False", "kernels_us": kern,
+                         "exact": same, "compile_s": round(compile_s, 1)})
+            print(rows[-1], flush=True)
             if same and (best is None or us < best[0]):
                 best = (us, v, warps, fence)
         _, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE = best
