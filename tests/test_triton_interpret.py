@@ -49,26 +49,27 @@ SCRIPT = textwrap.dedent('''
                 assert stats.tiles_computed == stats.tiles_total
     _, stats = hdao(flat_top, near=s.near, far=s.far, engine="triton", return_stats=True)
     assert stats.tiles_computed < stats.tiles_total
+    from torch_hdao import pcf
     g = torch.Generator().manual_seed(0)
-    for size, kernel in [(2, "uniform"), (5, "gaussian")]:
+    for size, kernel, bias in [(2, "uniform", 0.0), (5, "gaussian", 0.003), (4, "explicit", 0.01)]:
         sm = torch.rand(2, 1, 20, 24, generator=g)
+        sm[0, 0, 3, 4] = float("nan")
         uvz = torch.rand(2, 3, 7, 9, generator=g) * 1.2 - 0.1
-        W = tap_weights(size, kernel)
-        half = (size - 2) / 2
-
-        def base(t, e):
-            st = t.double() * e - 0.5 - half
-            b = torch.floor(st)
-            return b.long().reshape(-1).contiguous(), (st - b).float().reshape(-1).contiguous()
-
-        bx, fx = base(uvz[:, 0], 24)
-        by, fy = base(uvz[:, 1], 20)
-        boff = (torch.arange(2) * 480).view(2, 1, 1).expand(2, 7, 9).reshape(-1).contiguous()
-        todo = torch.ones(2 * 63, dtype=torch.int8)
-        got = pcf_triton(sm.reshape(-1).contiguous(), boff, bx, by, fx, fy, uvz[:, 2].reshape(-1).contiguous(), todo,
-                         W, 20, 24, 1.0 / sum(map(sum, W)))
-        want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64))
-        assert float((got.view(2, 1, 7, 9).double() - want).abs().max()) < 1e-6
+        uvz[1, :, 6, 8] = float("nan")
+        uvz[0, 2, :2] = 2.0  # behind everything: fully shadowed receivers
+        uvz[1, 2, :2] = -1.0  # in front of everything: fully lit receivers
+        opts = dict(weights=torch.rand(size - 1, size - 1, generator=g)) if kernel == "explicit" else dict(kernel=kernel)
+        W = tap_weights(size, **({"weights": opts["weights"]} if kernel == "explicit" else {"kernel": kernel}))
+        want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
+        defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
+        torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
+        filtered = {}
+        for skip in (True, False):
+            got, stats = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True, **opts)
+            assert got.shape == want.shape and float((got.double() - want)[defined].abs().max()) < 1e-6, (size, kernel, skip)
+            assert float((got - torch_path).abs().max()) < 1e-6
+            filtered[skip] = stats.filtered
+        assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
     print("ok")
 ''')
 

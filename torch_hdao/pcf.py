@@ -92,21 +92,27 @@ def samples_per_receiver(size: int, method: str, separable: bool) -> int:
 
 
 def _resolve_method(method: str, separable: bool, device: torch.device | None = None,
-                    receiver_plane_bias: bool = False) -> str:
+                    receiver_plane_bias: bool = False, dtype: torch.dtype | None = None) -> str:
     if method == "triton":
         if tracing():
             raise ValueError("method='triton' does not compile or export (a Triton kernel is not an export op); "
                              "use method='auto', 'reference', 'decomposed' or 'gather'")
         from .triton_kernels import available
 
-        if device is None or device.type != "cuda" or not available():
+        from .triton_kernels import interpreting
+
+        if not ((device is not None and device.type == "cuda" and available()) or interpreting()):
             raise ValueError(f"method='triton' needs a CUDA device and an importable Triton; got device {device}")
         if receiver_plane_bias:
             raise ValueError("method='triton' does not implement receiver_plane_bias; use method='gather'")
+        if dtype == torch.float64:
+            raise ValueError("method='triton' computes in float32; pass float32, float16 or bfloat16 inputs, "
+                             "or use method='gather' for float64")
         return method
     if method != "auto":
         return method
-    if device is not None and device.type == "cuda" and not receiver_plane_bias and not tracing():
+    if (device is not None and device.type == "cuda" and not receiver_plane_bias and not tracing()
+            and dtype != torch.float64):
         from .triton_kernels import available
 
         if available():
@@ -410,8 +416,16 @@ def pcf(
     # Uniform and separable explicit weights merge on both axes; the Gaussian takes the talk's
     # unique-weights path (per tap row), as PCF.md and the talk present it.
     separable = kernel == "uniform" if weights is None else _is_separable(W)
-    method = _resolve_method(method, separable, uvz.device, receiver_plane_bias)
+    method = _resolve_method(method, separable, uvz.device, receiver_plane_bias, uvz.dtype)
     n_samples = samples_per_receiver(size, method if method != "triton" else "gather", separable)
+    if method == "triton":  # uvz in, visibility out: the whole filter in the kernel
+        from .triton_kernels import pcf_triton
+
+        factors = _separable_factors(W) if _is_separable(W) else None
+        out, filtered = pcf_triton(shadow_map, uvz, W, float(depth_bias), skip, factors)
+        if return_stats:
+            return out, PCFStats(uvz.shape[0] * uvz.shape[-2] * uvz.shape[-1], int(filtered), method, n_samples)
+        return out
 
     work = working_dtype(uvz.dtype)
     b, _, h, w = uvz.shape
@@ -468,18 +482,6 @@ def pcf(
         lit, dark = _footprint_bounds(shadow_map.to(work), bx, by, z_lo, z_hi, size)
         vis = torch.where(dark & todo, 0.0, vis)
         todo = todo & ~lit & ~dark
-    if method == "triton":  # one fused kernel over every receiver still to filter
-        from .triton_kernels import pcf_triton
-
-        batch_offset = (torch.arange(b, device=uvz.device) * (hs * ws)).view(b, 1, 1).expand(b, h, w).reshape(-1)
-        acc = pcf_triton(texels.float().contiguous(), batch_offset.contiguous(), bx.reshape(-1).contiguous(),
-                         by.reshape(-1).contiguous(), fx.float().reshape(-1).contiguous(), fy.float().reshape(-1).contiguous(),
-                         zc.float().reshape(-1).contiguous(), todo.reshape(-1).to(torch.int8).contiguous(), W, hs, ws, inv_total)
-        vis = torch.where(todo, acc.view(b, h, w).to(work), vis)
-        out = vis[:, None].to(uvz.dtype)
-        if return_stats:
-            return out, PCFStats(total, int(todo.sum()), method, n_samples)
-        return out
     index = todo.reshape(-1).nonzero()[:, 0]
     filtered = int(index.numel())
     if filtered:

@@ -174,39 +174,107 @@ def _kernels():
         tl.store(flag_ptr + tile, go.to(tl.int8))
 
     @triton.jit
-    def pcf_filter(tex_ptr, boff_ptr, bx_ptr, by_ptr, fx_ptr, fy_ptr, z_ptr, todo_ptr, w_ptr, out_ptr,
-                   n, hs, ws, inv_total,
-                   SIZE: tl.constexpr, BLOCK: tl.constexpr):
-        pid = tl.program_id(0)
-        i = pid * BLOCK + tl.arange(0, BLOCK)
-        m = i < n
-        todo = tl.load(todo_ptr + i, mask=m, other=0) != 0
-        mm = m & todo
-        bx = tl.load(bx_ptr + i, mask=mm, other=0)
-        by = tl.load(by_ptr + i, mask=mm, other=0)
-        fx = tl.load(fx_ptr + i, mask=mm, other=0.0)
-        fy = tl.load(fy_ptr + i, mask=mm, other=0.0)
-        zc = tl.load(z_ptr + i, mask=mm, other=0.0)
-        boff = tl.load(boff_ptr + i, mask=mm, other=0)
-        gx0 = 1.0 - fx
-        gy0 = 1.0 - fy
-        acc = tl.zeros((BLOCK,), dtype=tl.float32)
-        for y in tl.static_range(SIZE):
-            row = tl.minimum(tl.maximum(by + y, 0), hs - 1)
-            for x in tl.static_range(SIZE):
-                col = tl.minimum(tl.maximum(bx + x, 0), ws - 1)
-                # t(x, y) = (1-fy)((1-fx) w[y][x] + fx w[y][x-1]) + fy((1-fx) w[y-1][x] + fx w[y-1][x-1]),
-                # with w padded by a zero row and column on each side: w_ptr holds (SIZE+1)^2 values.
-                w00 = tl.load(w_ptr + (y + 1) * (SIZE + 1) + (x + 1))
-                w01 = tl.load(w_ptr + (y + 1) * (SIZE + 1) + x)
-                w10 = tl.load(w_ptr + y * (SIZE + 1) + (x + 1))
-                w11 = tl.load(w_ptr + y * (SIZE + 1) + x)
-                tw = gy0 * (gx0 * w00 + fx * w01) + fy * (gx0 * w10 + fx * w11)
-                tex = tl.load(tex_ptr + boff + row * ws + col, mask=mm, other=0.0)
-                acc += tl.where(zc <= tex, tw, 0.0)
-        tl.store(out_ptr + i, acc * inv_total, mask=mm)
+    def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, BLOCK: tl.constexpr):
+        # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
+        # lights): the coarse bounds of the skip test.
+        blk = tl.program_id(0)
+        b = blk // (blocks_y * blocks_x)
+        t = blk % (blocks_y * blocks_x)
+        ys = (t // blocks_x) * BLOCK + tl.arange(0, BLOCK)[:, None]
+        xs = (t % blocks_x) * BLOCK + tl.arange(0, BLOCK)[None, :]
+        m = (ys < HS) & (xs < WS)
+        tex = tl.load(map_ptr + b * sm_b + ys * sm_y + xs * sm_x, mask=m, other=0.0).to(tl.float32)
+        tex = tl.where(tex == tex, tex, float("-inf"))
+        tl.store(lo_ptr + blk, tl.min(tl.where(m, tex, float("inf"))))
+        tl.store(hi_ptr + blk, tl.max(tl.where(m, tex, float("-inf"))))
 
-    return hdao_sources, hdao_ao, pcf_filter
+    @triton.jit
+    def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, n, H, W, HS, WS,
+                  sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, bias32,
+                  SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
+                  SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
+                  SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr):
+        # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
+        # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
+        # N x N footprint, each texel read once with its summed bilinear tap weight.
+        i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
+        m = i < n
+        b = i // (H * W)
+        r = i % (H * W)
+        y = r // W
+        x = r % W
+        src = uvz_ptr + b * su_b + y * su_y + x * su_x
+        u = tl.load(src, mask=m, other=0.0).to(tl.float32)
+        v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
+        z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
+        nan_receiver = (u != u) | (v != v) | (z != z)
+        pu = u.to(tl.float64) * WS.to(tl.float64)
+        pu = tl.minimum(tl.maximum(tl.where(pu == pu, pu, 0.0), -16777216.0), WS.to(tl.float64) + 16777216.0)
+        pv = v.to(tl.float64) * HS.to(tl.float64)
+        pv = tl.minimum(tl.maximum(tl.where(pv == pv, pv, 0.0), -16777216.0), HS.to(tl.float64) + 16777216.0)
+        start_x = pu - 0.5 - (SIZE - 2) * 0.5  # texel positions clamped 2**24 past the edge, as pcf()
+        start_y = pv - 0.5 - (SIZE - 2) * 0.5
+        fbx = tl.floor(start_x)
+        fby = tl.floor(start_y)
+        fx = (start_x - fbx).to(tl.float32)
+        fy = (start_y - fby).to(tl.float32)
+        bx = fbx.to(tl.int32)
+        by = fby.to(tl.int32)
+        zc = z
+        if HAS_BIAS:  # _compare_depth: fl(z - bias), one ulp up where it rounded down
+            rounded = z - bias32
+            down = rounded.to(tl.float64) < z.to(tl.float64) - tl.load(bias64_ptr)
+            bits = rounded.to(tl.int32, bitcast=True)
+            up = tl.where(rounded == 0.0, 1, tl.where(bits >= 0, bits + 1, bits - 1)).to(tl.float32, bitcast=True)
+            zc = tl.where(down, up, rounded)
+        vis = tl.where(nan_receiver, 1.0, 0.0)
+        todo = m & ~nan_receiver
+        plane = b * sm_b
+        if SKIP:
+            # Bounds over the blocks that hold the (clamped) footprint: coarser than the footprint,
+            # so "lit" and "shadowed" are only claimed where the exact test would claim them.
+            x0 = tl.minimum(tl.maximum(bx, 0), WS - 1) // SKIP_BLOCK
+            x1 = tl.minimum(tl.maximum(bx + SIZE - 1, 0), WS - 1) // SKIP_BLOCK
+            y0 = tl.minimum(tl.maximum(by, 0), HS - 1) // SKIP_BLOCK
+            y1 = tl.minimum(tl.maximum(by + SIZE - 1, 0), HS - 1) // SKIP_BLOCK
+            lo = tl.full((BLOCK,), float("inf"), tl.float32)
+            hi = tl.full((BLOCK,), float("-inf"), tl.float32)
+            for j in tl.static_range(SKIP_SPAN):
+                for k in tl.static_range(SKIP_SPAN):
+                    cell = (b * blocks_y + tl.minimum(y0 + j, y1)) * blocks_x + tl.minimum(x0 + k, x1)
+                    lo = tl.minimum(lo, tl.load(lo_ptr + cell, mask=todo, other=float("inf")))
+                    hi = tl.maximum(hi, tl.load(hi_ptr + cell, mask=todo, other=float("-inf")))
+            lit = (zc <= lo) & (zc > float("-inf"))
+            dark = zc > hi
+            vis = tl.where(todo & lit, 1.0, vis)
+            todo = todo & ~lit & ~dark
+        filtered = tl.sum(todo.to(tl.int32))
+        if filtered > 0:
+            gx0 = 1.0 - fx
+            gy0 = 1.0 - fy
+            acc = tl.zeros((BLOCK,), dtype=tl.float32)
+            for ty in tl.static_range(SIZE):
+                # Clamp-to-edge addressing; the N column offsets are shared by every row.
+                row_ptr = map_ptr + plane + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y
+                row_sum = tl.zeros((BLOCK,), dtype=tl.float32)
+                for tx in tl.static_range(SIZE):
+                    tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x, mask=todo,
+                                  other=0.0).to(tl.float32)
+                    if SEPARABLE:  # t(x, y) = Ty(y) Tx(x); the compiler keeps the 2N factors
+                        weight = gx0 * GX[tx + 1] + fx * GX[tx]
+                    else:  # TAPS holds w padded by a zero row and column on each side
+                        weight = gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
+                            + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
+                    row_sum += tl.where(zc <= tex, weight, 0.0)
+                if SEPARABLE:
+                    acc += (gy0 * GY[ty + 1] + fy * GY[ty]) * row_sum
+                else:
+                    acc += row_sum
+            vis = tl.where(todo, acc * INV_TOTAL, vis)
+        tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
+        tl.atomic_add(count_ptr, filtered)
+
+    return hdao_sources, hdao_ao, pcf_bounds, pcf_fused
 
 
 # Copies of the padded camera Z, shifted by 0..VECTOR-1 texels, so that every pair's loads are
@@ -276,7 +344,7 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     Returns:
         AO (B, 1, H, W) in ``depth``'s dtype, and a (B * tiles) int8 tensor: 1 where a tile was computed.
     """
-    sources_k, ao_k, _ = _kernels()
+    sources_k, ao_k, _, _ = _kernels()
     b, _, h, w = depth.shape
     v, sources = VECTOR, 2 if use_normals else 1
     plan = _hdao_plan(h, w, rings, kernel_scale, sources, tile, v)
@@ -310,26 +378,61 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     return out, flags
 
 
-def pcf_triton(texels: torch.Tensor, batch_offset: torch.Tensor, bx: torch.Tensor, by: torch.Tensor, fx: torch.Tensor,
-               fy: torch.Tensor, zc: torch.Tensor, todo: torch.Tensor, W: list[list[float]], hs: int, ws: int,
-               inv_total: float) -> torch.Tensor:
-    """Σ t(x, y) [zc <= texel] / Σ w for every receiver marked ``todo`` (the others get 0).
+PCF_BLOCK = 128
+PCF_WARPS = 4
+# Side of the shadow-map blocks whose min and max the skip test reads.
+PCF_SKIP_BLOCK = 8
 
-    All receiver arrays are flat (R,): ``batch_offset`` the first texel of the receiver's map in
-    the flattened maps, ``bx``, ``by`` the footprint's base texel, ``fx``, ``fy`` the bilinear
-    fractions (float32), ``zc`` the compare depth (float32).
+
+def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
+               separable_factors: tuple[list[float], list[float]] | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The whole of ``pcf`` (no receiver-plane bias) in one kernel, two with ``skip``.
+
+    Args:
+        shadow_map: (B, 1, Hs, Ws), any float dtype but float64.
+        uvz: (B, 3, H, W) receivers, same dtype.
+        W: the (N-1) x (N-1) tap weights.
+        depth_bias: the compare bias.
+        skip: answer receivers whose footprint's blocks are all lit or all shadowing without filtering.
+        separable_factors: ``(wx, wy)`` with ``W[j][i] = wy[j] wx[i]``, or None.
+
+    Returns:
+        Visibility (B, 1, H, W) in ``uvz``'s dtype, and the number of receivers filtered (a 1-element
+        int32 tensor).
     """
-    _, _, pcf_filter = _kernels()
+    _, _, bounds_k, fused_k = _kernels()
+    b, _, h, w = uvz.shape
+    hs, ws = shadow_map.shape[-2:]
     size = len(W) + 1
-    padded = torch.zeros(size + 1, size + 1, dtype=torch.float64)
-    padded[1:size, 1:size] = torch.tensor(W, dtype=torch.float64)
-    wt = padded.to(torch.float32).to(texels.device).contiguous()
-    n = fx.numel()
-    out = torch.zeros(n, dtype=torch.float32, device=texels.device)
-    block = 256
-    pcf_filter[(_cdiv(n, block),)](texels, batch_offset, bx, by, fx, fy, zc, todo, wt, out, n, hs, ws, inv_total,
-                                        SIZE=size, BLOCK=block, num_warps=4)
-    return out
+    taps = [[0.0] * (size + 1) for _ in range(size + 1)]
+    for j in range(size - 1):
+        for i in range(size - 1):
+            taps[j + 1][i + 1] = float(W[j][i])
+    wx, wy = separable_factors if separable_factors is not None else ([0.0] * (size - 1), [0.0] * (size - 1))
+    inv_total = 1.0 / math.fsum(math.fsum(row) for row in W)
+    out = torch.empty(b, 1, h, w, dtype=uvz.dtype, device=uvz.device)
+    count = torch.zeros(1, dtype=torch.int32, device=uvz.device)
+    blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
+    if skip:
+        lo = torch.empty(b * blocks_y * blocks_x, dtype=torch.float32, device=uvz.device)
+        hi = torch.empty_like(lo)
+        bounds_k[(b * blocks_y * blocks_x,)](shadow_map, lo, hi, hs, ws, shadow_map.stride(0), shadow_map.stride(2),
+                                             shadow_map.stride(3), blocks_y, blocks_x, BLOCK=PCF_SKIP_BLOCK, num_warps=2)
+    else:
+        lo = hi = count
+    bias64 = torch.tensor([float(depth_bias)], dtype=torch.float64, device=uvz.device) if depth_bias != 0.0 else count
+    n = b * h * w
+    if n:
+        fused_k[(_cdiv(n, PCF_BLOCK),)](
+            shadow_map, uvz, out, count, lo, hi, bias64, n, h, w, hs, ws,
+            shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3),
+            uvz.stride(0), uvz.stride(1), uvz.stride(2), uvz.stride(3), out.stride(0), out.stride(2), out.stride(3),
+            blocks_y, blocks_x, f32(float(depth_bias)),
+            SIZE=size, TAPS=tuple(tuple(r) for r in taps), GX=(0.0, *map(float, wx), 0.0),
+            GY=(0.0, *map(float, wy), 0.0), SEPARABLE=separable_factors is not None, INV_TOTAL=inv_total,
+            HAS_BIAS=depth_bias != 0.0, SKIP=skip, SKIP_BLOCK=PCF_SKIP_BLOCK,
+            SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=PCF_BLOCK, num_warps=PCF_WARPS)
+    return out, count
 
 
 def _cdiv(a: int, b: int) -> int:
