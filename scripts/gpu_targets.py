@@ -60,6 +60,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sweep", action="store_true")
     ap.add_argument("--json")
+    ap.add_argument("--parts", default="hdao,baselines,pcf,skip", help="comma-separated subset to run")
     args = ap.parse_args()
     dev = torch.device("cuda")
     rows = []
@@ -75,9 +76,10 @@ def main():
         print(f"{name:72s} {us:10.1f} us", flush=True)
         return us
 
+    parts = set(args.parts.split(","))
     want = hdao(d1, engine="shift", skip=False, **kw)
     want_n = hdao(d1, normals=n1, engine="shift", skip=False, **kw)
-    if args.sweep:
+    if args.sweep and "hdao" in parts:
         best = None
         for v, warps, fence in [(1, 8, 8), (2, 8, 8), (2, 8, 16), (4, 8, 8), (2, 4, 8)]:
             TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE = v, warps, fence
@@ -97,6 +99,22 @@ def main():
 
     assert torch.equal(hdao(d1, engine="triton", **kw), want)
     assert torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n)
+    if "hdao" in parts:
+        hdao_part(add, d1, n1, d8, kw, rows)
+    if "baselines" in parts:
+        baselines_part(add, d1, kw)
+    if "pcf" in parts:
+        pcf_part(add, s, dev, rows)
+    if "skip" in parts:
+        skip_part(dev, rows)
+    result = {"device": torch.cuda.get_device_name(), "torch": torch.__version__, "triton": __import__("triton").__version__,
+              "date": time.strftime("%Y-%m-%d"), "rows": rows}
+    print(json.dumps(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+
+
+def hdao_part(add, d1, n1, d8, kw, rows):
     add("hdao ring4 depth b1 triton skip=True (default)", lambda: hdao(d1, engine="triton", **kw))
     add("hdao ring4 depth b1 triton skip=False", lambda: hdao(d1, engine="triton", skip=False, **kw))
     add("hdao ring4 depth b8 triton skip=True", lambda: hdao(d8, engine="triton", **kw), 20)
@@ -116,21 +134,33 @@ def main():
     rows.append({"case": "kernels ring4 depth b1 skip=False", "kernels_us": kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))})
     rows.append({"case": "kernels ring4 normals b1 skip=True", "kernels_us": kernel_times(lambda: hdao(d1, normals=n1, engine="triton", **kw))})
     print(rows[-2], rows[-1], flush=True)
+
+
+def baselines_part(add, d1, kw):
     add("hdao ring4 depth b1 shift eager skip=False", lambda: hdao(d1, engine="shift", skip=False, **kw), 10)
     add("hdao ring4 depth b1 shift eager skip=True", lambda: hdao(d1, engine="shift", **kw), 10)
     comp = torch.compile(hdao, fullgraph=True, dynamic=False)
     add("hdao ring4 depth b1 shift torch.compile", lambda: comp(d1, engine="shift", **kw), 20)
     add("hdao ring4 depth b1 unfold eager skip=False", lambda: hdao(d1, engine="unfold", skip=False, **kw), 5)
+
+
+def pcf_part(add, s, dev, rows):
     # PCF 8x8 Gaussian at 1920x1080 receivers.
     light = scenes.default_light_view_proj()
     sm = scenes.render_shadow_map(s, light, size=2048).to(dev)
     uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
     pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
+    err = float((pcf(sm, uvz, method="triton", **pk) - pcf(sm, uvz, method="gather", skip=False, **pk)).abs().max())
+    rows.append({"case": "pcf 8x8 triton vs gather skip=False, max abs", "err": err})
+    print(rows[-1], flush=True)
     add("pcf 8x8 gaussian triton skip=True", lambda: pcf(sm, uvz, method="triton", **pk))
     add("pcf 8x8 gaussian triton skip=False", lambda: pcf(sm, uvz, method="triton", skip=False, **pk))
     add("pcf 8x8 gaussian gather eager", lambda: pcf(sm, uvz, method="gather", **pk), 10)
     rows.append({"case": "kernels pcf 8x8 triton skip=True", "kernels_us": kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))})
     print(rows[-1], flush=True)
+
+
+def skip_part(dev, rows):
     # Skipping against the active fraction (1920x1080, ring 4, depth only).
     for frac in (0.1, 0.3, 0.5, 1.0):
         dd = active_fraction_depth(frac, 1080, 1920).float().to(dev)
@@ -138,14 +168,13 @@ def main():
         assert torch.equal(hdao(dd, engine="triton"), hdao(dd, engine="triton", skip=False))
         on = timed(lambda: hdao(dd, engine="triton"))
         off = timed(lambda: hdao(dd, engine="triton", skip=False))
+        k_on = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton")).items() if k.startswith("hdao_"))
+        k_off = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton", skip=False)).items() if k.startswith("hdao_"))
         rows.append({"case": f"skip sweep active={st.active_fraction:.2f}", "skip_us": round(on, 1), "full_us": round(off, 1),
-                     "ratio": round(on / off, 3)})
+                     "ratio": round(on / off, 3), "kernels_skip_us": round(k_on, 1), "kernels_full_us": round(k_off, 1),
+                     "kernel_ratio": round(k_on / k_off, 3)})
+        print(rows[-1], flush=True)
         print(f"skip sweep: active tiles {st.active_fraction:.2f}: skip {on:.1f} us, full {off:.1f} us, ratio {on / off:.2f}", flush=True)
-    result = {"device": torch.cuda.get_device_name(), "torch": torch.__version__, "triton": __import__("triton").__version__,
-              "date": time.strftime("%Y-%m-%d"), "rows": rows}
-    print(json.dumps(result))
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":
