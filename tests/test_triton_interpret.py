@@ -29,8 +29,12 @@ SCRIPT = textwrap.dedent('''
     noisy = (s.depth + 1e-4 * torch.rand(s.depth.shape, generator=g)).clamp(0, 1)
     flat_top = noisy.clone()
     flat_top[..., :32, :] = 0.5  # a tile row with no valley, so skipping has something to skip
+    holes = noisy.clone()
+    holes[..., 5:12, 9:20] = float("nan")  # NaN next to valid texels: a NaN twin forms no valley
+    holes[..., 20:26, 40:47] = float("inf")
     cases = [
         dict(depth=noisy, rings=1),
+        dict(depth=holes, normals=s.normals, rings=4),
         dict(depth=flat_top, normals=s.normals, rings=4),
         dict(depth=noisy, rings=4, kernel_scale=(1.7, 0.6)),
         dict(depth=noisy, normals=s.normals, rings=2, use_normals=False),

@@ -155,7 +155,10 @@ def _kernels():
                     bb = tl.load(base + PAIRS[p][3] * copy_stride + row + PAIRS[p][2])
                     da = c - a
                     db = c - bb
-                    valley = (tl.minimum(da, db) > accept) & (tl.maximum(da, db) < reject)
+                    # NaN must propagate as in torch.minimum (PTX min.f32 would drop it and let
+                    # a NaN twin form a valley): min.NaN / max.NaN, one instruction each.
+                    valley = (tl.minimum(da, db, propagate_nan=tl.PropagateNan.ALL) > accept) \
+                        & (tl.maximum(da, db, propagate_nan=tl.PropagateNan.ALL) < reject)
                     units += tl.where(valley, PAIRS[p][4], 0.0)
                     if FENCE > 0 and p % FENCE == FENCE - 1:
                         # The arithmetic is pure, so the compiler would sink all of it below
@@ -167,26 +170,32 @@ def _kernels():
         if REJECT:
             units = units * factor
         occlusion = tl.math.div_rn(units, norm) * intensity
-        ao = 1.0 - tl.minimum(tl.maximum(occlusion, 0.0), 1.0)
+        ao = 1.0 - tl.minimum(tl.maximum(occlusion, 0.0, propagate_nan=tl.PropagateNan.ALL), 1.0,
+                              propagate_nan=tl.PropagateNan.ALL)  # torch.clamp keeps NaN
         if REJECT:
             ao = tl.where(factor > 0.5, ao, 1.0)
         tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=inside)
         tl.store(flag_ptr + tile, go.to(tl.int8))
 
     @triton.jit
-    def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, BLOCK: tl.constexpr):
+    def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x,
+                   BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
         # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
-        # lights): the coarse bounds of the skip test.
-        blk = tl.program_id(0)
-        b = blk // (blocks_y * blocks_x)
-        t = blk % (blocks_y * blocks_x)
-        ys = (t // blocks_x) * BLOCK + tl.arange(0, BLOCK)[:, None]
-        xs = (t % blocks_x) * BLOCK + tl.arange(0, BLOCK)[None, :]
+        # lights): the coarse bounds of the skip test. A program reads one row of PER_PROGRAM blocks.
+        b = tl.program_id(2)
+        by = tl.program_id(1)
+        bx0 = tl.program_id(0) * PER_PROGRAM
+        ys = by * BLOCK + tl.arange(0, BLOCK)[:, None]
+        xs = bx0 * BLOCK + tl.arange(0, BLOCK * PER_PROGRAM)[None, :]
         m = (ys < HS) & (xs < WS)
         tex = tl.load(map_ptr + b * sm_b + ys * sm_y + xs * sm_x, mask=m, other=0.0).to(tl.float32)
         tex = tl.where(tex == tex, tex, float("-inf"))
-        tl.store(lo_ptr + blk, tl.min(tl.where(m, tex, float("inf"))))
-        tl.store(hi_ptr + blk, tl.max(tl.where(m, tex, float("-inf"))))
+        lo = tl.min(tl.reshape(tl.where(m, tex, float("inf")), (BLOCK, PER_PROGRAM, BLOCK)), axis=2)
+        hi = tl.max(tl.reshape(tl.where(m, tex, float("-inf")), (BLOCK, PER_PROGRAM, BLOCK)), axis=2)
+        cells = bx0 + tl.arange(0, PER_PROGRAM)
+        dst = (b * blocks_y + by) * blocks_x + cells
+        tl.store(lo_ptr + dst, tl.min(lo, axis=0), mask=cells < blocks_x)
+        tl.store(hi_ptr + dst, tl.max(hi, axis=0), mask=cells < blocks_x)
 
     @triton.jit
     def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, n, H, W, HS, WS,
@@ -378,6 +387,13 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     return out, flags
 
 
+@functools.lru_cache(maxsize=32)
+def _device_scalar(value: float, device: torch.device) -> torch.Tensor:
+    """A float64 scalar on the device, made once: a Triton scalar argument is float32, and a fresh
+    host-to-device copy per call would make the host wait for the GPU."""
+    return torch.tensor([value], dtype=torch.float64, device=device)
+
+
 PCF_BLOCK = 128
 PCF_WARPS = 4
 # Side of the shadow-map blocks whose min and max the skip test reads.
@@ -416,11 +432,13 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
     if skip:
         lo = torch.empty(b * blocks_y * blocks_x, dtype=torch.float32, device=uvz.device)
         hi = torch.empty_like(lo)
-        bounds_k[(b * blocks_y * blocks_x,)](shadow_map, lo, hi, hs, ws, shadow_map.stride(0), shadow_map.stride(2),
-                                             shadow_map.stride(3), blocks_y, blocks_x, BLOCK=PCF_SKIP_BLOCK, num_warps=2)
+        per_program = 32
+        bounds_k[(_cdiv(blocks_x, per_program), blocks_y, b)](
+            shadow_map, lo, hi, hs, ws, shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3), blocks_y,
+            blocks_x, BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=per_program, num_warps=4)
     else:
         lo = hi = count
-    bias64 = torch.tensor([float(depth_bias)], dtype=torch.float64, device=uvz.device) if depth_bias != 0.0 else count
+    bias64 = _device_scalar(float(depth_bias), uvz.device) if depth_bias != 0.0 else count
     n = b * h * w
     if n:
         fused_k[(_cdiv(n, PCF_BLOCK),)](

@@ -1,0 +1,71 @@
+"""Every Triton kernel configuration compiles for the H100 (sm_90) with the real compiler, on a
+machine without a GPU: the interpreter checks the kernels' arithmetic but accepts code that the
+compiler rejects, and cannot see register spills (the first HDAO kernel spilled 14 KB a thread).
+"""
+
+import os
+import re
+import subprocess
+
+import pytest
+
+triton = pytest.importorskip("triton", reason="Triton is in the dev extra; without it the CUDA kernels cannot be checked")
+
+from triton.backends.compiler import GPUTarget  # noqa: E402
+
+from torch_hdao import triton_kernels as TK  # noqa: E402
+from torch_hdao.pattern import default_kernel_scale  # noqa: E402
+
+TARGET = GPUTarget("cuda", 90, 32)
+FLOATS = {"accept", "reject", "accept_angle", "norm", "intensity", "normal_scale", "near_far", "span", "near", "bias32"}
+
+
+def _compile(fn, constexprs, pointers, num_warps):
+    names = fn.arg_names
+    signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
+    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in pointers}
+    src = triton.compiler.ASTSource(fn=fn, signature=signature, constexprs=constexprs, attrs=attrs)
+    return triton.compile(src, target=TARGET, options={"num_warps": num_warps, "enable_fp_fusion": False})
+
+
+def _stack_bytes(compiled) -> int:
+    """The local stack a thread needs (spills), from cuobjdump's resource usage."""
+    tool = os.path.join(os.path.dirname(triton.__file__), "backends", "nvidia", "bin", "cuobjdump")
+    if not os.path.exists(tool):
+        pytest.skip("Triton's bundled cuobjdump is missing")
+    path = f"/tmp/torch_hdao_kernel_{os.getpid()}.cubin"
+    with open(path, "wb") as f:
+        f.write(compiled.asm["cubin"])
+    usage = subprocess.run([tool, "-res-usage", path], capture_output=True, text=True, check=True).stdout
+    os.remove(path)
+    return max(int(v) for v in re.findall(r"STACK:(\d+)", usage))
+
+
+@pytest.mark.parametrize("rings, sources, reject, skip", [(4, 1, False, True), (4, 2, True, True), (1, 1, False, False)])
+def test_hdao_kernels_compile_without_spills(rings, sources, reject, skip):
+    h, w = 1080, 1920
+    plan = TK._hdao_plan(h, w, rings, default_kernel_scale(h, w), sources, 32, TK.VECTOR)
+    sources_k, ao_k, _, _ = TK._kernels()
+    ptr = "*fp32"
+    _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=TK.VECTOR, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
+                             BY=8, BX=128), {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
+    compiled = _compile(ao_k, dict(WP=plan["wp"], R=plan["r"], PAIRS=plan["table"], CENTRE=plan["centre"], SOURCES=sources,
+                                   REJECT=reject, REJECT_PAIRS=plan["reject_pairs"], SKIP=skip,
+                                   APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE),
+                        {"src_ptr": ptr, "normal_ptr": ptr, "out_ptr": ptr, "flag_ptr": "*i8"}, TK.HDAO_WARPS)
+    # A small stack is the division's slow path; the unfenced kernel needed kilobytes.
+    assert _stack_bytes(compiled) <= 256
+
+
+@pytest.mark.parametrize("size, separable", [(8, True), (5, False)])
+def test_pcf_kernels_compile(size, separable):
+    _, _, bounds_k, fused_k = TK._kernels()
+    ptr = "*fp32"
+    _compile(bounds_k, dict(BLOCK=TK.PCF_SKIP_BLOCK, PER_PROGRAM=32), {"map_ptr": ptr, "lo_ptr": ptr, "hi_ptr": ptr}, 4)
+    taps = tuple(tuple(0.5 for _ in range(size + 1)) for _ in range(size + 1))
+    factors = (0.0, *([0.5] * (size - 1)), 0.0)
+    compiled = _compile(fused_k, dict(SIZE=size, TAPS=taps, GX=factors, GY=factors, SEPARABLE=separable, INV_TOTAL=0.1,
+                                      HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2, BLOCK=TK.PCF_BLOCK),
+                        {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "lo_ptr": ptr, "hi_ptr": ptr,
+                         "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
+    assert _stack_bytes(compiled) <= 256
