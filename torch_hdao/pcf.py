@@ -34,6 +34,7 @@ KERNELS = ("uniform", "gaussian")
 # Receivers filtered per chunk: bounds the per-receiver temporaries (about 2 (N + 1) int64 index
 # vectors) whatever the image size.
 _CHUNK = 1 << 16
+_CHUNK_GPU = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -488,8 +489,11 @@ def pcf(
         batch_offset = (torch.arange(b, device=uvz.device) * (hs * ws)).view(b, 1, 1).expand(b, h, w).reshape(-1)
         flat = [t.reshape(-1) for t in (bx, by, fx, fy, zc)]
         out_flat = vis.reshape(-1).clone()
-        for start in range(0, filtered, _CHUNK):
-            sel = index[start : start + _CHUNK]
+        # On a GPU each chunk costs a launch per texel row and column: 1 Mi receivers a chunk there
+        # (measured on the H100: 1080p 8x8 gather took 202 ms in 64 Ki chunks).
+        chunk = _CHUNK if uvz.device.type == "cpu" else _CHUNK_GPU
+        for start in range(0, filtered, chunk):
+            sel = index[start : start + chunk]
             cbx, cby, cfx, cfy, czc = (t[sel] for t in flat)
             off = batch_offset[sel]
             rows = [off + (cby + j).clamp(0, hs - 1) * ws for j in range(size + 1)]
