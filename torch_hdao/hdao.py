@@ -196,8 +196,10 @@ def hdao(
             ``"shift"`` (one pass per pair, memory a small constant times the image),
             ``"index"`` (offsets computed at run time from the size, reads by clamped gathers:
             what an exported graph with the default kernel scale uses; no tile skipping),
-            ``"triton"`` (CUDA: one fused kernel for the valley sums, float32, inactive tiles exit
-            at once; bit-identical to ``"shift"``) or ``"auto"`` (``"triton"`` on CUDA when Triton
+            ``"triton"`` (CUDA: depth in, AO out in two kernels, float32; tiles with no possible
+            valley and tiles the early-rejection test rejects whole skip the pair loop;
+            bit-identical to ``"shift"``; one kernel compile per rings, normals, skip and pattern
+            scale, so per resolution with the default scale) or ``"auto"`` (``"triton"`` on CUDA when Triton
             imports and the input is not float64, else ``"shift"``; ``"index"`` under
             ``torch.export`` with ``kernel_scale=None``). ``"unfold"`` with ``kernel_scale=None`` does not export (its
             offsets would be frozen at the tracing size) and says so.

@@ -343,8 +343,9 @@ def pcf(
                    (Gaussian, explicit weights)  the N-1 tap rows merged horizontally
     "gather"       ceil(N/2)^2 Gather-compare    each texel weighted by w convolved with the
                                                  bilinear fractions
-    "triton"       (N)^2 texel reads, fused     CUDA: one kernel, every footprint texel read
-                                                 once and weighted by t (float32)
+    "triton"       (N)^2 texel reads, fused     CUDA: uvz in, visibility out in one kernel,
+                                                 every footprint texel read once and weighted
+                                                 by t (float32 data; float64 refused)
     "auto"                                       "triton" on CUDA when Triton imports (and no
                                                  receiver-plane bias), else "decomposed" for
                                                  uniform and "gather" for unique weights
@@ -376,10 +377,12 @@ def pcf(
             list; overrides ``kernel``.
         depth_bias: subtracted from z before comparing (``z - bias <= texel`` lights).
         receiver_plane_bias: add the receiver-plane depth bias (see above).
-        method: ``"reference"``, ``"decomposed"``, ``"gather"`` or ``"auto"`` (table above).
+        method: ``"reference"``, ``"decomposed"``, ``"gather"``, ``"triton"`` or ``"auto"`` (table above).
         skip: answer receivers whose compare depths are ``<=`` every texel of their footprint (1)
             or ``>`` every texel (0) from min/max-pooled maps, without filtering. Same output as
-            ``skip=False`` (up to the last bit of the normalisation).
+            ``skip=False`` (up to the last bit of the normalisation). ``"triton"`` bounds the
+            footprint by the min and max of the 8x8 texel blocks it touches: coarser, so it
+            answers fewer receivers this way, with the same output.
         return_stats: also return a :class:`PCFStats` (not under torch.compile / torch.export).
 
     Under ``torch.compile`` and ``torch.export`` (ONNX), every receiver is filtered in one pass,

@@ -1,11 +1,12 @@
 """Triton kernels for CUDA: HDAO valley sums and the PCF filter. Imported lazily; CPU-only
 installs never import Triton. Notes, floors and measurements: ``TRITON_NOTES.md`` beside this file.
 
-Both kernels compute only the part of the operator that is all arithmetic; what comes before and
-after (camera Z, the normal-offset source, the early-rejection factor, the tile test, texel
-coordinates, the final normalisation) is the same torch code every engine uses, so the Triton
-engine's output is bit-identical to the shift engine's: the valley sums are exact integers in
-float32 and the comparisons are the same float32 subtractions and compares.
+Each operator runs whole in its kernels: depth in, AO out (``hdao_sources``, ``hdao_ao``); uvz in,
+visibility out (``pcf_bounds`` for skipping, ``pcf_fused``). Every float32 operation the torch
+engines perform is performed here in the same order, with fp contraction off, IEEE division and
+NaN-propagating min/max, and the valley sums are exact integers in float32: the HDAO output is
+bit-identical to the shift engine's. Under ``TRITON_INTERPRET=1`` the kernels run on CPU tensors
+(how CI checks them); ``tests/test_triton_compile.py`` compiles them for sm_90 without a GPU.
 """
 
 from __future__ import annotations
