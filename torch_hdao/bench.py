@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import math
 import os
@@ -287,12 +288,20 @@ def augment_configs(device: torch.device, batch: int = 8, h: int = 480, w: int =
 def active_fraction_depth(fraction: float, h: int, w: int, seed: int = 0) -> torch.Tensor:
     """NDC depth (1, 1, H, W) whose tile columns are the built-in scene on ``fraction`` of the
     width (structure: valleys possible) and a fronto-parallel wall elsewhere (no valley can exist)."""
-    s = scenes.render(h, w, seed=seed, dtype=torch.float64)
-    wall = torch.full_like(s.depth, float(s.depth[s.hit].median()))
+    depth, hit = _scene_depth(h, w, seed)
+    wall = torch.full_like(depth, float(depth[hit].median()))
     cols = int(round(fraction * w / 32)) * 32
     out = wall.clone()
-    out[..., :cols] = s.depth[..., :cols]
+    out[..., :cols] = depth[..., :cols]
     return out
+
+
+@functools.lru_cache(maxsize=4)
+def _scene_depth(h: int, w: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The scene's depth and hit mask, rendered once per size (ray casting a 1080p scene takes
+    seconds; every fraction of the sweep reuses it)."""
+    s = scenes.render(h, w, seed=seed, dtype=torch.float64)
+    return s.depth, s.hit
 
 
 def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> list[Config]:

@@ -199,10 +199,11 @@ def hdao(
             ``"triton"`` (CUDA: depth in, AO out in two kernels, float32; tiles with no possible
             valley and tiles the early-rejection test rejects whole skip the pair loop;
             bit-identical to ``"shift"``; one kernel compile per rings, normals, skip and pattern
-            scale, so per resolution with the default scale) or ``"auto"`` (``"triton"`` on CUDA when Triton
-            imports and the input is not float64, else ``"shift"``; ``"index"`` under
-            ``torch.export`` with ``kernel_scale=None``). ``"unfold"`` with ``kernel_scale=None`` does not export (its
-            offsets would be frozen at the tracing size) and says so.
+            scale, so per resolution with the default scale) or ``"auto"`` (``"triton"`` on
+            CUDA when Triton imports and the input is not float64, else ``"shift"``; ``"index"``
+            under ``torch.export`` with ``kernel_scale=None``). ``"unfold"`` with
+            ``kernel_scale=None`` does not export (its offsets would be frozen at the tracing
+            size) and says so.
         skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
             :func:`torch_hdao.hdao_engines.active_tiles`) and tiles the early-rejection test rejects
             whole. ``skip=False`` computes every tile; the output is bit-identical.

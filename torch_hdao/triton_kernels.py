@@ -1,4 +1,4 @@
-"""Triton kernels for CUDA: HDAO valley sums and the PCF filter. Imported lazily; CPU-only
+"""Triton kernels for CUDA: HDAO and PCF, each whole. Imported lazily; CPU-only
 installs never import Triton. Notes, floors and measurements: ``TRITON_NOTES.md`` beside this file.
 
 Each operator runs whole in its kernels: depth in, AO out (``hdao_sources``, ``hdao_ao``); uvz in,
