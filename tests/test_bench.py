@@ -81,3 +81,22 @@ def test_quick_writes_well_formed_output(tmp_path):
             assert 0 <= r["rmse_vs_gt"] <= 1 and 0 <= r["mae_vs_gt"] <= 1 and -1 <= r["ssim_vs_gt"] <= 1
     hd = [r for r in ran if r["op"] == "hdao" and r["dtype"] == "float32"]
     assert all(r["gt_own_rmse"] < 0.005 for r in hd)
+    # --resume keeps every record of a finished run and measures nothing again.
+    assert bench.main(["--quick", "--out", str(out), "--cache", str(tmp_path / "cache"), "--resume"]) == 0
+    again = json.loads((out / "results.json").read_text())
+    assert [r["time_ms"] for r in again] == [r["time_ms"] for r in records]
+    assert json.loads((out / "meta.json").read_text())["complete"] is True
+
+
+def test_time_limit_leaves_the_rest_for_resume(tmp_path):
+    out = tmp_path / "bench"
+    args = ["--quick", "--out", str(out), "--cache", str(tmp_path / "cache")]
+    assert bench.main(args + ["--time-limit", "0"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    first = json.loads((out / "results.json").read_text())
+    assert not meta["complete"] and meta["configurations_left"] > 0 and (out / "results.partial.json").exists()
+    assert first == []  # no configuration starts once the limit has passed
+    assert bench.main(args + ["--resume"]) == 0
+    done = json.loads((out / "results.json").read_text())
+    assert len(done) == meta["configurations_left"] and json.loads((out / "meta.json").read_text())["complete"]
+    assert not (out / "results.partial.json").exists()

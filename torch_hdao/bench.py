@@ -341,10 +341,26 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             return x
     dname = _device_name(device)
     partial = Path(args.out) / "results.partial.json"
+    done: set[str] = set()
+    if args.resume:
+        # Continue a run cut short (a device call has a time limit): keep its records, run the rest.
+        for name in ("results.partial.json", "results.json"):
+            if (args.out / name).exists():
+                records = json.loads((args.out / name).read_text())
+                done = {_config_key(r) for r in records if r.get("device") == dname}
+                records = [r for r in records if r.get("device") == dname]
+                break
+    started = time.time()
+    args.remaining = 0
     for index, c in enumerate(tqdm(configs, desc="bench", unit="config")):
         if index % 10 == 0 and records:  # what a run cut short still leaves behind
             partial.parent.mkdir(parents=True, exist_ok=True)
             partial.write_text(json.dumps(records))
+        if _config_key(vars(c)) in done:
+            continue
+        if args.time_limit is not None and time.time() - started > args.time_limit:
+            args.remaining += 1  # left for a --resume run
+            continue
         rec: dict[str, Any] = dict(op=c.op, variant=c.variant, rings=c.rings, size=c.size, normals=c.normals,
                                    kernel=c.kernel, dtype=str(c.dtype).replace("torch.", ""), shape=list(c.shape),
                                    device=dname, compiled=c.compiled, time_ms=None, peak_mem_mb=None,
@@ -372,6 +388,15 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         records.append(rec)
         del out
     return records
+
+
+def _config_key(c: dict[str, Any]) -> str:
+    """What identifies a configuration, from a Config's fields or a record."""
+    extra = c.get("extra") or {k: v for k, v in c.items() if k in ("skip", "sweep", "active_fraction", "samples", "images")}
+    fields = [c["op"], c["variant"], c.get("rings"), c.get("size"), c.get("normals"), c.get("kernel"),
+              str(c["dtype"]).replace("torch.", ""), list(c["shape"]), bool(c["compiled"])]
+    return json.dumps(fields + sorted((k, v) for k, v in extra.items() if k in ("skip", "sweep", "active_fraction", "samples", "images")),
+                      default=str)
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
@@ -536,6 +561,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cache", default=os.environ.get("TORCH_HDAO_CACHE", str(Path.home() / ".cache" / "torch_hdao")),
                    help="where the ray-traced ground truth is cached")
     p.add_argument("--summary", type=Path, default=None, help="print the condensed tables of an earlier run's folder and exit")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="stop starting configurations after this many seconds and write what ran")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the records already in --out (from a run cut short) and run only the rest")
     args = p.parse_args(argv)
     if args.summary is not None:
         records = json.loads((args.summary / "results.json").read_text())
@@ -553,9 +582,14 @@ def main(argv: list[str] | None = None) -> int:
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     meta = dict(device=_device_name(device), date=time.strftime("%Y-%m-%d"), torch=torch.__version__,
                 torch_hdao=__version__, python=platform.python_version(), command="python -m torch_hdao.bench " + " ".join(argv if argv is not None else os.sys.argv[1:]),
-                seconds=round(time.time() - t0, 1), gt_rays=GT_RAYS, gt_max_distance=GT_DISTANCE)
+                seconds=round(time.time() - t0, 1), gt_rays=GT_RAYS, gt_max_distance=GT_DISTANCE,
+                complete=args.remaining == 0, configurations_left=args.remaining)
     write_outputs(records, args.out, meta)
-    (args.out / "results.partial.json").unlink(missing_ok=True)
+    if args.remaining == 0:
+        (args.out / "results.partial.json").unlink(missing_ok=True)
+    else:
+        (args.out / "results.partial.json").write_text(json.dumps(records))
+        print(f"{args.remaining} configurations left: run again with --resume --out {args.out}")
     print(f"{len(records)} records in {meta['seconds']} s -> {args.out}/results.{{json,csv,md}}, pareto_*.png")
     return 0
 
