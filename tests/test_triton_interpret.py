@@ -53,6 +53,13 @@ SCRIPT = textwrap.dedent('''
                 assert stats.tiles_computed == stats.tiles_total
     _, stats = hdao(flat_top, near=s.near, far=s.far, engine="triton", return_stats=True)
     assert stats.tiles_computed < stats.tiles_total
+    # Launches split by batch (what int32 offsets need for huge batches) give the same output.
+    from torch_hdao import triton_kernels as TK
+    whole = hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton")
+    batch_chunk = TK._batch_chunk
+    TK._batch_chunk = lambda *t: 1
+    assert torch.equal(hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton"), whole)
+    TK._batch_chunk = batch_chunk
     from torch_hdao import pcf
     g = torch.Generator().manual_seed(0)
     for size, kernel, bias in [(2, "uniform", 0.0), (5, "gaussian", 0.003), (4, "explicit", 0.01)]:
@@ -74,6 +81,11 @@ SCRIPT = textwrap.dedent('''
             assert float((got - torch_path).abs().max()) < 1e-6
             filtered[skip] = stats.filtered
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
+        if size == 2:  # PCF split by batch too
+            TK._batch_chunk = lambda *t: 1
+            one = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts)
+            TK._batch_chunk = batch_chunk
+            assert torch.equal(one, pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))
     print("ok")
 ''')
 

@@ -366,7 +366,9 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     per_batch = isinstance(planes, torch.Tensor)
     scalars = (0.0, 0.0, 0.0) if per_batch else planes
     fence = 0 if interpreting() else HDAO_FENCE
-    chunk = plan["chunk"]
+    # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
+    # output offsets all stay below 2**31 elements.
+    chunk = min(plan["chunk"], _batch_chunk(depth, nrm, out))
     for b0 in range(0, b, chunk):
         nb = min(chunk, b - b0)
         d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
@@ -430,28 +432,39 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
     out = torch.empty(b, 1, h, w, dtype=uvz.dtype, device=uvz.device)
     count = torch.zeros(1, dtype=torch.int32, device=uvz.device)
     blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
-    if skip:
-        lo = torch.empty(b * blocks_y * blocks_x, dtype=torch.float32, device=uvz.device)
-        hi = torch.empty_like(lo)
-        per_program = 32
-        bounds_k[(_cdiv(blocks_x, per_program), blocks_y, b)](
-            shadow_map, lo, hi, hs, ws, shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3), blocks_y,
-            blocks_x, BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=per_program, num_warps=4)
-    else:
-        lo = hi = count
     bias64 = _device_scalar(float(depth_bias), uvz.device) if depth_bias != 0.0 else count
-    n = b * h * w
-    if n:
+    chunk = _batch_chunk(shadow_map, uvz, out)  # int32 offsets inside each launch
+    for b0 in range(0, b if h * w else 0, chunk):
+        nb = min(chunk, b - b0)
+        sm, rv, o = (shadow_map, uvz, out) if nb == b else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb], out[b0:b0 + nb])
+        if skip:
+            lo = torch.empty(nb * blocks_y * blocks_x, dtype=torch.float32, device=uvz.device)
+            hi = torch.empty_like(lo)
+            per_program = 32
+            bounds_k[(_cdiv(blocks_x, per_program), blocks_y, nb)](
+                sm, lo, hi, hs, ws, sm.stride(0), sm.stride(2), sm.stride(3), blocks_y, blocks_x,
+                BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=per_program, num_warps=4)
+        else:
+            lo = hi = count
+        n = nb * h * w
         fused_k[(_cdiv(n, PCF_BLOCK),)](
-            shadow_map, uvz, out, count, lo, hi, bias64, n, h, w, hs, ws,
-            shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3),
-            uvz.stride(0), uvz.stride(1), uvz.stride(2), uvz.stride(3), out.stride(0), out.stride(2), out.stride(3),
+            sm, rv, o, count, lo, hi, bias64, n, h, w, hs, ws, sm.stride(0), sm.stride(2), sm.stride(3),
+            rv.stride(0), rv.stride(1), rv.stride(2), rv.stride(3), o.stride(0), o.stride(2), o.stride(3),
             blocks_y, blocks_x, f32(float(depth_bias)),
             SIZE=size, TAPS=tuple(tuple(r) for r in taps), GX=(0.0, *map(float, wx), 0.0),
             GY=(0.0, *map(float, wy), 0.0), SEPARABLE=separable_factors is not None, INV_TOTAL=inv_total,
             HAS_BIAS=depth_bias != 0.0, SKIP=skip, SKIP_BLOCK=PCF_SKIP_BLOCK,
             SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=PCF_BLOCK, num_warps=PCF_WARPS)
     return out, count
+
+
+def _batch_chunk(*tensors: torch.Tensor) -> int:
+    """Batch elements per launch such that every element offset in ``tensors`` fits in int32."""
+    per_image = max([t[0].numel() if t.shape[0] else 1 for t in tensors] + [t.stride(0) for t in tensors] + [1])
+    if per_image > 2**31 - 1:
+        raise ValueError(f"one image of {per_image} elements is too large for the Triton kernels' int32 offsets; "
+                         "use engine='shift' / method='gather'")
+    return max(1, (2**31 - 1) // per_image)
 
 
 def _cdiv(a: int, b: int) -> int:
