@@ -45,6 +45,7 @@ _CHUNK_PIXELS_OTHER = 1 << 22
 # The early-rejection loads reach 9 texels (mirror of (8, -1) is (-9, 0)).
 REJECTION_REACH = max(max(abs(c) for c in (px, py, px + 1, py + 1)) for px, py in REJECTION_OFFSETS)
 
+
 def exporting() -> bool:
     """True under ``torch.export`` (and the ONNX export built on it), False under plain ``torch.compile``.
 
