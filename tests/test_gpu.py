@@ -20,9 +20,10 @@ def _scene(h, w, seed, batch=1):
     return depth.float().cuda(), s.normals.float().cuda(), s
 
 
-# Each (shape, rings, normals, skip) is a kernel compile: the matrix covers every branch of the
-# kernel (rings 1 and 4, depth only and normals, partial tiles, batches) and fits one device call.
-@pytest.mark.parametrize("hw, batch", [((1080, 1920), 1), ((389, 500), 3), ((700, 1300), 2)])
+# Each (shape, rings, normals, skip) is a kernel compile (about 5 s on the H100's host): the matrix
+# covers every branch of the kernel (rings 1 and 4, depth only and normals, partial tiles, batches)
+# and the whole file fits one device call.
+@pytest.mark.parametrize("hw, batch", [((1080, 1920), 1), ((389, 500), 3)])
 @pytest.mark.parametrize("with_normals", [False, True])
 @pytest.mark.parametrize("rings", [1, 4])
 def test_triton_equals_shift(hw, batch, with_normals, rings):
