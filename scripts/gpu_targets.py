@@ -37,6 +37,25 @@ def timed(fn, repeats=50):
     return statistics.median(times)
 
 
+def graph_time(fn, repeats=50):
+    """Median time of ``fn`` replayed as a CUDA graph: the call without its host cost (what the
+    GPU needs), or None when it cannot be captured."""
+    try:
+        stream = torch.cuda.Stream()
+        stream.wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(stream):
+            for _ in range(3):
+                fn()
+        torch.cuda.current_stream().wait_stream(stream)
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            fn()
+    except Exception as exc:  # a measurement aid only
+        print(f"graph capture failed: {type(exc).__name__}: {exc}", flush=True)
+        return None
+    return timed(graph.replay, repeats)
+
+
 def kernel_times(fn):
     """Per-kernel CUDA time (us) of one call, from the profiler."""
     from torch.profiler import ProfilerActivity, profile
@@ -131,6 +150,13 @@ def hdao_part(add, d1, n1, d8, kw, rows):
         torch.cuda.synchronize()
         rows.append({"case": f"host time per call, {name} (no sync)", "us": round(host, 1)})
         print(rows[-1], flush=True)
+    for name, fn in [("depth b1 skip=True", lambda: hdao(d1, engine="triton", **kw)),
+                     ("depth b1 skip=False", lambda: hdao(d1, engine="triton", skip=False, **kw)),
+                     ("depth b8 skip=True", lambda: hdao(d8, engine="triton", **kw)),
+                     ("normals b1 skip=True", lambda: hdao(d1, normals=n1, engine="triton", **kw))]:
+        us = graph_time(fn)
+        rows.append({"case": f"hdao ring4 {name} triton as a CUDA graph", "us": None if us is None else round(us, 1)})
+        print(rows[-1], flush=True)
     rows.append({"case": "kernels ring4 depth b1 skip=False", "kernels_us": kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))})
     rows.append({"case": "kernels ring4 normals b1 skip=True", "kernels_us": kernel_times(lambda: hdao(d1, normals=n1, engine="triton", **kw))})
     print(rows[-2], rows[-1], flush=True)
@@ -155,6 +181,9 @@ def pcf_part(add, s, dev, rows):
     print(rows[-1], flush=True)
     add("pcf 8x8 gaussian triton skip=True", lambda: pcf(sm, uvz, method="triton", **pk))
     add("pcf 8x8 gaussian triton skip=False", lambda: pcf(sm, uvz, method="triton", skip=False, **pk))
+    us = graph_time(lambda: pcf(sm, uvz, method="triton", **pk))
+    rows.append({"case": "pcf 8x8 gaussian triton skip=True as a CUDA graph", "us": None if us is None else round(us, 1)})
+    print(rows[-1], flush=True)
     add("pcf 8x8 gaussian gather eager", lambda: pcf(sm, uvz, method="gather", **pk), 10)
     rows.append({"case": "kernels pcf 8x8 triton skip=True", "kernels_us": kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))})
     print(rows[-1], flush=True)
@@ -168,11 +197,14 @@ def skip_part(dev, rows):
         assert torch.equal(hdao(dd, engine="triton"), hdao(dd, engine="triton", skip=False))
         on = timed(lambda: hdao(dd, engine="triton"))
         off = timed(lambda: hdao(dd, engine="triton", skip=False))
+        g_on = graph_time(lambda: hdao(dd, engine="triton"))
+        g_off = graph_time(lambda: hdao(dd, engine="triton", skip=False))
         k_on = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton")).items() if k.startswith("hdao_"))
         k_off = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton", skip=False)).items() if k.startswith("hdao_"))
         rows.append({"case": f"skip sweep active={st.active_fraction:.2f}", "skip_us": round(on, 1), "full_us": round(off, 1),
                      "ratio": round(on / off, 3), "kernels_skip_us": round(k_on, 1), "kernels_full_us": round(k_off, 1),
-                     "kernel_ratio": round(k_on / k_off, 3)})
+                     "kernel_ratio": round(k_on / k_off, 3),
+                     "graph_ratio": None if g_on is None or g_off is None else round(g_on / g_off, 3)})
         print(rows[-1], flush=True)
         print(f"skip sweep: active tiles {st.active_fraction:.2f}: skip {on:.1f} us, full {off:.1f} us, ratio {on / off:.2f}", flush=True)
 
