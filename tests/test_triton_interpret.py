@@ -18,12 +18,11 @@ SCRIPT = textwrap.dedent('''
     import sys
     sys.path.insert(0, "tests")
     import torch
-    from torch_hdao import scenes
+    from torch_hdao import hdao, pcf, scenes
+    from torch_hdao import triton_kernels as TK
     from torch_hdao.pcf import tap_weights
-    from torch_hdao.triton_kernels import pcf_triton
     from reference import pcf_reference
 
-    from torch_hdao import hdao
     s = scenes.render(40, 70, seed=2)
     g = torch.Generator().manual_seed(1)
     noisy = (s.depth + 1e-4 * torch.rand(s.depth.shape, generator=g)).clamp(0, 1)
@@ -54,13 +53,11 @@ SCRIPT = textwrap.dedent('''
     _, stats = hdao(flat_top, near=s.near, far=s.far, engine="triton", return_stats=True)
     assert stats.tiles_computed < stats.tiles_total
     # Launches split by batch (what int32 offsets need for huge batches) give the same output.
-    from torch_hdao import triton_kernels as TK
     whole = hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton")
     batch_chunk = TK._batch_chunk
     TK._batch_chunk = lambda *t: 1
     assert torch.equal(hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton"), whole)
     TK._batch_chunk = batch_chunk
-    from torch_hdao import pcf
     g = torch.Generator().manual_seed(0)
     for size, kernel, bias in [(2, "uniform", 0.0), (5, "gaussian", 0.003), (4, "explicit", 0.01)]:
         sm = torch.rand(2, 1, 20, 24, generator=g)
