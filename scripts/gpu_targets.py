@@ -1,4 +1,5 @@
-"""Issue 7's targets on CUDA, with the baselines in the same run (median of CUDA-event timings).
+"""Issue 7's targets on CUDA, with the baselines in the same run (median of CUDA-event timings,
+``torch_hdao.bench.measure``).
 
     python scripts/gpu_targets.py [--sweep] [--json OUT.json]
 
@@ -8,7 +9,6 @@ warps, fence spacing) at 1920x1080 ring 4 and keeps the fastest for the rest of 
 
 import argparse
 import json
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -19,22 +19,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from torch_hdao import hdao, lights, pcf, scenes  # noqa: E402
 from torch_hdao import triton_kernels as TK  # noqa: E402
-from torch_hdao.bench import active_fraction_depth  # noqa: E402
+from torch_hdao.bench import active_fraction_depth, measure  # noqa: E402
 
 
 def timed(fn, repeats=50):
-    for _ in range(3):
-        fn()
-    torch.cuda.synchronize()
-    times = []
-    for _ in range(repeats):
-        a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-        a.record()
-        fn()
-        b.record()
-        torch.cuda.synchronize()
-        times.append(a.elapsed_time(b) * 1e3)
-    return statistics.median(times)
+    """Median microseconds of ``fn`` by CUDA events: the benchmark's own measurement."""
+    return measure(fn, torch.device("cuda"), repeats, 0.0)[1] * 1e3
 
 
 def graph_time(fn, repeats=50):

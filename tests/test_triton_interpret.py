@@ -55,7 +55,7 @@ SCRIPT = textwrap.dedent('''
     # Launches split by batch (what int32 offsets need for huge batches) give the same output.
     whole = hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton")
     batch_chunk = TK._batch_chunk
-    TK._batch_chunk = lambda *t: 1
+    TK._batch_chunk = lambda *t, **k: 1
     assert torch.equal(hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton"), whole)
     TK._batch_chunk = batch_chunk
     g = torch.Generator().manual_seed(0)
@@ -79,7 +79,7 @@ SCRIPT = textwrap.dedent('''
             filtered[skip] = stats.filtered
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         if size == 2:  # PCF split by batch too
-            TK._batch_chunk = lambda *t: 1
+            TK._batch_chunk = lambda *t, **k: 1
             one = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts)
             TK._batch_chunk = batch_chunk
             assert torch.equal(one, pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))

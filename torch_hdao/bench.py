@@ -390,13 +390,16 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     return records
 
 
+# The extras that tell configurations apart (the others are results or notes).
+_KEY_EXTRAS = ("skip", "sweep", "active_fraction", "samples", "images")
+
+
 def _config_key(c: dict[str, Any]) -> str:
-    """What identifies a configuration, from a Config's fields or a record."""
-    extra = c.get("extra") or {k: v for k, v in c.items() if k in ("skip", "sweep", "active_fraction", "samples", "images")}
+    """What identifies a configuration, from a Config's fields or a record (extras flattened in)."""
+    extra = c.get("extra") or c
     fields = [c["op"], c["variant"], c.get("rings"), c.get("size"), c.get("normals"), c.get("kernel"),
               str(c["dtype"]).replace("torch.", ""), list(c["shape"]), bool(c["compiled"])]
-    return json.dumps(fields + sorted((k, v) for k, v in extra.items() if k in ("skip", "sweep", "active_fraction", "samples", "images")),
-                      default=str)
+    return json.dumps(fields + sorted((k, v) for k, v in extra.items() if k in _KEY_EXTRAS), default=str)
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:

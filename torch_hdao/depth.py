@@ -6,7 +6,7 @@ import torch
 
 from .check import check_choice, check_image, check_near_far
 
-__all__ = ["camera_z", "CONVENTIONS", "working_dtype", "plane_constants"]
+__all__ = ["camera_z", "CONVENTIONS", "working_dtype", "plane_values", "plane_constants"]
 
 CONVENTIONS = ("d3d", "reversed", "opengl", "linear")
 
@@ -23,18 +23,24 @@ def _plane(value: float | torch.Tensor, like: torch.Tensor) -> float | torch.Ten
     return float(value)
 
 
-def plane_constants(near: float | torch.Tensor, far: float | torch.Tensor, convention: str, batch: int,
-                    device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """The constants of :func:`camera_z`'s ``z = n f / (n + t span)`` per batch element, (B, 3).
+def plane_values(near: float | torch.Tensor, far: float | torch.Tensor,
+                 convention: str) -> tuple[float | torch.Tensor, float | torch.Tensor, float | torch.Tensor]:
+    """``(n f, span, n)`` of :func:`camera_z`'s ``z = n f / (n + t span)``, in float64.
 
-    Columns ``n f``, ``span`` (``f - n``, halved for OpenGL) and ``n``, formed in float64 exactly as
-    :func:`camera_z` forms them and then rounded to ``dtype``: a fused kernel that evaluates the
-    formula with these values and the same float32 operations gives :func:`camera_z`'s bits.
+    ``span`` is ``f - n``, halved for OpenGL (its ``t = (1 - d) / 2`` folded in). Python floats
+    give Python floats, float64 tensors give float64 tensors: every path that evaluates the
+    formula (the torch engines, the Triton kernel) rounds these same values.
     """
     span_scale = 0.5 if convention == "opengl" else 1.0
+    return near * far, (far - near) * span_scale, near
+
+
+def plane_constants(near: float | torch.Tensor, far: float | torch.Tensor, convention: str, batch: int,
+                    device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """:func:`plane_values` per batch element as a (B, 3) tensor of ``dtype``, for a fused kernel."""
     n = torch.as_tensor(near, dtype=torch.float64, device=device).reshape(-1).expand(batch)
     f = torch.as_tensor(far, dtype=torch.float64, device=device).reshape(-1).expand(batch)
-    return torch.stack([n * f, (f - n) * span_scale, n], 1).to(dtype)
+    return torch.stack(plane_values(n, f, convention), 1).to(dtype)
 
 
 def camera_z(
@@ -91,14 +97,9 @@ def camera_z(
     if convention == "linear":
         z = d.to(out_dtype)
         return z.clone() if z is depth else z  # never hand back the caller's tensor itself
-    if convention == "d3d":
-        t, span_scale = 1.0 - d, 1.0
-    elif convention == "reversed":
-        t, span_scale = d, 1.0
-    else:  # opengl: t = (1 - d) / 2, folded into the span constant
-        t, span_scale = 1.0 - d, 0.5
-    n, f = _plane(near, depth), _plane(far, depth)
-    near_far, span = n * f, (f - n) * span_scale  # float64 (Python or tensor), formed once
+    # opengl: t = (1 - d) / 2, the half folded into the span constant
+    t = d if convention == "reversed" else 1.0 - d
+    near_far, span, n = plane_values(_plane(near, depth), _plane(far, depth), convention)  # float64, formed once
     # As tensors of the working dtype: a traced graph would otherwise store Python floats through
     # float32 (torch.onnx does), and eager arithmetic rounds them to the working dtype anyway.
     near_far, span, n = (torch.as_tensor(v, dtype=torch.float64, device=d.device).to(work)

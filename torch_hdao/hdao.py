@@ -63,7 +63,7 @@ def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any, work: 
         else:
             engine = "shift"
     if engine == "triton":
-        if not ((device.type == "cuda" and _triton_ok()) or _triton_interpreting()):
+        if not _triton_usable(device):
             raise ValueError(f"engine='triton' needs a CUDA device and an importable Triton; got device {device}")
         if work != torch.float32:
             raise ValueError("engine='triton' computes in float32; pass float32, float16 or bfloat16 depth, "
@@ -87,10 +87,10 @@ def _triton_ok() -> bool:
     return available()
 
 
-def _triton_interpreting() -> bool:
-    from .triton_kernels import interpreting
+def _triton_usable(device: torch.device) -> bool:
+    from .triton_kernels import usable
 
-    return interpreting()
+    return usable(device)
 
 
 def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict[str, Any]) -> None:
@@ -240,17 +240,16 @@ def hdao(
 
     tile = E.TILE_SIZE
     tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
+    scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
     if engine == "triton" and b * h * w > 0:
         # Depth in, AO out, in two kernels (camera Z, then everything else per tile).
-        from .depth import plane_constants
+        from .depth import plane_constants, plane_values
         from .triton_kernels import f32, hdao_triton
 
-        scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
         if isinstance(near, torch.Tensor) or isinstance(far, torch.Tensor):
             planes = plane_constants(near, far, convention, b, depth.device, torch.float32)
-        else:  # the same float64 arithmetic on the host, no tensors: the call stays two launches
-            span = (float(far) - float(near)) * (0.5 if convention == "opengl" else 1.0)
-            planes = (f32(float(near) * float(far)), f32(span), f32(float(near)))
+        else:  # on the host, no tensors: the call stays two launches
+            planes = tuple(f32(v) for v in plane_values(float(near), float(far), convention))
         # Thresholds as the float32 values the 0-d tensors of the other engines hold.
         ao, flags = hdao_triton(
             depth, normals if (use_normals or normal_rejection) else None, planes, rings, scale,
@@ -287,7 +286,6 @@ def hdao(
         tiles_computed = tiles_total
         total_units = valley_pairs(rings, (1.0, 1.0)).total_units
     else:
-        scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
         pairs = valley_pairs(rings, scale)
         total_units = pairs.total_units
         reach = pairs.reach

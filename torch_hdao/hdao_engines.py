@@ -40,8 +40,8 @@ TILE_SIZE = 32
 # On the CPU 64 Ki pixels (about 1 MB per float32 temporary) stay in cache; on a GPU each chunk
 # costs a launch per operation and pair, so chunks are 4 Mi pixels (16 MB per temporary, all the
 # active tiles of a 1920x1080 image in one or two chunks).
-_CHUNK_PIXELS = {"cpu": 1 << 16}
-_CHUNK_PIXELS_OTHER = 1 << 22
+_CHUNK_PIXELS = 1 << 16
+_CHUNK_PIXELS_GPU = 1 << 22
 # The early-rejection loads reach 9 texels (mirror of (8, -1) is (-9, 0)).
 REJECTION_REACH = max(max(abs(c) for c in (px, py, px + 1, py + 1)) for px, py in REJECTION_OFFSETS)
 
@@ -286,7 +286,8 @@ def valley_units_tiled(
             s0, s1, s2 = padded.stride()
             # (B, hb, wb, span, span) view: tile (ty, tx) with its apron.
             tiled.append(padded.as_strided((b, hb, wb, span, span), (s0, tile * s1, tile * s2, s1, s2)))
-        per_chunk = max(1, _CHUNK_PIXELS.get(sources[0].device.type, _CHUNK_PIXELS_OTHER) // (tile * tile))
+        chunk_pixels = _CHUNK_PIXELS if sources[0].device.type == "cpu" else _CHUNK_PIXELS_GPU
+        per_chunk = max(1, chunk_pixels // (tile * tile))
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             if engine is valley_units_shift:

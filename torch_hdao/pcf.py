@@ -98,9 +98,9 @@ def _resolve_method(method: str, separable: bool, device: torch.device | None = 
         if tracing():
             raise ValueError("method='triton' does not compile or export (a Triton kernel is not an export op); "
                              "use method='auto', 'reference', 'decomposed' or 'gather'")
-        from .triton_kernels import available, interpreting
+        from .triton_kernels import usable
 
-        if not ((device is not None and device.type == "cuda" and available()) or interpreting()):
+        if not usable(device):
             raise ValueError(f"method='triton' needs a CUDA device and an importable Triton; got device {device}")
         if receiver_plane_bias:
             raise ValueError("method='triton' does not implement receiver_plane_bias; use method='gather'")

@@ -12,6 +12,7 @@ import torch
 from kornia.geometry.depth import depth_to_3d_v2
 
 from .check import check_image, check_int_range, check_positive
+from .depth import working_dtype
 
 __all__ = ["ssao", "sphere_samples"]
 
@@ -55,7 +56,7 @@ def ssao(camera_z: torch.Tensor, intrinsics: torch.Tensor, *, samples: int = 16,
     check_int_range(samples, "samples", 1)
     check_positive(radius, "radius")
     b, _, h, w = camera_z.shape
-    work = torch.float64 if camera_z.dtype == torch.float64 else torch.float32
+    work = working_dtype(camera_z.dtype)
     z = camera_z[:, 0].to(work)
     k = intrinsics.to(camera_z.device, work).expand(b, 3, 3)
     points = depth_to_3d_v2(z, k)  # (B, H, W, 3)

@@ -20,7 +20,7 @@ import torch
 
 from .pattern import REJECTION_OFFSETS, valley_pairs
 
-__all__ = ["available", "interpreting", "hdao_triton", "pcf_triton"]
+__all__ = ["available", "interpreting", "usable", "hdao_triton", "pcf_triton"]
 
 
 def interpreting() -> bool:
@@ -33,6 +33,11 @@ def interpreting() -> bool:
     except ImportError:
         return False
     return True
+
+
+def usable(device: torch.device | None) -> bool:
+    """Whether the kernels can run on ``device``: CUDA with Triton, or any device under the interpreter."""
+    return (device is not None and device.type == "cuda" and available()) or interpreting()
 
 
 @functools.lru_cache(maxsize=1)
@@ -320,12 +325,8 @@ def _hdao_plan(h: int, w: int, rings: int, scale: tuple[float, float], sources: 
         return dy * wp + r + dx - k, k
 
     table = tuple((*texel(*m), *texel(*t), float(u)) for m, t, u in zip(pairs.main, pairs.twin, pairs.weight_units))
-    plane = hp * wp
-    per_image = sources * vector * plane
-    if per_image > 2**31 - 1:
-        raise ValueError(f"depth of {h}x{w} is too large for engine='triton' (int32 offsets); use engine='shift'")
-    return dict(total_units=pairs.total_units, r=r, tiles=tiles_y * tiles_x, tiles_x=tiles_x, hp=hp, wp=wp, plane=plane, table=table,
-                centre=texel(0, 0), apron_blocks=_cdiv(tile + 2 * r, tile), chunk=max(1, (2**31 - 1) // per_image),
+    return dict(total_units=pairs.total_units, r=r, tiles=tiles_y * tiles_x, tiles_x=tiles_x, hp=hp, wp=wp,
+                plane=hp * wp, table=table, centre=texel(0, 0), apron_blocks=_cdiv(tile + 2 * r, tile),
                 reject_pairs=tuple((px, py, -(px + 1), -(py + 1)) for px, py in REJECTION_OFFSETS))
 
 
@@ -368,7 +369,7 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     fence = 0 if interpreting() else HDAO_FENCE
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
-    chunk = min(plan["chunk"], _batch_chunk(depth, nrm, out))
+    chunk = _batch_chunk(depth, nrm, out, scratch_per_image=sources * v * plane)
     for b0 in range(0, b, chunk):
         nb = min(chunk, b - b0)
         d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
@@ -458,9 +459,11 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
     return out, count
 
 
-def _batch_chunk(*tensors: torch.Tensor) -> int:
-    """Batch elements per launch such that every element offset in ``tensors`` fits in int32."""
-    per_image = max([t[0].numel() if t.shape[0] else 1 for t in tensors] + [t.stride(0) for t in tensors] + [1])
+def _batch_chunk(*tensors: torch.Tensor, scratch_per_image: int = 0) -> int:
+    """Batch elements per launch such that every element offset in ``tensors`` (and in a scratch
+    buffer of ``scratch_per_image`` elements an image) fits in int32."""
+    per_image = max([t[0].numel() if t.shape[0] else 1 for t in tensors] + [t.stride(0) for t in tensors]
+                    + [scratch_per_image, 1])
     if per_image > 2**31 - 1:
         raise ValueError(f"one image of {per_image} elements is too large for the Triton kernels' int32 offsets; "
                          "use engine='shift' / method='gather'")
