@@ -17,13 +17,15 @@ from torch_hdao import triton_kernels as TK  # noqa: E402
 from torch_hdao.pattern import default_kernel_scale  # noqa: E402
 
 TARGET = GPUTarget("cuda", 90, 32)
-FLOATS = {"accept", "reject", "accept_angle", "norm", "intensity", "normal_scale", "near_far", "span", "near", "bias32"}
+FLOATS = {"accept", "reject", "accept_hi", "accept_lo", "reject_hi", "reject_lo", "accept_angle", "norm", "intensity", "normal_scale", "near_far", "span", "near", "bias32"}
 
 
-def _compile(fn, constexprs, pointers, num_warps):
+def _compile(fn, constexprs, pointers, num_warps, divisible=()):
+    """Compile as a launch would: 16-byte aligned pointers, and the integers in ``divisible``
+    multiples of 16 (as Triton specialises them), so the vector loads are the real ones."""
     names = fn.arg_names
     signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
-    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in pointers}
+    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in (*pointers, *divisible)}
     src = triton.compiler.ASTSource(fn=fn, signature=signature, constexprs=constexprs, attrs=attrs)
     return triton.compile(src, target=TARGET, options={"num_warps": num_warps, "enable_fp_fusion": False})
 
@@ -41,25 +43,33 @@ def _stack_bytes(compiled) -> int:
     return max(int(v) for v in re.findall(r"STACK:(\d+)", usage))
 
 
-@pytest.mark.parametrize("rings, sources, reject, skip", [(4, 1, False, True), (4, 2, True, True), (1, 1, False, False)])
-def test_hdao_kernels_compile_without_spills(rings, sources, reject, skip):
+# The default row-strip kernel in full; the v2 tile kernel (HDAO_LAYOUT="tile") at ring 1 only, to
+# keep this file's compiles near a minute.
+@pytest.mark.parametrize("layout, rings, sources, reject, skip", [
+    ("rows", 4, 1, False, True), ("rows", 4, 2, True, True), ("rows", 1, 1, False, False), ("tile", 1, 2, True, True)])
+def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, skip):
     h, w = 1080, 1920
     plan = TK._hdao_plan(h, w, rings, default_kernel_scale(h, w), sources, 32, TK.VECTOR)
-    sources_k, ao_k, _, _ = TK._kernels()
+    sources_k, ao_k, _, _, rows_k = TK._kernels()
     ptr = "*fp32"
     _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=TK.VECTOR, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
                              BY=8, BX=128), {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
-    compiled = _compile(ao_k, dict(WP=plan["wp"], R=plan["r"], PAIRS=plan["table"], CENTRE=plan["centre"], SOURCES=sources,
-                                   REJECT=reject, REJECT_PAIRS=plan["reject_pairs"], SKIP=skip,
-                                   APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE),
-                        {"src_ptr": ptr, "normal_ptr": ptr, "out_ptr": ptr, "flag_ptr": "*i8"}, TK.HDAO_WARPS)
+    common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
+                  REJECT_PAIRS=plan["reject_pairs"], SKIP=skip, APRON_BLOCKS=plan["apron_blocks"], T=32,
+                  FENCE=TK.HDAO_FENCE)
+    if layout == "rows":
+        kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM), TK.HDAO_ROWS_WARPS
+    else:
+        kernel, constexprs, warps = ao_k, dict(common, PAIRS=plan["table"]), TK.HDAO_WARPS
+    compiled = _compile(kernel, constexprs, {"src_ptr": ptr, "normal_ptr": ptr, "out_ptr": ptr, "flag_ptr": "*i8"},
+                        warps, divisible=("plane", "copy_stride", "source_stride"))
     # A small stack is the division's slow path; the unfenced kernel needed kilobytes.
     assert _stack_bytes(compiled) <= 256
 
 
 @pytest.mark.parametrize("size, separable", [(8, True), (5, False)])
 def test_pcf_kernels_compile(size, separable):
-    _, _, bounds_k, fused_k = TK._kernels()
+    _, _, bounds_k, fused_k, _ = TK._kernels()
     ptr = "*fp32"
     _compile(bounds_k, dict(BLOCK=TK.PCF_SKIP_BLOCK, PER_PROGRAM=32), {"map_ptr": ptr, "lo_ptr": ptr, "hi_ptr": ptr}, 4)
     taps = tuple(tuple(0.5 for _ in range(size + 1)) for _ in range(size + 1))

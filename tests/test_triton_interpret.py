@@ -17,6 +17,7 @@ pytest.importorskip("triton", reason="Triton is in the dev extra; without it the
 SCRIPT = textwrap.dedent('''
     import sys
     sys.path.insert(0, "tests")
+    import numpy as np
     import torch
     from torch_hdao import hdao, pcf, scenes
     from torch_hdao import triton_kernels as TK
@@ -50,14 +51,51 @@ SCRIPT = textwrap.dedent('''
             assert got.dtype == want.dtype and torch.equal(got, want), (case.get("rings"), skip)
             if not skip:
                 assert stats.tiles_computed == stats.tiles_total
+    # Camera Z at the radii's exact float32 boundaries: the kernel compares texels with per-pixel
+    # thresholds (the largest a with fl(c - a) > accept, the smallest with fl(c - a) < reject);
+    # here every pixel of an 8x8 block is its family's centre or a texel one float32 step around
+    # a threshold, found by bisection on the float32 order. Tiny, huge, negative and infinite
+    # centres take the kernel's exact search instead of its candidates.
+    def bisect(c, test, want_largest):
+        lo, hi = -2139095042, 2139095041  # keys of -inf and +inf, one step out
+        key = lambda k: np.array([k if k >= 0 else k ^ 0x7FFFFFFF], np.int32).view(np.float32)[0]
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if test(c, key(mid)) == want_largest:
+                lo = mid
+            else:
+                hi = mid
+        return key(lo if want_largest else hi)
+
+    acc, rej = np.float32(0.00312), np.float32(0.43)
+    families = []
+    for c0 in [0.3, 0.5, 0.9, 1.0, 7.3, 123.4, 1e-9, 3e8, -2.0, float("inf")]:
+        c = np.float32(c0)
+        alpha = bisect(c, lambda c, a: c - a > acc, True)
+        rho = bisect(c, lambda c, a: c - a < rej, False)
+        near_values = [np.nextafter(t, np.float32(d)) for t in (alpha, rho) for d in (-np.inf, np.inf)]
+        families.append([c, c, alpha, rho, *near_values])
+    g = torch.Generator().manual_seed(3)
+    fam = torch.randint(len(families), (5, 9), generator=g).repeat_interleave(8, 0).repeat_interleave(8, 1)
+    pick = torch.randint(8, fam.shape, generator=g)
+    table = torch.tensor(np.array(families, np.float32))
+    with np.errstate(all="ignore"):
+        edges = table[fam, pick][None, None]
+    for opts in [dict(rings=4, kernel_scale=(1.0, 1.0)), dict(rings=2)]:
+        want = hdao(edges, convention="linear", engine="shift", skip=False, **opts)
+        assert (want < 1).any()
+        for skip in (True, False):
+            assert torch.equal(hdao(edges, convention="linear", engine="triton", skip=skip, **opts), want), opts
     _, stats = hdao(flat_top, near=s.near, far=s.far, engine="triton", return_stats=True)
     assert stats.tiles_computed < stats.tiles_total
     # Launches split by batch (what int32 offsets need for huge batches) give the same output.
     whole = hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton")
-    batch_chunk = TK._batch_chunk
-    TK._batch_chunk = lambda *t, **k: 1
+    chunk_limit = TK._chunk_limit
+    TK._chunk_limit = lambda per_image: 1
+    TK._hdao_recipe.cache_clear()
     assert torch.equal(hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton"), whole)
-    TK._batch_chunk = batch_chunk
+    TK._chunk_limit = chunk_limit
+    TK._hdao_recipe.cache_clear()
     g = torch.Generator().manual_seed(0)
     for size, kernel, bias in [(2, "uniform", 0.0), (5, "gaussian", 0.003), (4, "explicit", 0.01)]:
         sm = torch.rand(2, 1, 20, 24, generator=g)
@@ -79,9 +117,9 @@ SCRIPT = textwrap.dedent('''
             filtered[skip] = stats.filtered
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         if size == 2:  # PCF split by batch too
-            TK._batch_chunk = lambda *t, **k: 1
+            TK._chunk_limit = lambda per_image: 1
             one = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts)
-            TK._batch_chunk = batch_chunk
+            TK._chunk_limit = chunk_limit
             assert torch.equal(one, pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))
     print("ok")
 ''')

@@ -55,241 +55,9 @@ def available() -> bool:
 
 @functools.lru_cache(maxsize=None)
 def _kernels():
-    import triton
-    import triton.language as tl
+    from . import triton_jit as J  # imports Triton
 
-    @triton.jit
-    def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
-                     sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
-                     WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
-                     SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr):
-        # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
-        # the padded map shifted left by k texels, so every texel offset of the pattern is an
-        # aligned vector load from one of them.
-        b = tl.program_id(2)
-        py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None]
-        px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :]
-        m = (py < HP) & (px < WP)
-        y = tl.minimum(tl.maximum(py - R, 0), H - 1)  # clamp-to-edge addressing
-        if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
-            near_far = tl.load(consts_ptr + 3 * b)
-            span = tl.load(consts_ptr + 3 * b + 1)
-            near = tl.load(consts_ptr + 3 * b + 2)
-        for k in tl.static_range(V):
-            x = tl.minimum(tl.maximum(px - R + k, 0), W - 1)
-            d = tl.load(depth_ptr + b * sd_b + y * sd_y + x * sd_x).to(tl.float32)
-            # camera_z's operations in its order, each rounded (fp fusion is off): its bits.
-            if CONVENTION == 3:
-                z = d
-            else:
-                if CONVENTION == 1:
-                    t = d
-                else:
-                    t = 1.0 - d
-                z = tl.math.div_rn(near_far, near + t * span)
-            dst = out_ptr + b * plane + k * copy_stride + py * WP + px
-            tl.store(dst, z, mask=m)
-            if SOURCES == 2:
-                nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
-                tl.store(dst + source_stride, z + nz * normal_scale, mask=m)
-
-    @triton.jit
-    def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
-                tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
-                accept, reject, accept_angle, norm, intensity,
-                WP: tl.constexpr, R: tl.constexpr, PAIRS: tl.constexpr, CENTRE: tl.constexpr,
-                SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, SKIP: tl.constexpr,
-                APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr):
-        tile = tl.program_id(0)
-        b = tile // tiles_per_image
-        t = tile % tiles_per_image
-        y0 = (t // tiles_x) * T
-        x0 = (t % tiles_x) * T
-        ys = y0 + tl.arange(0, T)[:, None]
-        xs = x0 + tl.arange(0, T)[None, :]
-        inside = (ys < H) & (xs < W)
-        go = tile >= 0
-        factor = tl.zeros((T, T), dtype=tl.float32)
-        if REJECT:
-            # rejection_factor's operations in its order.
-            s = tl.zeros((T, T), dtype=tl.float32)
-            nb = normal_ptr + b * sn_b
-            for i in tl.static_range(4):
-                p1 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][1], 0), H - 1) * sn_y \
-                    + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][0], 0), W - 1) * sn_x
-                p2 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][3], 0), H - 1) * sn_y \
-                    + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][2], 0), W - 1) * sn_x
-                dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
-                    + tl.load(p1 + sn_c).to(tl.float32) * tl.load(p2 + sn_c).to(tl.float32)
-                dot = dot + tl.load(p1 + 2 * sn_c).to(tl.float32) * tl.load(p2 + 2 * sn_c).to(tl.float32)
-                s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
-            factor = 0.5 + s * 0.25
-            if SKIP:  # the kernel runs only where f > 0.5: a tile with no such pixel is done
-                go = tl.max((inside & (factor > 0.5)).to(tl.int32)) > 0
-        if SKIP:
-            # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
-            # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
-            # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
-            hit = tile < 0
-            for si in tl.static_range(SOURCES):
-                base = src_ptr + b * plane + si * source_stride
-                c = tl.load(base + (ys + R) * WP + (xs + R))
-                ok = inside & (c == c)
-                c_hi = tl.max(tl.where(ok, c, float("-inf")))
-                c_lo = tl.min(tl.where(ok, c, float("inf")))
-                a_lo = tl.full((T, T), float("inf"), tl.float32)
-                a_hi = tl.full((T, T), float("-inf"), tl.float32)
-                for by in tl.static_range(APRON_BLOCKS):
-                    for bx in tl.static_range(APRON_BLOCKS):
-                        ry = ys + by * T
-                        rx = xs + bx * T
-                        m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
-                        a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
-                        a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
-                        a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
-                hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
-            go = go & hit
-        units = tl.zeros((T, T), dtype=tl.float32)
-        if go:
-            row = (ys + R) * WP + xs
-            for si in tl.static_range(SOURCES):
-                base = src_ptr + b * plane + si * source_stride
-                c = tl.load(base + CENTRE[1] * copy_stride + row + CENTRE[0])
-                for p in tl.static_range(len(PAIRS)):
-                    # PAIRS[p]: main offset, main copy, twin offset, twin copy, weight units.
-                    a = tl.load(base + PAIRS[p][1] * copy_stride + row + PAIRS[p][0])
-                    bb = tl.load(base + PAIRS[p][3] * copy_stride + row + PAIRS[p][2])
-                    da = c - a
-                    db = c - bb
-                    # NaN must propagate as in torch.minimum (PTX min.f32 would drop it and let
-                    # a NaN twin form a valley): min.NaN / max.NaN, one instruction each.
-                    valley = (tl.minimum(da, db, propagate_nan=tl.PropagateNan.ALL) > accept) \
-                        & (tl.maximum(da, db, propagate_nan=tl.PropagateNan.ALL) < reject)
-                    units += tl.where(valley, PAIRS[p][4], 0.0)
-                    if FENCE > 0 and p % FENCE == FENCE - 1:
-                        # The arithmetic is pure, so the compiler would sink all of it below
-                        # the last load and keep every loaded value alive (spilling). Passing
-                        # the sum through an opaque move every FENCE pairs pins it here.
-                        units = tl.inline_asm_elementwise("mov.b32 $0, $1;", "=r,r", [units], dtype=tl.float32,
-                                                          is_pure=False, pack=1)
-        # hdao's epilogue, operation for operation.
-        if REJECT:
-            units = units * factor
-        occlusion = tl.math.div_rn(units, norm) * intensity
-        ao = 1.0 - tl.minimum(tl.maximum(occlusion, 0.0, propagate_nan=tl.PropagateNan.ALL), 1.0,
-                              propagate_nan=tl.PropagateNan.ALL)  # torch.clamp keeps NaN
-        if REJECT:
-            ao = tl.where(factor > 0.5, ao, 1.0)
-        tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=inside)
-        tl.store(flag_ptr + tile, go.to(tl.int8))
-
-    @triton.jit
-    def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x,
-                   BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
-        # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
-        # lights): the coarse bounds of the skip test. A program reads one row of PER_PROGRAM blocks.
-        b = tl.program_id(2)
-        by = tl.program_id(1)
-        bx0 = tl.program_id(0) * PER_PROGRAM
-        ys = by * BLOCK + tl.arange(0, BLOCK)[:, None]
-        xs = bx0 * BLOCK + tl.arange(0, BLOCK * PER_PROGRAM)[None, :]
-        m = (ys < HS) & (xs < WS)
-        tex = tl.load(map_ptr + b * sm_b + ys * sm_y + xs * sm_x, mask=m, other=0.0).to(tl.float32)
-        tex = tl.where(tex == tex, tex, float("-inf"))
-        lo = tl.min(tl.reshape(tl.where(m, tex, float("inf")), (BLOCK, PER_PROGRAM, BLOCK)), axis=2)
-        hi = tl.max(tl.reshape(tl.where(m, tex, float("-inf")), (BLOCK, PER_PROGRAM, BLOCK)), axis=2)
-        cells = bx0 + tl.arange(0, PER_PROGRAM)
-        dst = (b * blocks_y + by) * blocks_x + cells
-        tl.store(lo_ptr + dst, tl.min(lo, axis=0), mask=cells < blocks_x)
-        tl.store(hi_ptr + dst, tl.max(hi, axis=0), mask=cells < blocks_x)
-
-    @triton.jit
-    def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, n, H, W, HS, WS,
-                  sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, bias32,
-                  SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
-                  SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
-                  SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr):
-        # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
-        # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
-        # N x N footprint, each texel read once with its summed bilinear tap weight.
-        i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
-        m = i < n
-        b = i // (H * W)
-        r = i % (H * W)
-        y = r // W
-        x = r % W
-        src = uvz_ptr + b * su_b + y * su_y + x * su_x
-        u = tl.load(src, mask=m, other=0.0).to(tl.float32)
-        v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
-        z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
-        nan_receiver = (u != u) | (v != v) | (z != z)
-        pu = u.to(tl.float64) * WS.to(tl.float64)
-        pu = tl.minimum(tl.maximum(tl.where(pu == pu, pu, 0.0), -16777216.0), WS.to(tl.float64) + 16777216.0)
-        pv = v.to(tl.float64) * HS.to(tl.float64)
-        pv = tl.minimum(tl.maximum(tl.where(pv == pv, pv, 0.0), -16777216.0), HS.to(tl.float64) + 16777216.0)
-        start_x = pu - 0.5 - (SIZE - 2) * 0.5  # texel positions clamped 2**24 past the edge, as pcf()
-        start_y = pv - 0.5 - (SIZE - 2) * 0.5
-        fbx = tl.floor(start_x)
-        fby = tl.floor(start_y)
-        fx = (start_x - fbx).to(tl.float32)
-        fy = (start_y - fby).to(tl.float32)
-        bx = fbx.to(tl.int32)
-        by = fby.to(tl.int32)
-        zc = z
-        if HAS_BIAS:  # _compare_depth: fl(z - bias), one ulp up where it rounded down
-            rounded = z - bias32
-            down = rounded.to(tl.float64) < z.to(tl.float64) - tl.load(bias64_ptr)
-            bits = rounded.to(tl.int32, bitcast=True)
-            up = tl.where(rounded == 0.0, 1, tl.where(bits >= 0, bits + 1, bits - 1)).to(tl.float32, bitcast=True)
-            zc = tl.where(down, up, rounded)
-        vis = tl.where(nan_receiver, 1.0, 0.0)
-        todo = m & ~nan_receiver
-        plane = b * sm_b
-        if SKIP:
-            # Bounds over the blocks that hold the (clamped) footprint: coarser than the footprint,
-            # so "lit" and "shadowed" are only claimed where the exact test would claim them.
-            x0 = tl.minimum(tl.maximum(bx, 0), WS - 1) // SKIP_BLOCK
-            x1 = tl.minimum(tl.maximum(bx + SIZE - 1, 0), WS - 1) // SKIP_BLOCK
-            y0 = tl.minimum(tl.maximum(by, 0), HS - 1) // SKIP_BLOCK
-            y1 = tl.minimum(tl.maximum(by + SIZE - 1, 0), HS - 1) // SKIP_BLOCK
-            lo = tl.full((BLOCK,), float("inf"), tl.float32)
-            hi = tl.full((BLOCK,), float("-inf"), tl.float32)
-            for j in tl.static_range(SKIP_SPAN):
-                for k in tl.static_range(SKIP_SPAN):
-                    cell = (b * blocks_y + tl.minimum(y0 + j, y1)) * blocks_x + tl.minimum(x0 + k, x1)
-                    lo = tl.minimum(lo, tl.load(lo_ptr + cell, mask=todo, other=float("inf")))
-                    hi = tl.maximum(hi, tl.load(hi_ptr + cell, mask=todo, other=float("-inf")))
-            lit = (zc <= lo) & (zc > float("-inf"))
-            dark = zc > hi
-            vis = tl.where(todo & lit, 1.0, vis)
-            todo = todo & ~lit & ~dark
-        filtered = tl.sum(todo.to(tl.int32))
-        if filtered > 0:
-            gx0 = 1.0 - fx
-            gy0 = 1.0 - fy
-            acc = tl.zeros((BLOCK,), dtype=tl.float32)
-            for ty in tl.static_range(SIZE):
-                # Clamp-to-edge addressing; the N column offsets are shared by every row.
-                row_ptr = map_ptr + plane + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y
-                row_sum = tl.zeros((BLOCK,), dtype=tl.float32)
-                for tx in tl.static_range(SIZE):
-                    tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x, mask=todo,
-                                  other=0.0).to(tl.float32)
-                    if SEPARABLE:  # t(x, y) = Ty(y) Tx(x); the compiler keeps the 2N factors
-                        weight = gx0 * GX[tx + 1] + fx * GX[tx]
-                    else:  # TAPS holds w padded by a zero row and column on each side
-                        weight = gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
-                            + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
-                    row_sum += tl.where(zc <= tex, weight, 0.0)
-                if SEPARABLE:
-                    acc += (gy0 * GY[ty + 1] + fy * GY[ty]) * row_sum
-                else:
-                    acc += row_sum
-            vis = tl.where(todo, acc * INV_TOTAL, vis)
-        tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
-        tl.atomic_add(count_ptr, filtered)
-
-    return hdao_sources, hdao_ao, pcf_bounds, pcf_fused
+    return J.hdao_sources, J.hdao_ao, J.pcf_bounds, J.pcf_fused, J.hdao_rows
 
 
 # Copies of the padded camera Z, shifted by 0..VECTOR-1 texels, so that every pair's loads are
@@ -309,6 +77,12 @@ def f32(value: float) -> float:
         return math.copysign(math.inf, value)
 
 
+@functools.lru_cache(maxsize=256)
+def f32s(*values: float) -> tuple[float, ...]:
+    """:func:`f32` of each value, remembered (the per-call options of a kernel launch)."""
+    return tuple(f32(float(v)) for v in values)
+
+
 @functools.lru_cache(maxsize=64)
 def _hdao_plan(h: int, w: int, rings: int, scale: tuple[float, float], sources: int, tile: int, vector: int) -> dict:
     """Everything about a launch that depends only on the shape and the pattern, computed once:
@@ -326,8 +100,31 @@ def _hdao_plan(h: int, w: int, rings: int, scale: tuple[float, float], sources: 
 
     table = tuple((*texel(*m), *texel(*t), float(u)) for m, t, u in zip(pairs.main, pairs.twin, pairs.weight_units))
     return dict(total_units=pairs.total_units, r=r, tiles=tiles_y * tiles_x, tiles_x=tiles_x, hp=hp, wp=wp,
-                plane=hp * wp, table=table, centre=texel(0, 0), apron_blocks=_cdiv(tile + 2 * r, tile),
+                plane=hp * wp, table=table, groups=_row_groups(pairs, texel), centre=texel(0, 0),
+                apron_blocks=_cdiv(tile + 2 * r, tile),
                 reject_pairs=tuple((px, py, -(px + 1), -(py + 1)) for px, py in REJECTION_OFFSETS))
+
+
+def _row_groups(pairs, texel) -> tuple:
+    """The pairs as ``hdao_rows`` walks them: per gather and main-quad column, the main column's
+    top texel, the twin column's top texel and the weights of its two pairs. A quad's column
+    pairs main row 0 with twin row 1 and main row 1 with twin row 0 (``TWIN_COMPONENT``);
+    checked here against the pair list, so the kernel sums exactly the pairs of ``valley_pairs``."""
+    groups, covered = [], []
+    for g, (mq, tq) in enumerate(zip(pairs.main_quads, pairs.twin_quads)):
+        idx = [i for i in range(len(pairs)) if pairs.gather_index[i] == g]
+        for col in (0, 1):
+            mx, tx = mq[0] + col, tq[0] + 1 - col
+            top = [i for i in idx if pairs.main[i] == (mx, mq[1]) and pairs.twin[i] == (tx, tq[1] + 1)]
+            bottom = [i for i in idx if pairs.main[i] == (mx, mq[1] + 1) and pairs.twin[i] == (tx, tq[1])]
+            if len(top) != 1 or len(bottom) != 1:
+                raise AssertionError(f"gather {g}: the quad's pairs are not column pairs")
+            covered += top + bottom
+            groups.append((*texel(mx, mq[1]), *texel(tx, tq[1]),
+                           float(pairs.weight_units[top[0]]), float(pairs.weight_units[bottom[0]])))
+    if sorted(covered) != list(range(len(pairs))):
+        raise AssertionError("the row groups do not cover every valley pair once")
+    return tuple(groups)
 
 
 def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple[float, float, float] | torch.Tensor,
@@ -337,10 +134,12 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     """The whole of ``hdao`` in two kernels: depth in, AO out, bit-identical to the shift engine.
 
     ``hdao_sources`` writes camera Z (and the normal-offset Z) of the edge-padded map in
-    :data:`VECTOR` shifted copies; ``hdao_ao`` runs per tile: early-rejection factor, the exact
-    tile test, the valley sums (texel offsets as compile-time constants) and the normalisation.
-    The float32 operations are the torch engines' in the same order, with fp contraction off and
-    IEEE division, so every rounding is the same.
+    :data:`VECTOR` shifted copies; ``hdao_rows`` (or the v2 ``hdao_ao``, :data:`HDAO_LAYOUT`) runs
+    per tile: early-rejection factor, the exact tile test, the valley sums (texel offsets as
+    compile-time constants) and the normalisation. The float32 operations are the torch engines'
+    in the same order, with fp contraction off and IEEE division, so every rounding is the same.
+    Everything that depends only on the shapes and options is prepared once (:func:`_hdao_recipe`);
+    a call allocates its outputs and launches.
 
     Args:
         depth: (B, 1, H, W) depth, any float dtype but float64, on CUDA (or the CPU under the
@@ -355,40 +154,198 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     Returns:
         AO (B, 1, H, W) in ``depth``'s dtype, and a (B * tiles) int8 tensor: 1 where a tile was computed.
     """
-    sources_k, ao_k, _, _ = _kernels()
-    b, _, h, w = depth.shape
-    v, sources = VECTOR, 2 if use_normals else 1
-    plan = _hdao_plan(h, w, rings, kernel_scale, sources, tile, v)
-    norm = float((3 if use_normals else 2) * plan["total_units"])
-    hp, wp, plane, tiles = plan["hp"], plan["wp"], plan["plane"], plan["tiles"]
-    out = torch.empty_like(depth)
-    flags = torch.empty(b * tiles, dtype=torch.int8, device=depth.device)
-    nrm = normals if normals is not None else depth
     per_batch = isinstance(planes, torch.Tensor)
-    scalars = (0.0, 0.0, 0.0) if per_batch else planes
-    fence = 0 if interpreting() else HDAO_FENCE
-    # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
-    # output offsets all stay below 2**31 elements.
-    chunk = _batch_chunk(depth, nrm, out, scratch_per_image=sources * v * plane)
-    for b0 in range(0, b, chunk):
-        nb = min(chunk, b - b0)
+    nrm = normals if normals is not None else depth
+    recipe = _hdao_recipe(
+        tuple(depth.shape), depth.stride(), depth.dtype, tuple(nrm.shape), nrm.stride(), nrm.dtype, per_batch,
+        None if per_batch else tuple(planes), rings, kernel_scale, convention, use_normals, normal_rejection,
+        accept, reject, accept_angle, normal_scale, intensity, skip, tile,
+        (HDAO_LAYOUT, VECTOR, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG), interpreting())
+    sources_k, ao_k = recipe["kernels"]
+    b = depth.shape[0]
+    out = torch.empty(depth.shape, dtype=depth.dtype, device=depth.device)
+    flags = torch.empty(b * recipe["tiles"], dtype=torch.int8, device=depth.device)
+    for b0, nb, sources_args, ao_args in recipe["chunks"]:
         d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
         consts = planes[b0:b0 + nb] if per_batch else depth
-        scratch = torch.empty(sources * v * nb * plane, dtype=torch.float32, device=depth.device)
-        copy_stride, source_stride = nb * plane, v * nb * plane
-        sources_k[(_cdiv(wp, 128), _cdiv(hp, 8), nb)](
-            d, n, consts, scratch, h, w, hp, plane, copy_stride, source_stride,
-            d.stride(0), d.stride(2), d.stride(3), n.stride(0), n.stride(1), n.stride(2), n.stride(3), normal_scale,
-            *scalars, WP=wp, R=plan["r"], V=v, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
-            PER_BATCH=per_batch, BY=8, BX=128, num_warps=4, enable_fp_fusion=False)
-        ao_k[(nb * tiles,)](
-            scratch, n, o, flags[b0 * tiles:], h, w, plane, copy_stride, source_stride,
-            plan["tiles_x"], tiles, n.stride(0), n.stride(1), n.stride(2), n.stride(3),
-            o.stride(0), o.stride(2), o.stride(3), accept, reject, accept_angle, norm, intensity,
-            WP=wp, R=plan["r"], PAIRS=plan["table"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
-            REJECT_PAIRS=plan["reject_pairs"], SKIP=skip, APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
-            num_warps=HDAO_WARPS, enable_fp_fusion=False)
+        scratch = torch.empty(recipe["scratch"] * nb, dtype=torch.float32, device=depth.device)
+        f = flags if b0 == 0 else flags[b0 * recipe["tiles"]:]
+        _launch(sources_k, recipe["sources_grid"][nb], (d, n, consts, scratch), sources_args, recipe["sources_meta"],
+                recipe["key"])
+        _launch(ao_k, (nb * recipe["tiles"],), (scratch, n, o, f), ao_args, recipe["ao_meta"], recipe["key"])
     return out, flags
+
+
+# The tile kernel: "rows" (hdao_rows: 4-pixel columns per thread, per-pixel thresholds) or "tile"
+# (hdao_ao, v2: one pair at a time on the whole tile). TRITON_NOTES.md has both versions' times.
+HDAO_LAYOUT = "rows"
+# hdao_rows' valley test as five PTX instructions (inline asm) rather than Triton's nine.
+HDAO_ASM = True
+HDAO_ROWS_WARPS = 4
+# A register cap for hdao_rows (None: ptxas decides; ~164 registers, 3 programs an SM).
+HDAO_MAXNREG = None
+
+
+@functools.lru_cache(maxsize=64)
+def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch, planes, rings, kernel_scale,
+                 convention, use_normals, normal_rejection, accept, reject, accept_angle, normal_scale, intensity,
+                 skip, tile, build, interpret) -> dict:
+    """Everything about ``hdao_triton``'s launches that the shapes and options decide: the plan,
+    the scalar arguments, the compile-time constants, the batch chunks. ``build`` holds the
+    module's kernel settings (layout, vector width, warps, fence, asm, register cap)."""
+    layout, vector, warps, fence, asm, rows_warps, maxnreg = build
+    sources_k, ao_k, _, _, rows_k = _kernels()
+    b, _, h, w = shape
+    sources = 2 if use_normals else 1
+    plan = _hdao_plan(h, w, rings, kernel_scale, sources, tile, vector)
+    hp, wp, plane, tiles = plan["hp"], plan["wp"], plan["plane"], plan["tiles"]
+    norm = float((3 if use_normals else 2) * plan["total_units"])
+    scalars = (0.0, 0.0, 0.0) if per_batch else planes
+    fence = 0 if interpret else fence
+    # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
+    # output offsets all stay below 2**31 elements.
+    scratch = sources * vector * plane
+    per_image = max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch, 1)
+    if per_image > 2**31 - 1:
+        raise ValueError(f"one image of {per_image} elements is too large for the Triton kernels' int32 offsets; "
+                         "use engine='shift'")
+    chunk = min(b, _chunk_limit(per_image))
+    o_stride = (h * w, h * w, w, 1)  # the output is contiguous
+    chunks = []
+    for b0 in range(0, b, chunk):
+        nb = min(chunk, b - b0)
+        copy_stride, source_stride = nb * plane, vector * nb * plane
+        sources_args = (h, w, hp, plane, copy_stride, source_stride, d_stride[0], d_stride[2], d_stride[3],
+                        n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars)
+        ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
+                   n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
+        if layout == "rows":
+            ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity)
+        else:
+            ao_args += (accept_angle, norm, intensity)
+        chunks.append((b0, nb, sources_args, ao_args))
+    sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
+                        PER_BATCH=per_batch, BY=8, BX=128, num_warps=4, enable_fp_fusion=False)
+    common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
+                  REJECT_PAIRS=plan["reject_pairs"], SKIP=skip, APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
+                  enable_fp_fusion=False)
+    if layout == "rows":
+        ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, num_warps=rows_warps)
+        if maxnreg:
+            ao_meta["maxnreg"] = maxnreg
+    else:
+        ao_meta = dict(common, PAIRS=plan["table"], num_warps=warps)
+    return dict(kernels=(sources_k, rows_k if layout == "rows" else ao_k), tiles=tiles, scratch=scratch,
+                chunks=chunks, sources_meta=sources_meta, ao_meta=ao_meta,
+                sources_grid={nb: (_cdiv(wp, 128), _cdiv(hp, 8), nb) for _, nb, _, _ in chunks},
+                key=(shape, d_dtype, n_dtype, rings, kernel_scale, use_normals, normal_rejection, skip, tile, build,
+                     convention, per_batch))
+
+
+@functools.lru_cache(maxsize=64)
+def _radius_midpoints(accept: float, reject: float) -> tuple[float, float, float, float]:
+    """Where rounding makes ``fl(d)`` cross the radii: halfway between ``accept`` and the next
+    float32 above it, and between ``reject`` and the next below, each as two float32 halves
+    (a Triton float argument is float32) whose float64 sum is exact. ``hdao_rows`` derives its
+    threshold candidates from them."""
+    def step(x: float, direction: int) -> float:  # the neighbouring float32 of x >= 0
+        bits = struct.unpack("<i", struct.pack("<f", x))[0]
+        return struct.unpack("<f", struct.pack("<i", bits + direction))[0]
+
+    def halves(x: float) -> tuple[float, float]:
+        hi = f32(x)
+        return hi, f32(x - hi)
+
+    return (*halves((accept + step(accept, 1)) / 2), *halves((reject + step(reject, -1)) / 2))
+
+
+def _chunk_limit(per_image: int) -> int:
+    return max(1, (2**31 - 1) // per_image)
+
+
+# Launches with Triton's per-call work done once. kernel[grid](...) binds ~40 arguments, the pair
+# table among them, on every call: ~50 us of host time a launch, more than the GPU's work. The
+# compiled kernel's own launcher takes the argument list as is.
+_LAUNCHES: dict = {}
+
+
+def _launch(kernel, grid: tuple, tensors: tuple, scalars: tuple, meta: dict, config) -> None:
+    """``kernel[grid](*tensors, *scalars, **meta)``: the first call per specialisation goes through
+    Triton's launcher (which compiles and returns the compiled kernel); later calls go to the
+    compiled kernel's launcher directly. ``config`` is a small hashable that decides ``meta``.
+
+    The key holds what Triton specialises on: each tensor's dtype and 16-byte alignment, and the
+    scalars (Triton specialises integers on 1 and on divisibility by 16). Where this Triton's
+    compiled kernel does not take its argument list as expected, or a launch hook is set
+    (profilers), every call goes through ``kernel[grid]``.
+    """
+    key = (kernel, grid, config, scalars, tuple([(t.dtype, t.data_ptr() & 15 == 0) for t in tensors]))
+    args = tensors + scalars
+    fast = _LAUNCHES.get(key)
+    if fast is not None and not _launch_hooks():
+        fast(args)
+        return
+    compiled = kernel[grid](*args, **meta)
+    if fast is None:
+        if len(_LAUNCHES) > 512:
+            _LAUNCHES.clear()
+        _LAUNCHES[key] = _direct_launcher(compiled, kernel, grid, args, meta)
+
+
+def _direct_launcher(compiled, kernel, grid, args, meta):
+    """A function launching ``compiled`` with new pointers: the compiled kernel's ``run``, which
+    takes (grid, stream, function, metadata, hooks, every parameter)."""
+    slow = lambda a: kernel[grid](*a, **meta)  # noqa: E731
+    if interpreting():
+        return slow
+    try:
+        names = list(kernel.arg_names)
+        signature = compiled.src.signature
+        run, function, packed = compiled.run, compiled.function, compiled.packed_metadata
+    except Exception:  # another Triton's internals
+        return slow
+    if len(signature) == len(names):  # the launcher takes every parameter, constexprs included
+        tail = tuple(meta[n] for n in names[len(args):]) if all(n in meta for n in names[len(args):]) else None
+    elif len(signature) == len(args):  # only the run-time ones
+        tail = ()
+    else:
+        tail = None
+    if tail is None:
+        return slow
+    g = tuple(grid) + (1,) * (3 - len(grid))
+    raw_stream = getattr(torch._C, "_cuda_getCurrentRawStream", None)
+    if raw_stream is None:
+        return slow
+
+    def launch(a):
+        run(g[0], g[1], g[2], raw_stream(torch.cuda.current_device()), function, packed, None, None, None, *a, *tail)
+
+    return launch
+
+
+def _launch_hooks() -> bool:
+    """Whether a Triton launch hook is set (proton and other profilers): then every launch goes
+    through Triton's own path, which calls it."""
+    holder = _hook_holder()
+    # Newer Tritons hold a (usually empty) chain of hooks; older ones None or a function.
+    for h in (holder.launch_enter_hook, holder.launch_exit_hook):
+        if h is not None and getattr(h, "calls", True):
+            return True
+    return False
+
+
+@functools.lru_cache(maxsize=1)
+def _hook_holder():
+    """Where this Triton keeps its launch hooks: ``triton.knobs.runtime`` or ``CompiledKernel``."""
+    try:
+        from triton import knobs
+
+        knobs.runtime.launch_enter_hook  # noqa: B018
+        return knobs.runtime
+    except (ImportError, AttributeError):
+        from triton.compiler import CompiledKernel
+
+        return CompiledKernel
 
 
 @functools.lru_cache(maxsize=32)
@@ -420,16 +377,13 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
         Visibility (B, 1, H, W) in ``uvz``'s dtype, and the number of receivers filtered (a 1-element
         int32 tensor).
     """
-    _, _, bounds_k, fused_k = _kernels()
     b, _, h, w = uvz.shape
     hs, ws = shadow_map.shape[-2:]
-    size = len(W) + 1
-    taps = [[0.0] * (size + 1) for _ in range(size + 1)]
-    for j in range(size - 1):
-        for i in range(size - 1):
-            taps[j + 1][i + 1] = float(W[j][i])
-    wx, wy = separable_factors if separable_factors is not None else ([0.0] * (size - 1), [0.0] * (size - 1))
-    inv_total = 1.0 / math.fsum(math.fsum(row) for row in W)
+    wkey = W if isinstance(W, tuple) else tuple(tuple(map(float, row)) for row in W)
+    fkey = None if separable_factors is None else (tuple(map(float, separable_factors[0])),
+                                                   tuple(map(float, separable_factors[1])))
+    recipe = _pcf_recipe(wkey, fkey, float(depth_bias), bool(skip))
+    bounds_k, fused_k = recipe["kernels"]
     out = torch.empty(b, 1, h, w, dtype=uvz.dtype, device=uvz.device)
     count = torch.zeros(1, dtype=torch.int32, device=uvz.device)
     blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
@@ -441,22 +395,42 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
         if skip:
             lo = torch.empty(nb * blocks_y * blocks_x, dtype=torch.float32, device=uvz.device)
             hi = torch.empty_like(lo)
-            per_program = 32
-            bounds_k[(_cdiv(blocks_x, per_program), blocks_y, nb)](
-                sm, lo, hi, hs, ws, sm.stride(0), sm.stride(2), sm.stride(3), blocks_y, blocks_x,
-                BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=per_program, num_warps=4)
+            _launch(bounds_k, (_cdiv(blocks_x, PCF_BOUNDS_ROW), blocks_y, nb), (sm, lo, hi),
+                    (hs, ws, sm.stride(0), sm.stride(2), sm.stride(3), blocks_y, blocks_x),
+                    recipe["bounds_meta"], recipe["key"])
         else:
             lo = hi = count
         n = nb * h * w
-        fused_k[(_cdiv(n, PCF_BLOCK),)](
-            sm, rv, o, count, lo, hi, bias64, n, h, w, hs, ws, sm.stride(0), sm.stride(2), sm.stride(3),
-            rv.stride(0), rv.stride(1), rv.stride(2), rv.stride(3), o.stride(0), o.stride(2), o.stride(3),
-            blocks_y, blocks_x, f32(float(depth_bias)),
-            SIZE=size, TAPS=tuple(tuple(r) for r in taps), GX=(0.0, *map(float, wx), 0.0),
-            GY=(0.0, *map(float, wy), 0.0), SEPARABLE=separable_factors is not None, INV_TOTAL=inv_total,
-            HAS_BIAS=depth_bias != 0.0, SKIP=skip, SKIP_BLOCK=PCF_SKIP_BLOCK,
-            SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=PCF_BLOCK, num_warps=PCF_WARPS)
+        _launch(fused_k, (_cdiv(n, PCF_BLOCK),), (sm, rv, o, count, lo, hi, bias64),
+                (n, h, w, hs, ws, sm.stride(0), sm.stride(2), sm.stride(3), rv.stride(0), rv.stride(1), rv.stride(2),
+                 rv.stride(3), o.stride(0), o.stride(2), o.stride(3), blocks_y, blocks_x, recipe["bias32"]),
+                recipe["fused_meta"], recipe["key"])
     return out, count
+
+
+# Blocks of PCF_SKIP_BLOCK x PCF_SKIP_BLOCK texels a pcf_bounds program reads, in one row.
+PCF_BOUNDS_ROW = 32
+
+
+@functools.lru_cache(maxsize=64)
+def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool) -> dict:
+    """The compile-time constants of one filter: padded taps, factors, normalisation."""
+    has_bias = depth_bias != 0.0
+    _, _, bounds_k, fused_k, _ = _kernels()
+    size = len(W) + 1
+    taps = [[0.0] * (size + 1) for _ in range(size + 1)]
+    for j in range(size - 1):
+        for i in range(size - 1):
+            taps[j + 1][i + 1] = float(W[j][i])
+    wx, wy = factors if factors is not None else ([0.0] * (size - 1), [0.0] * (size - 1))
+    fused_meta = dict(SIZE=size, TAPS=tuple(tuple(r) for r in taps), GX=(0.0, *map(float, wx), 0.0),
+                      GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
+                      INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
+                      SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=PCF_BLOCK,
+                      num_warps=PCF_WARPS)
+    bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4)
+    return dict(kernels=(bounds_k, fused_k), fused_meta=fused_meta, bounds_meta=bounds_meta, bias32=f32(depth_bias),
+                key=(W, factors, has_bias, skip))
 
 
 def _batch_chunk(*tensors: torch.Tensor, scratch_per_image: int = 0) -> int:
@@ -467,7 +441,7 @@ def _batch_chunk(*tensors: torch.Tensor, scratch_per_image: int = 0) -> int:
     if per_image > 2**31 - 1:
         raise ValueError(f"one image of {per_image} elements is too large for the Triton kernels' int32 offsets; "
                          "use engine='shift' / method='gather'")
-    return max(1, (2**31 - 1) // per_image)
+    return _chunk_limit(per_image)
 
 
 def _cdiv(a: int, b: int) -> int:

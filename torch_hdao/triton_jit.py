@@ -1,0 +1,435 @@
+"""The Triton kernels' source (``@triton.jit``), imported only when a kernel is first needed: CPU-only
+installs never import Triton. The launches, plans and notes are in ``triton_kernels.py``.
+
+Each operator runs whole in its kernels: depth in, AO out (``hdao_sources``, then ``hdao_rows`` or
+the v2 ``hdao_ao``); uvz in, visibility out (``pcf_bounds`` for skipping, ``pcf_fused``). Every
+float32 operation the torch engines perform is performed here in the same order, with fp
+contraction off, IEEE division and NaN-propagating min/max.
+"""
+
+import triton
+import triton.language as tl
+
+@triton.jit
+def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
+                 sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
+                 WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
+                 SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr):
+    # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
+    # the padded map shifted left by k texels, so every texel offset of the pattern is an
+    # aligned vector load from one of them.
+    b = tl.program_id(2)
+    py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None]
+    px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :]
+    m = (py < HP) & (px < WP)
+    y = tl.minimum(tl.maximum(py - R, 0), H - 1)  # clamp-to-edge addressing
+    if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
+        near_far = tl.load(consts_ptr + 3 * b)
+        span = tl.load(consts_ptr + 3 * b + 1)
+        near = tl.load(consts_ptr + 3 * b + 2)
+    for k in tl.static_range(V):
+        x = tl.minimum(tl.maximum(px - R + k, 0), W - 1)
+        d = tl.load(depth_ptr + b * sd_b + y * sd_y + x * sd_x).to(tl.float32)
+        # camera_z's operations in its order, each rounded (fp fusion is off): its bits.
+        if CONVENTION == 3:
+            z = d
+        else:
+            if CONVENTION == 1:
+                t = d
+            else:
+                t = 1.0 - d
+            z = tl.math.div_rn(near_far, near + t * span)
+        dst = out_ptr + b * plane + k * copy_stride + py * WP + px
+        tl.store(dst, z, mask=m)
+        if SOURCES == 2:
+            nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
+            tl.store(dst + source_stride, z + nz * normal_scale, mask=m)
+
+@triton.jit
+def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
+            tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
+            accept, reject, accept_angle, norm, intensity,
+            WP: tl.constexpr, R: tl.constexpr, PAIRS: tl.constexpr, CENTRE: tl.constexpr,
+            SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, SKIP: tl.constexpr,
+            APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr):
+    tile = tl.program_id(0)
+    b = tile // tiles_per_image
+    t = tile % tiles_per_image
+    y0 = (t // tiles_x) * T
+    x0 = (t % tiles_x) * T
+    ys = y0 + tl.arange(0, T)[:, None]
+    xs = x0 + tl.arange(0, T)[None, :]
+    inside = (ys < H) & (xs < W)
+    go = tile >= 0
+    factor = tl.zeros((T, T), dtype=tl.float32)
+    if REJECT:
+        # rejection_factor's operations in its order.
+        s = tl.zeros((T, T), dtype=tl.float32)
+        nb = normal_ptr + b * sn_b
+        for i in tl.static_range(4):
+            p1 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][1], 0), H - 1) * sn_y \
+                + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][0], 0), W - 1) * sn_x
+            p2 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][3], 0), H - 1) * sn_y \
+                + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][2], 0), W - 1) * sn_x
+            dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
+                + tl.load(p1 + sn_c).to(tl.float32) * tl.load(p2 + sn_c).to(tl.float32)
+            dot = dot + tl.load(p1 + 2 * sn_c).to(tl.float32) * tl.load(p2 + 2 * sn_c).to(tl.float32)
+            s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
+        factor = 0.5 + s * 0.25
+        if SKIP:  # the kernel runs only where f > 0.5: a tile with no such pixel is done
+            go = tl.max((inside & (factor > 0.5)).to(tl.int32)) > 0
+    if SKIP:
+        # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
+        # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
+        # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
+        hit = tile < 0
+        for si in tl.static_range(SOURCES):
+            base = src_ptr + b * plane + si * source_stride
+            c = tl.load(base + (ys + R) * WP + (xs + R))
+            ok = inside & (c == c)
+            c_hi = tl.max(tl.where(ok, c, float("-inf")))
+            c_lo = tl.min(tl.where(ok, c, float("inf")))
+            a_lo = tl.full((T, T), float("inf"), tl.float32)
+            a_hi = tl.full((T, T), float("-inf"), tl.float32)
+            for by in tl.static_range(APRON_BLOCKS):
+                for bx in tl.static_range(APRON_BLOCKS):
+                    ry = ys + by * T
+                    rx = xs + bx * T
+                    m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
+                    a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
+                    a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
+                    a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
+            hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
+        go = go & hit
+    units = tl.zeros((T, T), dtype=tl.float32)
+    if go:
+        row = (ys + R) * WP + xs
+        for si in tl.static_range(SOURCES):
+            base = src_ptr + b * plane + si * source_stride
+            c = tl.load(base + CENTRE[1] * copy_stride + row + CENTRE[0])
+            for p in tl.static_range(len(PAIRS)):
+                # PAIRS[p]: main offset, main copy, twin offset, twin copy, weight units.
+                a = tl.load(base + PAIRS[p][1] * copy_stride + row + PAIRS[p][0])
+                bb = tl.load(base + PAIRS[p][3] * copy_stride + row + PAIRS[p][2])
+                da = c - a
+                db = c - bb
+                # NaN must propagate as in torch.minimum (PTX min.f32 would drop it and let
+                # a NaN twin form a valley): min.NaN / max.NaN, one instruction each.
+                valley = (tl.minimum(da, db, propagate_nan=tl.PropagateNan.ALL) > accept) \
+                    & (tl.maximum(da, db, propagate_nan=tl.PropagateNan.ALL) < reject)
+                units += tl.where(valley, PAIRS[p][4], 0.0)
+                if FENCE > 0 and p % FENCE == FENCE - 1:
+                    # The arithmetic is pure, so the compiler would sink all of it below
+                    # the last load and keep every loaded value alive (spilling). Passing
+                    # the sum through an opaque move every FENCE pairs pins it here.
+                    units = tl.inline_asm_elementwise("mov.b32 $0, $1;", "=r,r", [units], dtype=tl.float32,
+                                                      is_pure=False, pack=1)
+    # hdao's epilogue, operation for operation.
+    if REJECT:
+        units = units * factor
+    occlusion = tl.math.div_rn(units, norm) * intensity
+    ao = 1.0 - tl.minimum(tl.maximum(occlusion, 0.0, propagate_nan=tl.PropagateNan.ALL), 1.0,
+                          propagate_nan=tl.PropagateNan.ALL)  # torch.clamp keeps NaN
+    if REJECT:
+        ao = tl.where(factor > 0.5, ao, 1.0)
+    tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=inside)
+    tl.store(flag_ptr + tile, go.to(tl.int8))
+
+@triton.jit
+def _key(x):
+    # float32 -> int32 with the floats' order (-0 just below +0); NaNs lie beyond +-inf.
+    bits = x.to(tl.int32, bitcast=True)
+    return tl.where(bits < 0, bits ^ 0x7FFFFFFF, bits)
+
+@triton.jit
+def _unkey(k):
+    return tl.where(k < 0, k ^ 0x7FFFFFFF, k).to(tl.float32, bitcast=True)
+
+@triton.jit
+def _thresholds(c, accept, reject, accept_hi, accept_lo, reject_hi, reject_lo):
+    # fl(c - a) falls as a grows (rounding is monotonic), so "fl(c - a) > accept" holds exactly
+    # for a <= alpha and "fl(c - a) < reject" exactly for a >= rho. Candidates come from the
+    # exact float64 crossings c - m (m: the midpoint where rounding crosses the radius, given
+    # as two float32 halves); alpha and rho are then proved with the float32 test itself on
+    # the candidate and its neighbours. `ok` is False where that proof failed (the search
+    # below then decides): the thresholds are exact either way.
+    c64 = c.to(tl.float64)
+    ka = _key((c64 - (tl.cast(accept_hi, tl.float64) + tl.cast(accept_lo, tl.float64))).to(tl.float32))
+    kr = _key((c64 - (tl.cast(reject_hi, tl.float64) + tl.cast(reject_lo, tl.float64))).to(tl.float32))
+    a_m, a_0, a_p = _unkey(ka - 1), _unkey(ka), _unkey(ka + 1)
+    r_m, r_0, r_p = _unkey(kr - 1), _unkey(kr), _unkey(kr + 1)
+    alpha = tl.where(c - a_0 > accept, a_0, a_m)
+    rho = tl.where(c - r_0 < reject, r_0, r_p)
+    ok = (c - a_m > accept) & ~(c - a_p > accept) & ~(c - r_m < reject) & (c - r_p < reject)
+    nan = c != c  # no a passes either test
+    return tl.where(nan, c, alpha), tl.where(nan, c, rho), ok | nan
+
+@triton.jit
+def _search(c, alpha, rho, ok, accept, reject):
+    # Bisection over the ordered keys of every non-NaN float32 (33 steps), for the pixels whose
+    # candidates failed: the largest a with fl(c - a) > accept, the smallest with
+    # fl(c - a) < reject, NaN where there is none.
+    k_lo = tl.full(c.shape, -2139095042, tl.int64)  # key(-inf) - 1
+    k_hi = tl.full(c.shape, 2139095041, tl.int64)  # key(+inf) + 1
+    a_lo, a_hi, r_lo, r_hi = k_lo, k_hi, k_lo, k_hi
+    for _ in range(33):
+        a_mid = (a_lo + a_hi) >> 1
+        r_mid = (r_lo + r_hi) >> 1
+        pa = c - _unkey(a_mid.to(tl.int32)) > accept
+        pr = c - _unkey(r_mid.to(tl.int32)) < reject
+        a_lo = tl.where(pa, a_mid, a_lo)
+        a_hi = tl.where(pa, a_hi, a_mid)
+        r_hi = tl.where(pr, r_mid, r_hi)
+        r_lo = tl.where(pr, r_lo, r_mid)
+    found_a = tl.where(a_lo == k_lo, float("nan"), _unkey(a_lo.to(tl.int32)))
+    found_r = tl.where(r_hi == k_hi, float("nan"), _unkey(r_hi.to(tl.int32)))
+    return tl.where(ok, alpha, found_a), tl.where(ok, rho, found_r)
+
+@triton.jit
+def _valley(units, a, b, alpha, rho, weight: tl.constexpr, ASM: tl.constexpr):
+    # fl(c - a) and fl(c - b) both in (accept, reject)  <=>  max(a, b) <= alpha and
+    # min(a, b) >= rho; NaN propagates through min/max and fails both (as torch's does).
+    if ASM:  # five instructions: FMNMX.NAN x2, FSETP, FSET.AND (1.0 or 0.0), FFMA (exact: w or 0 added)
+        w = tl.full(a.shape, weight, tl.float32)
+        units = tl.inline_asm_elementwise(
+            "{ .reg .pred p; .reg .f32 hi, lo, v; max.NaN.f32 hi, $2, $3; min.NaN.f32 lo, $2, $3; "
+            "setp.ge.f32 p, lo, $5; set.le.and.f32.f32 v, hi, $4, p; fma.rn.f32 $0, v, $6, $1; }",
+            "=r,r,r,r,r,r,r", [units, a, b, alpha, rho, w], dtype=tl.float32, is_pure=True, pack=1)
+    else:
+        ok = (tl.maximum(a, b, propagate_nan=tl.PropagateNan.ALL) <= alpha) \
+            & (tl.minimum(a, b, propagate_nan=tl.PropagateNan.ALL) >= rho)
+        units = units + tl.where(ok, weight, 0.0)
+    return units
+
+@triton.jit
+def _fence(x):
+    # The arithmetic is pure, so the compiler would sink all of it below the last load and
+    # keep every loaded value alive (spilling): an opaque move of the running sums pins it.
+    return tl.inline_asm_elementwise("mov.b32 $0, $1;", "=r,r", [x], dtype=tl.float32, is_pure=False, pack=1)
+
+@triton.jit
+def _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: tl.constexpr):
+    # rejection_factor's operations in its order.
+    s = tl.zeros(ys.shape, dtype=tl.float32) + tl.zeros(xs.shape, dtype=tl.float32)
+    for i in tl.static_range(4):
+        p1 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][1], 0), H - 1) * sn_y \
+            + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][0], 0), W - 1) * sn_x
+        p2 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][3], 0), H - 1) * sn_y \
+            + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][2], 0), W - 1) * sn_x
+        dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
+            + tl.load(p1 + sn_c).to(tl.float32) * tl.load(p2 + sn_c).to(tl.float32)
+        dot = dot + tl.load(p1 + 2 * sn_c).to(tl.float32) * tl.load(p2 + 2 * sn_c).to(tl.float32)
+        s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
+    return 0.5 + s * 0.25
+
+@triton.jit
+def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT: tl.constexpr):
+    # hdao's epilogue, operation for operation.
+    if REJECT:
+        units = units * factor
+    occlusion = tl.math.div_rn(units, norm) * intensity
+    ao = 1.0 - tl.minimum(tl.maximum(occlusion, 0.0, propagate_nan=tl.PropagateNan.ALL), 1.0,
+                          propagate_nan=tl.PropagateNan.ALL)  # torch.clamp keeps NaN
+    if REJECT:
+        ao = tl.where(factor > 0.5, ao, 1.0)
+    tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=(ys < H) & (xs < W))
+
+@triton.jit
+def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
+              tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
+              accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity,
+              WP: tl.constexpr, R: tl.constexpr, GROUPS: tl.constexpr, CENTRE: tl.constexpr,
+              SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, SKIP: tl.constexpr,
+              APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr, ASM: tl.constexpr):
+    # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
+    # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
+    # test compares the texels themselves with per-pixel thresholds (see _thresholds).
+    tile = tl.program_id(0)
+    b = tile // tiles_per_image
+    t = tile % tiles_per_image
+    y0 = (t // tiles_x) * T
+    x0 = (t % tiles_x) * T
+    gy = y0 + tl.arange(0, T // 4)[:, None] * 4
+    xs = x0 + tl.arange(0, T)[None, :]
+    go = tile >= 0
+    f0 = tl.zeros((T // 4, T), dtype=tl.float32)
+    f1, f2, f3 = f0, f0, f0
+    if REJECT:
+        nb = normal_ptr + b * sn_b
+        f0 = _rejection(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        f1 = _rejection(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        f2 = _rejection(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        f3 = _rejection(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        if SKIP:  # the valleys count only where f > 0.5: a tile with no such pixel is done
+            live = (((gy < H) & (f0 > 0.5)) | ((gy + 1 < H) & (f1 > 0.5)) | ((gy + 2 < H) & (f2 > 0.5))
+                    | ((gy + 3 < H) & (f3 > 0.5))) & (xs < W)
+            go = tl.max(live.to(tl.int32)) > 0
+    if SKIP:
+        # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
+        # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
+        # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
+        ys = y0 + tl.arange(0, T)[:, None]
+        inside = (ys < H) & (xs < W)
+        hit = tile < 0
+        for si in tl.static_range(SOURCES):
+            base = src_ptr + b * plane + si * source_stride
+            c = tl.load(base + (ys + R) * WP + (xs + R))
+            ok = inside & (c == c)
+            c_hi = tl.max(tl.where(ok, c, float("-inf")))
+            c_lo = tl.min(tl.where(ok, c, float("inf")))
+            a_lo = tl.full((T, T), float("inf"), tl.float32)
+            a_hi = tl.full((T, T), float("-inf"), tl.float32)
+            for by in tl.static_range(APRON_BLOCKS):
+                for bx in tl.static_range(APRON_BLOCKS):
+                    ry = ys + by * T
+                    rx = xs + bx * T
+                    m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
+                    a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
+                    a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
+                    a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
+            hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
+        go = go & hit
+    u0 = tl.zeros((T // 4, T), dtype=tl.float32)
+    u1, u2, u3 = u0, u0, u0
+    if go:
+        row = (gy + R) * WP + xs
+        for si in tl.static_range(SOURCES):
+            base = src_ptr + b * plane + si * source_stride
+            centre = base + CENTRE[1] * copy_stride + row + CENTRE[0]
+            al0, rh0, ok0 = _thresholds(tl.load(centre), accept, reject, accept_hi, accept_lo, reject_hi, reject_lo)
+            al1, rh1, ok1 = _thresholds(tl.load(centre + WP), accept, reject, accept_hi, accept_lo, reject_hi, reject_lo)
+            al2, rh2, ok2 = _thresholds(tl.load(centre + 2 * WP), accept, reject, accept_hi, accept_lo, reject_hi,
+                                        reject_lo)
+            al3, rh3, ok3 = _thresholds(tl.load(centre + 3 * WP), accept, reject, accept_hi, accept_lo, reject_hi,
+                                        reject_lo)
+            if tl.max((~(ok0 & ok1 & ok2 & ok3)).to(tl.int32)) > 0:  # rare: extreme or tiny camera Z
+                al0, rh0 = _search(tl.load(centre), al0, rh0, ok0, accept, reject)
+                al1, rh1 = _search(tl.load(centre + WP), al1, rh1, ok1, accept, reject)
+                al2, rh2 = _search(tl.load(centre + 2 * WP), al2, rh2, ok2, accept, reject)
+                al3, rh3 = _search(tl.load(centre + 3 * WP), al3, rh3, ok3, accept, reject)
+            for q in tl.static_range(len(GROUPS)):
+                # GROUPS[q]: main texel (offset, copy), twin texel (offset, copy), weight units
+                # of the pair (main row 0, twin row 1) and of (main row 1, twin row 0).
+                mp = base + GROUPS[q][1] * copy_stride + row + GROUPS[q][0]
+                tp = base + GROUPS[q][3] * copy_stride + row + GROUPS[q][2]
+                m0, m1, m2, m3, m4 = tl.load(mp), tl.load(mp + WP), tl.load(mp + 2 * WP), tl.load(mp + 3 * WP), \
+                    tl.load(mp + 4 * WP)
+                t0, t1, t2, t3, t4 = tl.load(tp), tl.load(tp + WP), tl.load(tp + 2 * WP), tl.load(tp + 3 * WP), \
+                    tl.load(tp + 4 * WP)
+                u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5], ASM)
+                u1 = _valley(_valley(u1, m1, t2, al1, rh1, GROUPS[q][4], ASM), m2, t1, al1, rh1, GROUPS[q][5], ASM)
+                u2 = _valley(_valley(u2, m2, t3, al2, rh2, GROUPS[q][4], ASM), m3, t2, al2, rh2, GROUPS[q][5], ASM)
+                u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5], ASM)
+                if FENCE > 0 and q % FENCE == FENCE - 1:
+                    u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
+    _finish(u0, f0, out_ptr, b, gy, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+    _finish(u1, f1, out_ptr, b, gy + 1, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+    _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+    _finish(u3, f3, out_ptr, b, gy + 3, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+    tl.store(flag_ptr + tile, go.to(tl.int8))
+
+@triton.jit
+def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x,
+               BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
+    # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
+    # lights): the coarse bounds of the skip test. A program reads one row of PER_PROGRAM blocks.
+    b = tl.program_id(2)
+    by = tl.program_id(1)
+    bx0 = tl.program_id(0) * PER_PROGRAM
+    ys = by * BLOCK + tl.arange(0, BLOCK)[:, None]
+    xs = bx0 * BLOCK + tl.arange(0, BLOCK * PER_PROGRAM)[None, :]
+    m = (ys < HS) & (xs < WS)
+    tex = tl.load(map_ptr + b * sm_b + ys * sm_y + xs * sm_x, mask=m, other=0.0).to(tl.float32)
+    tex = tl.where(tex == tex, tex, float("-inf"))
+    lo = tl.min(tl.reshape(tl.where(m, tex, float("inf")), (BLOCK, PER_PROGRAM, BLOCK)), axis=2)
+    hi = tl.max(tl.reshape(tl.where(m, tex, float("-inf")), (BLOCK, PER_PROGRAM, BLOCK)), axis=2)
+    cells = bx0 + tl.arange(0, PER_PROGRAM)
+    dst = (b * blocks_y + by) * blocks_x + cells
+    tl.store(lo_ptr + dst, tl.min(lo, axis=0), mask=cells < blocks_x)
+    tl.store(hi_ptr + dst, tl.max(hi, axis=0), mask=cells < blocks_x)
+
+@triton.jit
+def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, n, H, W, HS, WS,
+              sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, bias32,
+              SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
+              SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
+              SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr):
+    # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
+    # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
+    # N x N footprint, each texel read once with its summed bilinear tap weight.
+    i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
+    m = i < n
+    b = i // (H * W)
+    r = i % (H * W)
+    y = r // W
+    x = r % W
+    src = uvz_ptr + b * su_b + y * su_y + x * su_x
+    u = tl.load(src, mask=m, other=0.0).to(tl.float32)
+    v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
+    z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
+    nan_receiver = (u != u) | (v != v) | (z != z)
+    pu = u.to(tl.float64) * WS.to(tl.float64)
+    pu = tl.minimum(tl.maximum(tl.where(pu == pu, pu, 0.0), -16777216.0), WS.to(tl.float64) + 16777216.0)
+    pv = v.to(tl.float64) * HS.to(tl.float64)
+    pv = tl.minimum(tl.maximum(tl.where(pv == pv, pv, 0.0), -16777216.0), HS.to(tl.float64) + 16777216.0)
+    start_x = pu - 0.5 - (SIZE - 2) * 0.5  # texel positions clamped 2**24 past the edge, as pcf()
+    start_y = pv - 0.5 - (SIZE - 2) * 0.5
+    fbx = tl.floor(start_x)
+    fby = tl.floor(start_y)
+    fx = (start_x - fbx).to(tl.float32)
+    fy = (start_y - fby).to(tl.float32)
+    bx = fbx.to(tl.int32)
+    by = fby.to(tl.int32)
+    zc = z
+    if HAS_BIAS:  # _compare_depth: fl(z - bias), one ulp up where it rounded down
+        rounded = z - bias32
+        down = rounded.to(tl.float64) < z.to(tl.float64) - tl.load(bias64_ptr)
+        bits = rounded.to(tl.int32, bitcast=True)
+        up = tl.where(rounded == 0.0, 1, tl.where(bits >= 0, bits + 1, bits - 1)).to(tl.float32, bitcast=True)
+        zc = tl.where(down, up, rounded)
+    vis = tl.where(nan_receiver, 1.0, 0.0)
+    todo = m & ~nan_receiver
+    plane = b * sm_b
+    if SKIP:
+        # Bounds over the blocks that hold the (clamped) footprint: coarser than the footprint,
+        # so "lit" and "shadowed" are only claimed where the exact test would claim them.
+        x0 = tl.minimum(tl.maximum(bx, 0), WS - 1) // SKIP_BLOCK
+        x1 = tl.minimum(tl.maximum(bx + SIZE - 1, 0), WS - 1) // SKIP_BLOCK
+        y0 = tl.minimum(tl.maximum(by, 0), HS - 1) // SKIP_BLOCK
+        y1 = tl.minimum(tl.maximum(by + SIZE - 1, 0), HS - 1) // SKIP_BLOCK
+        lo = tl.full((BLOCK,), float("inf"), tl.float32)
+        hi = tl.full((BLOCK,), float("-inf"), tl.float32)
+        for j in tl.static_range(SKIP_SPAN):
+            for k in tl.static_range(SKIP_SPAN):
+                cell = (b * blocks_y + tl.minimum(y0 + j, y1)) * blocks_x + tl.minimum(x0 + k, x1)
+                lo = tl.minimum(lo, tl.load(lo_ptr + cell, mask=todo, other=float("inf")))
+                hi = tl.maximum(hi, tl.load(hi_ptr + cell, mask=todo, other=float("-inf")))
+        lit = (zc <= lo) & (zc > float("-inf"))
+        dark = zc > hi
+        vis = tl.where(todo & lit, 1.0, vis)
+        todo = todo & ~lit & ~dark
+    filtered = tl.sum(todo.to(tl.int32))
+    if filtered > 0:
+        gx0 = 1.0 - fx
+        gy0 = 1.0 - fy
+        acc = tl.zeros((BLOCK,), dtype=tl.float32)
+        for ty in tl.static_range(SIZE):
+            # Clamp-to-edge addressing; the N column offsets are shared by every row.
+            row_ptr = map_ptr + plane + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y
+            row_sum = tl.zeros((BLOCK,), dtype=tl.float32)
+            for tx in tl.static_range(SIZE):
+                tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x, mask=todo,
+                              other=0.0).to(tl.float32)
+                if SEPARABLE:  # t(x, y) = Ty(y) Tx(x); the compiler keeps the 2N factors
+                    weight = gx0 * GX[tx + 1] + fx * GX[tx]
+                else:  # TAPS holds w padded by a zero row and column on each side
+                    weight = gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
+                        + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
+                row_sum += tl.where(zc <= tex, weight, 0.0)
+            if SEPARABLE:
+                acc += (gy0 * GY[ty + 1] + fy * GY[ty]) * row_sum
+            else:
+                acc += row_sum
+        vis = tl.where(todo, acc * INV_TOTAL, vis)
+    tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
+    tl.atomic_add(count_ptr, filtered)
