@@ -3,8 +3,8 @@
 
     python scripts/gpu_targets.py [--sweep] [--json OUT.json]
 
-``--sweep`` first times the Triton engine's build variants (vector width of the shifted copies,
-warps, fence spacing) at 1920x1080 ring 4 and keeps the fastest for the rest of the run.
+``--sweep`` first times the Triton engine's build variants (tile or row-strip kernel, inline-asm
+valley test, warps, register cap) at 1920x1080 ring 4 and keeps the fastest for the rest of the run.
 """
 
 import argparse
@@ -89,22 +89,33 @@ def main():
     want = hdao(d1, engine="shift", skip=False, **kw)
     want_n = hdao(d1, normals=n1, engine="shift", skip=False, **kw)
     if args.sweep and "hdao" in parts:
+        # (layout, vector, tile-kernel warps, fence, asm, rows-kernel warps, register cap)
+        variants = [("tile", 2, 8, 8, True, 4, None), ("rows", 2, 8, 8, True, 4, None), ("rows", 2, 8, 8, True, 4, 128)]
         best = None
-        for v, warps, fence in [(1, 8, 8), (2, 8, 8), (2, 8, 16), (4, 8, 8), (2, 4, 8)]:
-            TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE = v, warps, fence
-            t0 = time.time()
-            same = torch.equal(hdao(d1, engine="triton", skip=False, **kw), want)
-            compile_s = time.time() - t0
-            kern = kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))
-            us = sum(t for k, t in kern.items() if k.startswith("hdao_"))
-            rows.append({"case": f"sweep V={v} warps={warps} fence={fence} ring4 depth b1 skip=False", "kernels_us": kern,
-                         "exact": same, "compile_s": round(compile_s, 1)})
-            print(rows[-1], flush=True)
-            if same and (best is None or us < best[0]):
-                best = (us, v, warps, fence)
-        _, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE = best
-        print(f"best variant: VECTOR={TK.VECTOR} HDAO_WARPS={TK.HDAO_WARPS} HDAO_FENCE={TK.HDAO_FENCE}", flush=True)
-        rows.append({"case": "best variant", "VECTOR": TK.VECTOR, "HDAO_WARPS": TK.HDAO_WARPS, "HDAO_FENCE": TK.HDAO_FENCE})
+        for variant in variants:
+            (TK.HDAO_LAYOUT, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS,
+             TK.HDAO_MAXNREG) = variant
+            row = {"case": f"sweep {variant} ring4 b1 skip=False"}
+            try:
+                t0 = time.time()
+                row["exact"] = torch.equal(hdao(d1, engine="triton", skip=False, **kw), want)
+                row["exact_normals"] = torch.equal(hdao(d1, normals=n1, engine="triton", skip=False, **kw), want_n)
+                row["compile_s"] = round(time.time() - t0, 1)
+                kern = kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))
+                kern_n = kernel_times(lambda: hdao(d1, normals=n1, engine="triton", skip=False, **kw))
+                row["kernels_us"], row["kernels_normals_us"] = kern, kern_n
+                row["call_us"] = round(timed(lambda: hdao(d1, engine="triton", **kw)), 1)
+                us = sum(t for k, t in kern.items() if k.startswith("hdao_"))
+                if row["exact"] and row["exact_normals"] and (best is None or us < best[0]):
+                    best = (us, variant)
+            except Exception as exc:  # a variant this Triton cannot build
+                row["error"] = f"{type(exc).__name__}: {exc}"[:300]
+            rows.append(row)
+            print(row, flush=True)
+        (TK.HDAO_LAYOUT, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS,
+         TK.HDAO_MAXNREG) = best[1]
+        rows.append({"case": "best variant", "variant": best[1]})
+        print(rows[-1], flush=True)
 
     assert torch.equal(hdao(d1, engine="triton", **kw), want)
     assert torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n)

@@ -107,8 +107,26 @@ def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict
     check_bool(kw["return_stats"], "return_stats")
 
 
+_OPTION_NAMES = ("rings", "reject_radius", "accept_radius", "intensity", "normal_scale", "accept_angle", "use_normals",
+                 "normal_rejection", "skip", "kernel_scale", "convention", "engine")
+_CHECKED_OPTIONS: set = set()
+
+
 def _check_hdao_options(kw: dict[str, Any]) -> None:
-    """The checks that need no tensor: shared by ``hdao`` and ``HDAO.__init__``."""
+    """The checks that need no tensor: shared by ``hdao`` and ``HDAO.__init__``. A set of values
+    (with their types) that passed is remembered, so that a repeated call costs one lookup."""
+    try:
+        key = tuple([(type(kw[k]), kw[k]) for k in _OPTION_NAMES])
+        if key in _CHECKED_OPTIONS:
+            return
+    except TypeError:  # an unhashable value (a list): checked every time
+        key = None
+    _check_hdao_options_now(kw)
+    if key is not None and len(_CHECKED_OPTIONS) < 1024:
+        _CHECKED_OPTIONS.add(key)
+
+
+def _check_hdao_options_now(kw: dict[str, Any]) -> None:
     check_int_range(kw["rings"], "rings", 1, 4)
     check_positive(kw["reject_radius"], "reject_radius")
     check_positive(kw["accept_radius"], "accept_radius", allow_zero=True)
@@ -244,18 +262,19 @@ def hdao(
     if engine == "triton" and b * h * w > 0:
         # Depth in, AO out, in two kernels (camera Z, then everything else per tile).
         from .depth import plane_constants, plane_values
-        from .triton_kernels import f32, hdao_triton
+        from .triton_kernels import f32s, hdao_triton
 
         if isinstance(near, torch.Tensor) or isinstance(far, torch.Tensor):
             planes = plane_constants(near, far, convention, b, depth.device, torch.float32)
         else:  # on the host, no tensors: the call stays two launches
-            planes = tuple(f32(v) for v in plane_values(float(near), float(far), convention))
+            planes = f32s(*plane_values(float(near), float(far), convention))
         # Thresholds as the float32 values the 0-d tensors of the other engines hold.
+        accept, reject, angle, n_scale, gain = f32s(accept_radius, reject_radius, accept_angle, normal_scale, intensity)
         ao, flags = hdao_triton(
             depth, normals if (use_normals or normal_rejection) else None, planes, rings, scale,
             convention=convention, use_normals=use_normals, normal_rejection=normal_rejection,
-            accept=f32(accept_radius), reject=f32(reject_radius), accept_angle=f32(accept_angle),
-            normal_scale=f32(normal_scale), intensity=f32(intensity), skip=skip, tile=tile)
+            accept=accept, reject=reject, accept_angle=angle, normal_scale=n_scale, intensity=gain, skip=skip,
+            tile=tile)
         if return_stats:
             return ao, HDAOStats(tiles_total, int(flags.sum()), tile, engine)
         return ao

@@ -6,6 +6,7 @@ the methods are the seed talk's ways of computing exactly that filter with fewer
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -306,6 +307,19 @@ def _separable_factors(W: list[list[float]]) -> tuple[list[float], list[float]]:
     return wx, wy
 
 
+@functools.lru_cache(maxsize=64)
+def _standard_filter(size: int, kernel: str, sigma: float | None):
+    """``(W, 1 / sum(W), separable, factors)`` of a built-in kernel, W as a tuple of tuples.
+    ``separable`` picks the torch methods' path: uniform weights merge on both axes, the Gaussian
+    takes the talk's unique-weights path (per tap row), as PCF.md and the talk present it.
+    ``factors`` are the 1-D factors where W is their product (both kernels), for the Triton kernel."""
+    W = tap_weights(size, kernel, sigma)
+    factors = _separable_factors(W) if _is_separable(W) else None
+    if factors is not None:
+        factors = (tuple(factors[0]), tuple(factors[1]))
+    return tuple(map(tuple, W)), 1.0 / math.fsum([math.fsum(row) for row in W]), kernel == "uniform", factors
+
+
 def _is_separable(W: list[list[float]]) -> bool:
     wx, wy = _separable_factors(W)
     return all(abs(wy[j] * wx[i] - W[j][i]) <= 1e-14 * abs(W[j][i]) for j in range(len(W)) for i in range(len(W)))
@@ -413,22 +427,24 @@ def pcf(
     _check_pcf_options(opts)
     check_bool(return_stats, "return_stats")
 
-    W = tap_weights(size, kernel, sigma, weights)
-    inv_total = 1.0 / math.fsum([math.fsum(row) for row in W])
-    # Uniform and separable explicit weights merge on both axes; the Gaussian takes the talk's
-    # unique-weights path (per tap row), as PCF.md and the talk present it.
-    separable = kernel == "uniform" if weights is None else _is_separable(W)
+    if weights is None:  # the built-in filters' constants, made once per (size, kernel, sigma)
+        W, inv_total, separable, factors = _standard_filter(size, kernel, sigma)
+    else:
+        W = tap_weights(size, kernel, sigma, weights)
+        inv_total = 1.0 / math.fsum([math.fsum(row) for row in W])
+        separable = _is_separable(W)
+        factors = _separable_factors(W) if separable else None
     method = _resolve_method(method, separable, uvz.device, receiver_plane_bias, uvz.dtype)
     n_samples = samples_per_receiver(size, method if method != "triton" else "gather", separable)
     if method == "triton":  # uvz in, visibility out: the whole filter in the kernel
         from .triton_kernels import pcf_triton
 
-        factors = _separable_factors(W) if _is_separable(W) else None
         out, filtered = pcf_triton(shadow_map, uvz, W, float(depth_bias), skip, factors)
         if return_stats:
             return out, PCFStats(uvz.shape[0] * uvz.shape[-2] * uvz.shape[-1], int(filtered), method, n_samples)
         return out
 
+    W = [list(row) for row in W]  # the torch paths build rows of W as lists
     work = working_dtype(uvz.dtype)
     b, _, h, w = uvz.shape
     hs, ws = shadow_map.shape[-2:]
