@@ -31,8 +31,9 @@ def test_triton_equals_shift(hw, batch, with_normals, rings):
     nrm = normals if with_normals else None
     want = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=rings, engine="shift", skip=False)
     for skip in (True, False):
-        got = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=rings, engine="triton", skip=skip)
-        assert torch.equal(got, want), f"skip={skip}"
+        for call in range(2):  # the second call takes the direct launch path
+            got = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=rings, engine="triton", skip=skip)
+            assert torch.equal(got, want), f"skip={skip}, call {call}"
     assert (want < 1).any()
 
 
