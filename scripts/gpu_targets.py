@@ -90,7 +90,7 @@ def main():
     want_n = hdao(d1, normals=n1, engine="shift", skip=False, **kw)
     if args.sweep and "hdao" in parts:
         # (layout, vector, tile-kernel warps, fence, asm, rows-kernel warps, register cap)
-        variants = [("tile", 2, 8, 8, True, 4, None), ("rows", 2, 8, 8, True, 4, None), ("rows", 2, 8, 8, True, 4, 128)]
+        variants = [("tile", 2, 8, 8, True, 4, None), ("rows", 2, 8, 8, True, 4, None)]
         best = None
         for variant in variants:
             (TK.HDAO_LAYOUT, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS,
