@@ -165,14 +165,15 @@ def _thresholds(c, accept, reject, accept_hi, accept_lo, reject_hi, reject_lo):
     return tl.where(nan, c, alpha), tl.where(nan, c, rho), ok | nan
 
 @triton.jit
-def _search(c, alpha, rho, ok, accept, reject):
-    # Bisection over the ordered keys of every non-NaN float32 (33 steps), for the pixels whose
-    # candidates failed: the largest a with fl(c - a) > accept, the smallest with
-    # fl(c - a) < reject, NaN where there is none.
+def _search(c, alpha, rho, ok, accept, reject, steps):
+    # Bisection over the ordered keys of every non-NaN float32 (`steps` = 33), for the pixels
+    # whose candidates failed: the largest a with fl(c - a) > accept, the smallest with
+    # fl(c - a) < reject, NaN where there is none. `steps` is a run-time value so that this
+    # rare path stays a loop (unrolled, it slowed the compile).
     k_lo = tl.full(c.shape, -2139095042, tl.int64)  # key(-inf) - 1
     k_hi = tl.full(c.shape, 2139095041, tl.int64)  # key(+inf) + 1
     a_lo, a_hi, r_lo, r_hi = k_lo, k_hi, k_lo, k_hi
-    for _ in range(33):
+    for _ in range(steps):
         a_mid = (a_lo + a_hi) >> 1
         r_mid = (r_lo + r_hi) >> 1
         pa = c - _unkey(a_mid.to(tl.int32)) > accept
@@ -293,8 +294,10 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     u1, u2, u3 = u0, u0, u0
     if go:
         row = (gy + R) * WP + xs
-        for si in tl.static_range(SOURCES):
-            base = src_ptr + b * plane + si * source_stride
+        # A run-time loop over the sources: the pair code is compiled once, not once per source
+        # (unrolled, the normals kernel took minutes to compile on the H100's host).
+        for source in range(SOURCES):
+            base = src_ptr + b * plane + source * source_stride
             centre = base + CENTRE[1] * copy_stride + row + CENTRE[0]
             al0, rh0, ok0 = _thresholds(tl.load(centre), accept, reject, accept_hi, accept_lo, reject_hi, reject_lo)
             al1, rh1, ok1 = _thresholds(tl.load(centre + WP), accept, reject, accept_hi, accept_lo, reject_hi, reject_lo)
@@ -303,10 +306,11 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
             al3, rh3, ok3 = _thresholds(tl.load(centre + 3 * WP), accept, reject, accept_hi, accept_lo, reject_hi,
                                         reject_lo)
             if tl.max((~(ok0 & ok1 & ok2 & ok3)).to(tl.int32)) > 0:  # rare: extreme or tiny camera Z
-                al0, rh0 = _search(tl.load(centre), al0, rh0, ok0, accept, reject)
-                al1, rh1 = _search(tl.load(centre + WP), al1, rh1, ok1, accept, reject)
-                al2, rh2 = _search(tl.load(centre + 2 * WP), al2, rh2, ok2, accept, reject)
-                al3, rh3 = _search(tl.load(centre + 3 * WP), al3, rh3, ok3, accept, reject)
+                steps = 33 + tl.minimum(tile, 0)  # 33, opaque to the compiler
+                al0, rh0 = _search(tl.load(centre), al0, rh0, ok0, accept, reject, steps)
+                al1, rh1 = _search(tl.load(centre + WP), al1, rh1, ok1, accept, reject, steps)
+                al2, rh2 = _search(tl.load(centre + 2 * WP), al2, rh2, ok2, accept, reject, steps)
+                al3, rh3 = _search(tl.load(centre + 3 * WP), al3, rh3, ok3, accept, reject, steps)
             for q in tl.static_range(len(GROUPS)):
                 # GROUPS[q]: main texel (offset, copy), twin texel (offset, copy), weight units
                 # of the pair (main row 0, twin row 1) and of (main row 1, twin row 0).

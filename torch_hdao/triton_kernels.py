@@ -181,8 +181,10 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
 HDAO_LAYOUT = "rows"
 # hdao_rows' valley test as five PTX instructions (inline asm) rather than Triton's nine.
 HDAO_ASM = True
-HDAO_ROWS_WARPS = 4
-# A register cap for hdao_rows (None: ptxas decides; ~164 registers, 3 programs an SM).
+# 8 warps (one pixel column per thread) beat 4 (two, as 8-byte loads) and 16 on the H100: 61.1, 72.1
+# and 134.6 us at 1080p ring 4 (TRITON_NOTES.md).
+HDAO_ROWS_WARPS = 8
+# A register cap for hdao_rows (None: ptxas decides). 128 at 4 warps was no faster (73.6 us).
 HDAO_MAXNREG = None
 
 
