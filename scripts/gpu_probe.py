@@ -1,0 +1,63 @@
+"""One quick measurement of Triton HDAO build variants on CUDA: compile time, exactness against the
+shift engine, per-kernel GPU time (profiler), the call (CUDA events, synchronised per call, as
+the benchmark times it) and the host's time per call without synchronising.
+
+    python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals]
+
+Each variant is LAYOUT:WARPS[:MAXNREG] (``triton_kernels.HDAO_LAYOUT``, the row kernel's warps,
+its register cap). Session 3 ran it, one variant set per device call, for the figures in
+TRITON_NOTES.md (the device time left allowed nothing longer).
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from gpu_targets import kernel_times, timed  # noqa: E402
+from torch_hdao import hdao, scenes  # noqa: E402
+from torch_hdao import triton_kernels as TK  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rings", type=int, default=4)
+    ap.add_argument("--variants", default="tile:8,rows:8")
+    ap.add_argument("--normals", action="store_true")
+    args = ap.parse_args()
+    s = scenes.render(1080, 1920, seed=0)
+    d = s.depth.cuda()
+    kw = dict(near=s.near, far=s.far, rings=args.rings, skip=False, normals=s.normals.cuda() if args.normals else None)
+    want = hdao(d, engine="shift", **kw)
+    for variant in args.variants.split(","):
+        layout, warps, *cap = variant.split(":")
+        TK.HDAO_LAYOUT, TK.HDAO_MAXNREG = layout, int(cap[0]) if cap else None
+        if layout == "rows":
+            TK.HDAO_ROWS_WARPS = int(warps)
+        else:
+            TK.HDAO_WARPS = int(warps)
+        t0 = time.time()
+        got = hdao(d, engine="triton", **kw)
+        torch.cuda.synchronize()
+        compile_s = time.time() - t0
+        kernels = kernel_times(lambda: hdao(d, engine="triton", **kw))
+        call = timed(lambda: hdao(d, engine="triton", **kw))
+        torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(200):
+            hdao(d, engine="triton", **kw)
+        host = (time.perf_counter() - t0) / 200 * 1e6
+        torch.cuda.synchronize()
+        launchers = sorted({getattr(v, "__name__", "?") for v in TK._LAUNCHES.values()})
+        print(dict(variant=variant, rings=args.rings, normals=args.normals, exact=torch.equal(got, want),
+                   compile_s=round(compile_s, 1), kernels=kernels, call_us=round(call, 1), host_us=round(host, 1),
+                   launchers=launchers), flush=True)
+
+
+if __name__ == "__main__":
+    main()
