@@ -277,11 +277,13 @@ def _launch(kernel, grid: tuple, tensors: tuple, scalars: tuple, meta: dict, con
     compiled kernel's launcher directly. ``config`` is a small hashable that decides ``meta``.
 
     The key holds what Triton specialises on: each tensor's dtype and 16-byte alignment, and the
-    scalars (Triton specialises integers on 1 and on divisibility by 16). Where this Triton's
-    compiled kernel does not take its argument list as expected, or a launch hook is set
-    (profilers), every call goes through ``kernel[grid]``.
+    other scalars (Triton specialises integers on 1 and on divisibility by 16 and widens large
+    ones); float scalars are not specialised on. Where this Triton's compiled kernel does not
+    take its argument list as expected, or a launch hook is set (profilers), every call goes
+    through ``kernel[grid]``.
     """
-    key = (kernel, grid, config, scalars, tuple([(t.dtype, t.data_ptr() & 15 == 0) for t in tensors]))
+    key = (kernel, grid, config, tuple([a for a in scalars if type(a) is not float]),
+           tuple([(t.dtype, t.data_ptr() & 15 == 0) for t in tensors]))
     args = tensors + scalars
     fast = _LAUNCHES.get(key)
     if fast is not None and not _launch_hooks():

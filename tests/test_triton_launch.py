@@ -1,0 +1,84 @@
+"""The direct-launch path of the Triton kernels (``triton_kernels._launch``), with stand-ins for a
+jitted kernel and its compiled form: no GPU needed. On CUDA every launch after a
+specialisation's first goes this way (``tests/test_gpu.py`` calls each case twice for that)."""
+
+import pytest
+import torch
+
+pytest.importorskip("triton", reason="Triton is in the dev extra")
+
+from torch_hdao import triton_kernels as TK  # noqa: E402
+
+
+class Compiled:
+    """What kernel[grid](...) returns: a launcher that takes every parameter, constexprs included."""
+
+    def __init__(self, names):
+        self.src = type("Src", (), {"signature": dict.fromkeys(names)})()
+        self.function, self.packed_metadata, self.runs = 7, "meta", []
+
+    def run(self, *a):
+        self.runs.append(a)
+
+
+class Kernel:
+    arg_names = ["x_ptr", "y_ptr", "n", "scale", "BLOCK", "FLAG"]
+
+    def __init__(self):
+        self.slow, self.compiled = [], Compiled(self.arg_names)
+
+    def __getitem__(self, grid):
+        def launch(*args, **meta):
+            self.slow.append((grid, args, meta))
+            return self.compiled
+        return launch
+
+
+@pytest.fixture
+def kernel(monkeypatch):
+    monkeypatch.setattr(torch._C, "_cuda_getCurrentRawStream", lambda device: 1234, raising=False)
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 0)
+    monkeypatch.delenv("TRITON_INTERPRET", raising=False)
+    TK._LAUNCHES.clear()
+    yield Kernel()
+    TK._LAUNCHES.clear()
+
+
+def test_first_launch_binds_later_ones_go_direct(kernel):
+    x, y = torch.zeros(8), torch.zeros(8)
+    meta = dict(BLOCK=128, FLAG=True, num_warps=4)
+    TK._launch(kernel, (3,), (x, y), (8, 0.5), meta, "config")
+    assert len(kernel.slow) == 1 and kernel.compiled.runs == []
+    TK._launch(kernel, (3,), (x, y), (8, 0.5), meta, "config")
+    assert len(kernel.slow) == 1
+    (run,) = kernel.compiled.runs
+    # grid (padded to 3-D), stream, function, metadata, no hooks, then every parameter in order
+    assert run[:9] == (3, 1, 1, 1234, 7, "meta", None, None, None)
+    assert run[9:11] == (x, y) and run[11:] == (8, 0.5, 128, True)
+
+
+def test_specialisation_changes_take_triton_path_once(kernel):
+    x = torch.zeros(9)
+    meta = dict(BLOCK=128, FLAG=True)
+    TK._launch(kernel, (1,), (x, x), (9, 1.0), meta, "config")
+    TK._launch(kernel, (1,), (x[1:], x), (9, 1.0), meta, "config")  # 4-byte offset: another specialisation
+    TK._launch(kernel, (1,), (x, x), (16, 1.0), meta, "config")  # an integer Triton specialises on
+    TK._launch(kernel, (1,), (x.half(), x), (9, 1.0), meta, "config")  # another dtype
+    assert len(kernel.slow) == 4 and kernel.compiled.runs == []
+    TK._launch(kernel, (1,), (x[1:], x), (9, 2.0), meta, "config")  # a float is not specialised on
+    assert len(kernel.slow) == 4 and len(kernel.compiled.runs) == 1
+
+
+def test_hooks_and_other_launchers_use_tritons_path(kernel, monkeypatch):
+    x = torch.zeros(4)
+    meta = dict(BLOCK=128, FLAG=False)
+    TK._launch(kernel, (1,), (x, x), (4, 1.0), meta, "config")
+    monkeypatch.setattr(TK, "_launch_hooks", lambda: True)  # a profiler's launch hook
+    TK._launch(kernel, (1,), (x, x), (4, 1.0), meta, "config")
+    assert len(kernel.slow) == 2 and kernel.compiled.runs == []
+    monkeypatch.undo()
+    kernel.compiled.src.signature = {"x_ptr": 0}  # a launcher that takes some other argument list
+    TK._LAUNCHES.clear()
+    for _ in range(2):
+        TK._launch(kernel, (1,), (x, x), (4, 1.0), meta, "config")
+    assert len(kernel.slow) == 4 and kernel.compiled.runs == []
