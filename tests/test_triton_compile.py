@@ -55,12 +55,11 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=TK.VECTOR, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
                              BY=8, BX=128), {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
-                  REJECT_PAIRS=plan["reject_pairs"], SKIP=skip, APRON_BLOCKS=plan["apron_blocks"], T=32,
-                  FENCE=TK.HDAO_FENCE)
-    if layout == "rows":
+                  REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)
+    if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)
         kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM), TK.HDAO_ROWS_WARPS
     else:
-        kernel, constexprs, warps = ao_k, dict(common, PAIRS=plan["table"]), TK.HDAO_WARPS
+        kernel, constexprs, warps = ao_k, dict(common, PAIRS=plan["table"], SKIP=skip), TK.HDAO_WARPS
     compiled = _compile(kernel, constexprs, {"src_ptr": ptr, "normal_ptr": ptr, "out_ptr": ptr, "flag_ptr": "*i8"},
                         warps, divisible=("plane", "copy_stride", "source_stride"))
     # A small stack is the division's slow path; the unfenced kernel needed kilobytes.

@@ -10,6 +10,7 @@ contraction off, IEEE division and NaN-propagating min/max.
 import triton
 import triton.language as tl
 
+
 @triton.jit
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
@@ -44,6 +45,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
         if SOURCES == 2:
             nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
             tl.store(dst + source_stride, z + nz * normal_scale, mask=m)
+
 
 @triton.jit
 def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
@@ -135,15 +137,18 @@ def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, so
     tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=inside)
     tl.store(flag_ptr + tile, go.to(tl.int8))
 
+
 @triton.jit
 def _key(x):
     # float32 -> int32 with the floats' order (-0 just below +0); NaNs lie beyond +-inf.
     bits = x.to(tl.int32, bitcast=True)
     return tl.where(bits < 0, bits ^ 0x7FFFFFFF, bits)
 
+
 @triton.jit
 def _unkey(k):
     return tl.where(k < 0, k ^ 0x7FFFFFFF, k).to(tl.float32, bitcast=True)
+
 
 @triton.jit
 def _thresholds(c, accept, reject, accept_hi, accept_lo, reject_hi, reject_lo):
@@ -163,6 +168,7 @@ def _thresholds(c, accept, reject, accept_hi, accept_lo, reject_hi, reject_lo):
     ok = (c - a_m > accept) & ~(c - a_p > accept) & ~(c - r_m < reject) & (c - r_p < reject)
     nan = c != c  # no a passes either test
     return tl.where(nan, c, alpha), tl.where(nan, c, rho), ok | nan
+
 
 @triton.jit
 def _search(c, alpha, rho, ok, accept, reject, steps):
@@ -186,6 +192,7 @@ def _search(c, alpha, rho, ok, accept, reject, steps):
     found_r = tl.where(r_hi == k_hi, float("nan"), _unkey(r_hi.to(tl.int32)))
     return tl.where(ok, alpha, found_a), tl.where(ok, rho, found_r)
 
+
 @triton.jit
 def _valley(units, a, b, alpha, rho, weight: tl.constexpr, ASM: tl.constexpr):
     # fl(c - a) and fl(c - b) both in (accept, reject)  <=>  max(a, b) <= alpha and
@@ -202,11 +209,13 @@ def _valley(units, a, b, alpha, rho, weight: tl.constexpr, ASM: tl.constexpr):
         units = units + tl.where(ok, weight, 0.0)
     return units
 
+
 @triton.jit
 def _fence(x):
     # The arithmetic is pure, so the compiler would sink all of it below the last load and
     # keep every loaded value alive (spilling): an opaque move of the running sums pins it.
     return tl.inline_asm_elementwise("mov.b32 $0, $1;", "=r,r", [x], dtype=tl.float32, is_pure=False, pack=1)
+
 
 @triton.jit
 def _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: tl.constexpr):
@@ -223,6 +232,7 @@ def _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: t
         s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
     return 0.5 + s * 0.25
 
+
 @triton.jit
 def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT: tl.constexpr):
     # hdao's epilogue, operation for operation.
@@ -235,12 +245,14 @@ def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, int
         ao = tl.where(factor > 0.5, ao, 1.0)
     tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=(ys < H) & (xs < W))
 
-@triton.jit
+
+# skip_tiles is a run-time flag (not specialised on), so skip=True and skip=False share one compile.
+@triton.jit(do_not_specialize=["skip_tiles"])
 def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
               tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
-              accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity,
+              accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity, skip_tiles,
               WP: tl.constexpr, R: tl.constexpr, GROUPS: tl.constexpr, CENTRE: tl.constexpr,
-              SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, SKIP: tl.constexpr,
+              SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr,
               APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr, ASM: tl.constexpr):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
@@ -261,11 +273,11 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         f1 = _rejection(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
         f2 = _rejection(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
         f3 = _rejection(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
-        if SKIP:  # the valleys count only where f > 0.5: a tile with no such pixel is done
+        if skip_tiles != 0:  # the valleys count only where f > 0.5: a tile with no such pixel is done
             live = (((gy < H) & (f0 > 0.5)) | ((gy + 1 < H) & (f1 > 0.5)) | ((gy + 2 < H) & (f2 > 0.5))
                     | ((gy + 3 < H) & (f3 > 0.5))) & (xs < W)
             go = tl.max(live.to(tl.int32)) > 0
-    if SKIP:
+    if skip_tiles != 0:
         # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
         # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
         # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
@@ -332,6 +344,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     _finish(u3, f3, out_ptr, b, gy + 3, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     tl.store(flag_ptr + tile, go.to(tl.int8))
 
+
 @triton.jit
 def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x,
                BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
@@ -351,6 +364,7 @@ def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, bloc
     dst = (b * blocks_y + by) * blocks_x + cells
     tl.store(lo_ptr + dst, tl.min(lo, axis=0), mask=cells < blocks_x)
     tl.store(hi_ptr + dst, tl.max(hi, axis=0), mask=cells < blocks_x)
+
 
 @triton.jit
 def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, n, H, W, HS, WS,

@@ -221,22 +221,22 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                         n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars)
         ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
                    n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
-        if layout == "rows":
-            ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity)
+        if layout == "rows":  # skipping is a run-time flag there: one compile serves both
+            ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip))
         else:
             ao_args += (accept_angle, norm, intensity)
         chunks.append((b0, nb, sources_args, ao_args))
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, num_warps=4, enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
-                  REJECT_PAIRS=plan["reject_pairs"], SKIP=skip, APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
+                  REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
     if layout == "rows":
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
-        ao_meta = dict(common, PAIRS=plan["table"], num_warps=warps)
+        ao_meta = dict(common, PAIRS=plan["table"], SKIP=skip, num_warps=warps)
     return dict(kernels=(sources_k, rows_k if layout == "rows" else ao_k), tiles=tiles, scratch=scratch,
                 chunks=chunks, sources_meta=sources_meta, ao_meta=ao_meta,
                 sources_grid={nb: (_cdiv(wp, 128), _cdiv(hp, 8), nb) for _, nb, _, _ in chunks},
