@@ -265,18 +265,16 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     gy = y0 + tl.arange(0, T // 4)[:, None] * 4
     xs = x0 + tl.arange(0, T)[None, :]
     go = tile >= 0
-    f0 = tl.zeros((T // 4, T), dtype=tl.float32)
-    f1, f2, f3 = f0, f0, f0
+    nb = normal_ptr + b * sn_b
     if REJECT:
-        nb = normal_ptr + b * sn_b
-        f0 = _rejection(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
-        f1 = _rejection(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
-        f2 = _rejection(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
-        f3 = _rejection(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
         if skip_tiles != 0:  # the valleys count only where f > 0.5: a tile with no such pixel is done
-            live = (((gy < H) & (f0 > 0.5)) | ((gy + 1 < H) & (f1 > 0.5)) | ((gy + 2 < H) & (f2 > 0.5))
-                    | ((gy + 3 < H) & (f3 > 0.5))) & (xs < W)
-            go = tl.max(live.to(tl.int32)) > 0
+            # (The factors are computed again for the epilogue: kept alive across the pair loop,
+            # they made the normals kernel take minutes to compile.)
+            live = (gy < H) & (_rejection(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS) > 0.5)
+            for k in tl.static_range(1, 4):
+                live = live | ((gy + k < H)
+                               & (_rejection(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS) > 0.5))
+            go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
         # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
         # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
@@ -338,6 +336,13 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                 u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5], ASM)
                 if FENCE > 0 and q % FENCE == FENCE - 1:
                     u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
+    f0 = tl.zeros((T // 4, T), dtype=tl.float32)
+    f1, f2, f3 = f0, f0, f0
+    if REJECT:
+        f0 = _rejection(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        f1 = _rejection(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        f2 = _rejection(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        f3 = _rejection(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
     _finish(u0, f0, out_ptr, b, gy, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u1, f1, out_ptr, b, gy + 1, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
