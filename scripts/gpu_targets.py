@@ -90,7 +90,7 @@ def main():
     want_n = hdao(d1, normals=n1, engine="shift", skip=False, **kw)
     if args.sweep and "hdao" in parts:
         # (layout, vector, tile-kernel warps, fence, asm, rows-kernel warps, register cap)
-        variants = [("tile", 2, 8, 8, True, 4, None), ("rows", 2, 8, 8, True, 4, None)]
+        variants = [("tile", 2, 8, 8, True, 8, None), ("rows", 2, 8, 8, True, 8, None), ("rows", 2, 8, 8, True, 8, 64)]
         best = None
         for variant in variants:
             (TK.HDAO_LAYOUT, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS,
@@ -112,6 +112,8 @@ def main():
                 row["error"] = f"{type(exc).__name__}: {exc}"[:300]
             rows.append(row)
             print(row, flush=True)
+        if best is None:
+            raise SystemExit("no variant built and matched the shift engine")
         (TK.HDAO_LAYOUT, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS,
          TK.HDAO_MAXNREG) = best[1]
         rows.append({"case": "best variant", "variant": best[1]})
