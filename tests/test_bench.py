@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from torch_hdao import bench, groundtruth, metrics, scenes, ssao
+from torch_hdao import bench, groundtruth, hdao, metrics, scenes, ssao
 
 
 @pytest.mark.parametrize("d, h", [(0.25, 1.0), (1.0, 1.0), (2.0, 0.5)])
@@ -69,6 +69,7 @@ def test_quick_writes_well_formed_output(tmp_path):
     ran = [r for r in records if r["time_ms"] is not None]
     sweep = [r for r in ran if r.get("sweep") == "active_fraction"]
     assert {r["skip"] for r in sweep} == {True, False} and len({r["active_fraction"] for r in sweep}) >= 3
+    assert {r["skip"] for r in ran if r.get("sweep") == "scattered_tiles"} == {True, False}
     ran = [r for r in ran if not r.get("sweep")]
     assert {r["variant"] for r in ran if r["op"] == "hdao"} == {"shift", "index", "unfold"}
     assert {r["variant"] for r in ran if r["op"] == "pcf"} == {"reference", "decomposed", "gather"}
@@ -100,3 +101,12 @@ def test_time_limit_leaves_the_rest_for_resume(tmp_path):
     done = json.loads((out / "results.json").read_text())
     assert len(done) == meta["configurations_left"] and json.loads((out / "meta.json").read_text())["complete"]
     assert not (out / "results.partial.json").exists()
+
+
+def test_scattered_tiles_scene_skips_exactly():
+    """The sweep's scattered-tiles scene: some tiles skipped, output bit-identical to skip=False."""
+    d = bench.scattered_tiles_depth(0.12, 192, 320).float()
+    ao, stats = hdao(d, return_stats=True)
+    assert 0.05 < stats.active_fraction < 0.9
+    assert torch.equal(ao, hdao(d, skip=False))
+    assert (ao < 1).any()

@@ -296,6 +296,18 @@ def active_fraction_depth(fraction: float, h: int, w: int, seed: int = 0) -> tor
     return out
 
 
+def scattered_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> torch.Tensor:
+    """NDC depth (1, 1, H, W): the built-in scene in 32x32 tiles drawn at random with
+    ``probability``, a fronto-parallel wall elsewhere. The active tiles lie scattered, each with
+    its own apron (a wall tile beside a scene tile is active too): about 30% of the tiles are
+    active at ``probability=0.12``."""
+    depth, hit = _scene_depth(h, w, seed)
+    wall = torch.full_like(depth, float(depth[hit].median()))
+    g = torch.Generator().manual_seed(seed)
+    tiles = torch.rand(-(-h // 32), -(-w // 32), generator=g) < probability
+    return torch.where(tiles.repeat_interleave(32, 0).repeat_interleave(32, 1)[:h, :w], depth, wall)
+
+
 @functools.lru_cache(maxsize=4)
 def _scene_depth(h: int, w: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The scene's depth and hit mask, rendered once per size (ray casting a 1080p scene takes
@@ -308,16 +320,17 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
     """HDAO with and without skipping against the active fraction of tiles (same inputs)."""
     configs = []
     for b, h, w in shapes:
-        for fraction in (0.1, 0.3, 0.5, 1.0):
-            d = active_fraction_depth(fraction, h, w).to(device).float().expand(b, 1, h, w).contiguous()
+        scenes_ = [("active_fraction", active_fraction_depth(f, h, w)) for f in (0.1, 0.3, 0.5, 1.0)]
+        scenes_.append(("scattered_tiles", scattered_tiles_depth(0.12, h, w)))
+        for sweep, depth in scenes_:
+            d = depth.to(device).float().expand(b, 1, h, w).contiguous()
             _, stats = hdao(d, return_stats=True)
             for skip in (True, False):
                 def fn(d=d, skip=skip):
                     return hdao(d, skip=skip)
 
                 configs.append(Config("hdao", "auto", fn, None, (b, h, w), torch.float32, False, rings=4, normals=False,
-                                      extra={"skip": skip, "active_fraction": stats.active_fraction,
-                                             "sweep": "active_fraction"}))
+                                      extra={"skip": skip, "active_fraction": stats.active_fraction, "sweep": sweep}))
     return configs
 
 
@@ -328,10 +341,11 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     if hasattr(torch._dynamo.config, "recompile_limit"):
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 512)
     cache = Path(args.cache)
-    configs = [] if args.augment_only else build_configs(args, device, cache)
+    only = args.augment_only or args.skip_only
+    configs = [] if only else build_configs(args, device, cache)
     if not args.augment_only:
         configs += skip_configs(device, [(1, 144, 192)] if args.quick else [(1, 1080, 1920)])
-    if not args.quick:
+    if not args.quick and not args.skip_only:
         configs += augment_configs(device)
     records = []
     try:
@@ -533,14 +547,19 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                         cells.append((f(e[0]["time_ms"]) if e else "-") + (f" ({f(c[0]['time_ms'])})" if c else ""))
                     out.append(f"| {list(shape)} | {size} | {kernel} | " + " | ".join(cells) + f" | {f(max(r['err_vs_exact'] or 0 for r in sel))} |")
         out.append("")
-    sw = [r for r in records if r.get("sweep") == "active_fraction" and r["time_ms"]]
+    sw = [r for r in records if r.get("sweep") in ("active_fraction", "scattered_tiles") and r["time_ms"]]
     if sw:
-        out += ["**Skipping against the active fraction** (HDAO ring 4, depth only, engine auto)", "",
-                "| shape | active tiles | skip=True ms | skip=False ms | ratio |", "|---|---|---|---|---|"]
-        for frac in sorted({r["active_fraction"] for r in sw}):
-            on = next(r for r in sw if r["active_fraction"] == frac and r["skip"])
-            off = next(r for r in sw if r["active_fraction"] == frac and not r["skip"])
-            out.append(f"| {on['shape']} | {frac:.2f} | {f(on['time_ms'])} | {f(off['time_ms'])} | {on['time_ms'] / off['time_ms']:.2f} |")
+        out += ["**Skipping against the active fraction** (HDAO ring 4, depth only, engine auto; scene: the "
+                "built-in scene in the leftmost columns or in scattered 32x32 tiles, a wall elsewhere)", "",
+                "| shape | scene | active tiles | skip=True ms | skip=False ms | ratio |", "|---|---|---|---|---|---|"]
+        for sweep, frac in sorted({(r["sweep"], r["active_fraction"]) for r in sw}):
+            pair = [r for r in sw if r["sweep"] == sweep and r["active_fraction"] == frac]
+            on = next((r for r in pair if r["skip"]), None)
+            off = next((r for r in pair if not r["skip"]), None)
+            if on and off:
+                scene = "columns" if sweep == "active_fraction" else "scattered tiles"
+                out.append(f"| {on['shape']} | {scene} | {frac:.2f} | {f(on['time_ms'])} | {f(off['time_ms'])} | "
+                           f"{on['time_ms'] / off['time_ms']:.2f} |")
         out.append("")
     au = [r for r in records if r["op"] == "augment"]
     if au:
@@ -560,6 +579,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compile", choices=["all", "first-shape", "few", "none"], default="first-shape",
                    help="which configurations also run under torch.compile (compiling takes seconds each)")
     p.add_argument("--augment-only", action="store_true", help="only the augmentation throughput (640x480, batch 8)")
+    p.add_argument("--skip-only", action="store_true",
+                   help="only the skipping sweep (HDAO with and without skip=True against the active fraction)")
     p.add_argument("--memory-limit-gb", type=float, default=8.0, help="skip unfold configurations whose stack exceeds this")
     p.add_argument("--cache", default=os.environ.get("TORCH_HDAO_CACHE", str(Path.home() / ".cache" / "torch_hdao")),
                    help="where the ray-traced ground truth is cached")
