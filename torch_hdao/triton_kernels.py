@@ -1,9 +1,11 @@
-"""Triton kernels for CUDA: HDAO and PCF, each whole. Imported lazily; CPU-only
-installs never import Triton. Notes, floors and measurements: ``TRITON_NOTES.md`` beside this file.
+"""Triton kernels for CUDA, HDAO and PCF each whole: their plans, arguments and launches (the
+kernels' source is ``triton_jit.py``, imported on first use; CPU-only installs never import
+Triton). Notes, floors and measurements: ``TRITON_NOTES.md`` beside this file.
 
-Each operator runs whole in its kernels: depth in, AO out (``hdao_sources``, ``hdao_ao``); uvz in,
-visibility out (``pcf_bounds`` for skipping, ``pcf_fused``). Every float32 operation the torch
-engines perform is performed here in the same order, with fp contraction off, IEEE division and
+Each operator runs whole in its kernels: depth in, AO out (``hdao_sources``, then ``hdao_rows``);
+uvz in, visibility out (``pcf_bounds`` for skipping, ``pcf_fused``). The valley test is exact
+(per-pixel thresholds proved with the float32 test itself), every other float32 operation of the
+torch engines is performed in the same order, with fp contraction off, IEEE division and
 NaN-propagating min/max, and the valley sums are exact integers in float32: the HDAO output is
 bit-identical to the shift engine's. Under ``TRITON_INTERPRET=1`` the kernels run on CPU tensors
 (how CI checks them); ``tests/test_triton_compile.py`` compiles them for sm_90 without a GPU.
