@@ -19,7 +19,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gpu_targets import kernel_times, timed  # noqa: E402
+from gpu_targets import host_time, kernel_times, timed  # noqa: E402
 from torch_hdao import hdao, scenes  # noqa: E402
 from torch_hdao import triton_kernels as TK  # noqa: E402
 
@@ -47,12 +47,7 @@ def main():
         compile_s = time.time() - t0
         kernels = kernel_times(lambda: hdao(d, engine="triton", **kw))
         call = timed(lambda: hdao(d, engine="triton", **kw))
-        torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        for _ in range(200):
-            hdao(d, engine="triton", **kw)
-        host = (time.perf_counter() - t0) / 200 * 1e6
-        torch.cuda.synchronize()
+        host = host_time(lambda: hdao(d, engine="triton", **kw))
         launchers = sorted({getattr(v, "__name__", "?") for v in TK._LAUNCHES.values()})
         print(dict(variant=variant, rings=args.rings, normals=args.normals, exact=torch.equal(got, want),
                    compile_s=round(compile_s, 1), kernels=kernels, call_us=round(call, 1), host_us=round(host, 1),

@@ -27,6 +27,17 @@ def timed(fn, repeats=50):
     return measure(fn, torch.device("cuda"), repeats, 0.0)[1] * 1e3
 
 
+def host_time(fn, calls=200):
+    """Microseconds of host time per call of ``fn``, without synchronising between calls."""
+    torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        fn()
+    host = (time.perf_counter() - t0) / calls * 1e6
+    torch.cuda.synchronize()
+    return host
+
+
 def graph_time(fn, repeats=50):
     """Median time of ``fn`` replayed as a CUDA graph: the call without its host cost (what the
     GPU needs), or None when it cannot be captured."""
@@ -145,12 +156,7 @@ def hdao_part(add, d1, n1, d8, kw, rows):
     add("hdao ring4 normals b1 triton skip=False", lambda: hdao(d1, normals=n1, engine="triton", skip=False, **kw))
     for name, fn in [("depth b1", lambda: hdao(d1, engine="triton", **kw)),
                      ("normals b1", lambda: hdao(d1, normals=n1, engine="triton", **kw))]:
-        torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        for _ in range(200):
-            fn()
-        host = (time.perf_counter() - t0) / 200 * 1e6
-        torch.cuda.synchronize()
+        host = host_time(fn)
         rows.append({"case": f"host time per call, {name} (no sync)", "us": round(host, 1)})
         print(rows[-1], flush=True)
     for name, fn in [("depth b1 skip=True", lambda: hdao(d1, engine="triton", **kw)),

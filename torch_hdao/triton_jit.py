@@ -48,6 +48,36 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
 
 
 @triton.jit
+def _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP: tl.constexpr,
+                           R: tl.constexpr, SOURCES: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr):
+    # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
+    # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
+    # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
+    ys = y0 + tl.arange(0, T)[:, None]
+    xs = x0 + tl.arange(0, T)[None, :]
+    inside = (ys < H) & (xs < W)
+    hit = b < 0
+    for si in tl.static_range(SOURCES):
+        base = src_ptr + b * plane + si * source_stride
+        c = tl.load(base + (ys + R) * WP + (xs + R))
+        ok = inside & (c == c)
+        c_hi = tl.max(tl.where(ok, c, float("-inf")))
+        c_lo = tl.min(tl.where(ok, c, float("inf")))
+        a_lo = tl.full((T, T), float("inf"), tl.float32)
+        a_hi = tl.full((T, T), float("-inf"), tl.float32)
+        for by in tl.static_range(APRON_BLOCKS):
+            for bx in tl.static_range(APRON_BLOCKS):
+                ry = ys + by * T
+                rx = xs + bx * T
+                m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
+                a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
+                a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
+                a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
+        hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
+    return hit
+
+
+@triton.jit
 def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
             tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
             accept, reject, accept_angle, norm, intensity,
@@ -65,44 +95,12 @@ def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, so
     go = tile >= 0
     factor = tl.zeros((T, T), dtype=tl.float32)
     if REJECT:
-        # rejection_factor's operations in its order.
-        s = tl.zeros((T, T), dtype=tl.float32)
-        nb = normal_ptr + b * sn_b
-        for i in tl.static_range(4):
-            p1 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][1], 0), H - 1) * sn_y \
-                + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][0], 0), W - 1) * sn_x
-            p2 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][3], 0), H - 1) * sn_y \
-                + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][2], 0), W - 1) * sn_x
-            dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
-                + tl.load(p1 + sn_c).to(tl.float32) * tl.load(p2 + sn_c).to(tl.float32)
-            dot = dot + tl.load(p1 + 2 * sn_c).to(tl.float32) * tl.load(p2 + 2 * sn_c).to(tl.float32)
-            s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
-        factor = 0.5 + s * 0.25
+        factor = _rejection(normal_ptr + b * sn_b, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
         if SKIP:  # the kernel runs only where f > 0.5: a tile with no such pixel is done
             go = tl.max((inside & (factor > 0.5)).to(tl.int32)) > 0
     if SKIP:
-        # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
-        # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
-        # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
-        hit = tile < 0
-        for si in tl.static_range(SOURCES):
-            base = src_ptr + b * plane + si * source_stride
-            c = tl.load(base + (ys + R) * WP + (xs + R))
-            ok = inside & (c == c)
-            c_hi = tl.max(tl.where(ok, c, float("-inf")))
-            c_lo = tl.min(tl.where(ok, c, float("inf")))
-            a_lo = tl.full((T, T), float("inf"), tl.float32)
-            a_hi = tl.full((T, T), float("-inf"), tl.float32)
-            for by in tl.static_range(APRON_BLOCKS):
-                for bx in tl.static_range(APRON_BLOCKS):
-                    ry = ys + by * T
-                    rx = xs + bx * T
-                    m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
-                    a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
-                    a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
-                    a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
-            hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
-        go = go & hit
+        go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP, R,
+                                         SOURCES, APRON_BLOCKS, T)
     units = tl.zeros((T, T), dtype=tl.float32)
     if go:
         row = (ys + R) * WP + xs
@@ -121,20 +119,8 @@ def hdao_ao(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, so
                     & (tl.maximum(da, db, propagate_nan=tl.PropagateNan.ALL) < reject)
                 units += tl.where(valley, PAIRS[p][4], 0.0)
                 if FENCE > 0 and p % FENCE == FENCE - 1:
-                    # The arithmetic is pure, so the compiler would sink all of it below
-                    # the last load and keep every loaded value alive (spilling). Passing
-                    # the sum through an opaque move every FENCE pairs pins it here.
-                    units = tl.inline_asm_elementwise("mov.b32 $0, $1;", "=r,r", [units], dtype=tl.float32,
-                                                      is_pure=False, pack=1)
-    # hdao's epilogue, operation for operation.
-    if REJECT:
-        units = units * factor
-    occlusion = tl.math.div_rn(units, norm) * intensity
-    ao = 1.0 - tl.minimum(tl.maximum(occlusion, 0.0, propagate_nan=tl.PropagateNan.ALL), 1.0,
-                          propagate_nan=tl.PropagateNan.ALL)  # torch.clamp keeps NaN
-    if REJECT:
-        ao = tl.where(factor > 0.5, ao, 1.0)
-    tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=inside)
+                    units = _fence(units)
+    _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     tl.store(flag_ptr + tile, go.to(tl.int8))
 
 
@@ -276,30 +262,8 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                                & (_rejection(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS) > 0.5))
             go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
-        # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
-        # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
-        # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
-        ys = y0 + tl.arange(0, T)[:, None]
-        inside = (ys < H) & (xs < W)
-        hit = tile < 0
-        for si in tl.static_range(SOURCES):
-            base = src_ptr + b * plane + si * source_stride
-            c = tl.load(base + (ys + R) * WP + (xs + R))
-            ok = inside & (c == c)
-            c_hi = tl.max(tl.where(ok, c, float("-inf")))
-            c_lo = tl.min(tl.where(ok, c, float("inf")))
-            a_lo = tl.full((T, T), float("inf"), tl.float32)
-            a_hi = tl.full((T, T), float("-inf"), tl.float32)
-            for by in tl.static_range(APRON_BLOCKS):
-                for bx in tl.static_range(APRON_BLOCKS):
-                    ry = ys + by * T
-                    rx = xs + bx * T
-                    m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
-                    a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
-                    a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
-                    a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
-            hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
-        go = go & hit
+        go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP, R,
+                                         SOURCES, APRON_BLOCKS, T)
     u0 = tl.zeros((T // 4, T), dtype=tl.float32)
     u1, u2, u3 = u0, u0, u0
     if go:

@@ -209,11 +209,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
     scratch = sources * vector * plane
-    per_image = max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch, 1)
-    if per_image > 2**31 - 1:
-        raise ValueError(f"one image of {per_image} elements is too large for the Triton kernels' int32 offsets; "
-                         "use engine='shift'")
-    chunk = min(b, _chunk_limit(per_image))
+    chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     chunks = []
     for b0 in range(0, b, chunk):
@@ -442,8 +438,13 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool) 
 def _batch_chunk(*tensors: torch.Tensor, scratch_per_image: int = 0) -> int:
     """Batch elements per launch such that every element offset in ``tensors`` (and in a scratch
     buffer of ``scratch_per_image`` elements an image) fits in int32."""
-    per_image = max([t[0].numel() if t.shape[0] else 1 for t in tensors] + [t.stride(0) for t in tensors]
-                    + [scratch_per_image, 1])
+    return _images_per_launch(max([t[0].numel() if t.shape[0] else 1 for t in tensors] + [t.stride(0) for t in tensors]
+                                  + [scratch_per_image]))
+
+
+def _images_per_launch(per_image: int) -> int:
+    """Images a launch may take when one spans ``per_image`` elements (of any of its buffers)."""
+    per_image = max(per_image, 1)
     if per_image > 2**31 - 1:
         raise ValueError(f"one image of {per_image} elements is too large for the Triton kernels' int32 offsets; "
                          "use engine='shift' / method='gather'")
