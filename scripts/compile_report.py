@@ -1,0 +1,68 @@
+"""Compile the HDAO row kernel for the H100 (sm_90) on a machine without a GPU, with Triton's own
+compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
+
+    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4]
+
+1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
+"""
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import triton
+from triton.backends.compiler import GPUTarget
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from torch_hdao import triton_kernels as TK  # noqa: E402
+from torch_hdao.pattern import default_kernel_scale  # noqa: E402
+
+FLOATS = {"accept", "reject", "accept_hi", "accept_lo", "reject_hi", "reject_lo", "accept_angle", "norm", "intensity"}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--normals", action="store_true", help="two sources and the early-rejection test")
+    ap.add_argument("--warps", type=int, default=TK.HDAO_ROWS_WARPS)
+    ap.add_argument("--maxnreg", type=int, default=None)
+    ap.add_argument("--rings", type=int, default=4)
+    args = ap.parse_args()
+    sources = 2 if args.normals else 1
+    plan = TK._hdao_plan(1080, 1920, args.rings, default_kernel_scale(1080, 1920), sources, 32, TK.VECTOR)
+    kernel = TK._kernels()[4]
+    constexprs = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=args.normals,
+                      REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,
+                      GROUPS=plan["groups"], ASM=TK.HDAO_ASM)
+    pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
+    names = kernel.arg_names
+    signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
+    # As a launch specialises them: aligned pointers, the scratch strides multiples of 16.
+    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in (*pointers, "plane", "copy_stride", "source_stride")}
+    options = {"num_warps": args.warps, "enable_fp_fusion": False}
+    if args.maxnreg:
+        options["maxnreg"] = args.maxnreg
+    t0 = time.time()
+    compiled = triton.compile(triton.compiler.ASTSource(fn=kernel, signature=signature, constexprs=constexprs,
+                                                        attrs=attrs), target=GPUTarget("cuda", 90, 32), options=options)
+    seconds = time.time() - t0
+    tool = os.path.join(os.path.dirname(triton.__file__), "backends", "nvidia", "bin", "cuobjdump")
+    with tempfile.NamedTemporaryFile(suffix=".cubin") as f:
+        f.write(compiled.asm["cubin"])
+        f.flush()
+        usage = subprocess.run([tool, "-res-usage", f.name], capture_output=True, text=True, check=True).stdout
+        sass = subprocess.run([tool, "-sass", f.name], capture_output=True, text=True, check=True).stdout
+    regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
+    count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
+    print(f"rings {args.rings}, {'normals' if args.normals else 'depth only'}, {args.warps} warps: compile {seconds:.1f} s "
+          f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
+          f"{count} SASS instructions")
+
+
+if __name__ == "__main__":
+    main()
