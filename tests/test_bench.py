@@ -110,3 +110,21 @@ def test_scattered_tiles_scene_skips_exactly():
     assert 0.05 < stats.active_fraction < 0.9
     assert torch.equal(ao, hdao(d, skip=False))
     assert (ao < 1).any()
+
+
+def test_warm_shares_deal_each_compile_once():
+    """--jobs: every configuration that compiles goes to exactly one worker, the longest first and
+    to the least loaded; configurations that compile nothing go to none."""
+    def config(variant, compiled=False, normals=False, op="hdao"):
+        return bench.Config(op, variant, None, None, (1, 8, 8), torch.float32, compiled, normals=normals)
+
+    configs = [config("shift", compiled=True), config("triton", normals=True), config("shift"),
+               config("triton"), config("triton"), config("auto"), config("triton", op="pcf")]
+    shares = bench._warm_shares(configs, 3, cuda=True)
+    dealt = [c for share in shares for c in share]
+    assert sorted(map(id, dealt)) == sorted(id(c) for c in configs if c.variant != "shift" or c.compiled)
+    assert shares[0][0] is configs[0] and shares[1][0] is configs[1]  # Inductor, then the normals kernel
+    loads = [sum(bench._compile_cost(c, True) for c in s) for s in shares]
+    assert max(loads) == 120.0 and sorted(loads) == [60.0, 60.0, 120.0]
+    # On the CPU the engine "auto" runs no Triton kernel.
+    assert configs[5] not in [c for s in bench._warm_shares(configs, 3, cuda=False) for c in s]

@@ -25,6 +25,8 @@ import math
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -341,6 +343,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     if hasattr(torch._dynamo.config, "recompile_limit"):
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 512)
     cache = Path(args.cache)
+    # Workers compile while this process builds the matrix too.
+    workers = _start_warm_workers(args) if args.jobs > 1 and args.warm_part is None else []
     only = args.augment_only or args.skip_only
     configs = [] if only else build_configs(args, device, cache)
     if not args.augment_only:
@@ -366,6 +370,15 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
                 break
     started = time.time()
     args.remaining = 0
+    todo = [c for c in configs if c.fn is not None and _config_key(vars(c)) not in done]
+    if args.warm_part is not None:
+        _warm(todo, device, *map(int, args.warm_part.split("/")))
+        return []
+    for w in workers:  # the timed run starts once they finish, or when --time-limit is up
+        try:
+            w.wait(None if args.time_limit is None else max(1.0, started + args.time_limit - time.time()))
+        except subprocess.TimeoutExpired:
+            pass
     for index, c in enumerate(tqdm(configs, desc="bench", unit="config")):
         if index % 10 == 0 and records:  # what a run cut short still leaves behind
             partial.parent.mkdir(parents=True, exist_ok=True)
@@ -402,6 +415,49 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         records.append(rec)
         del out
     return records
+
+
+def _compile_cost(c: Config, cuda: bool) -> float:
+    """Rough seconds a configuration's first call spends compiling (0: it compiles nothing)."""
+    if c.compiled:
+        return 120.0  # Inductor on a whole engine
+    if c.variant == "triton" or (c.variant == "auto" and c.op == "hdao" and cuda):  # auto is Triton on CUDA
+        return 40.0 if c.normals else 20.0
+    return 0.0
+
+
+def _warm_shares(configs: list[Config], parts: int, cuda: bool) -> list[list[Config]]:
+    """The compiling configurations dealt to ``parts`` workers, longest first, each to the least
+    loaded (deterministic: every worker computes the same shares from the same list)."""
+    shares: list[list[Config]] = [[] for _ in range(parts)]
+    load = [0.0] * parts
+    costly = sorted((c for c in configs if _compile_cost(c, cuda) > 0), key=lambda c: -_compile_cost(c, cuda))
+    for c in costly:
+        i = min(range(parts), key=load.__getitem__)
+        shares[i].append(c)
+        load[i] += _compile_cost(c, cuda)
+    return shares
+
+
+def _warm(configs: list[Config], device: torch.device, part: int, parts: int) -> None:
+    """A worker's share of the warm-up: one call of each configuration, which leaves its kernels in
+    the on-disk caches (Triton's, Inductor's) that the timed run reads."""
+    for c in _warm_shares(configs, parts, device.type == "cuda")[part]:
+        try:
+            c.fn()
+            _sync(device)
+        except Exception as exc:  # the timed run records it
+            print(f"warm-up {c.op} {c.variant}: {type(exc).__name__}", file=sys.stderr)
+
+
+def _start_warm_workers(args: argparse.Namespace) -> list[subprocess.Popen]:
+    """Compile in ``--jobs`` processes at once: a CUDA run has ~50 Triton specialisations and a few
+    Inductor graphs, ~10 minutes one after another. Each worker builds the same matrix and calls
+    its share once (``_warm``); the caches on disk carry the kernels over to the timed run."""
+    # One compile thread each: the workers are the parallelism.
+    env = dict(os.environ, TORCHINDUCTOR_COMPILE_THREADS="1", OMP_NUM_THREADS="1")
+    return [subprocess.Popen([sys.executable, "-m", "torch_hdao.bench", *args.argv, "--warm-part", f"{i}/{args.jobs}"],
+                             env=env) for i in range(args.jobs)]
 
 
 # The extras that tell configurations apart (the others are results or notes).
@@ -589,7 +645,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="stop starting configurations after this many seconds and write what ran")
     p.add_argument("--resume", action="store_true",
                    help="keep the records already in --out (from a run cut short) and run only the rest")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="compile the Triton and torch.compile configurations first in this many processes")
+    p.add_argument("--warm-part", default=None, help=argparse.SUPPRESS)  # I/N: a --jobs worker
     args = p.parse_args(argv)
+    args.argv = list(argv if argv is not None else sys.argv[1:])
     if args.summary is not None:
         records = json.loads((args.summary / "results.json").read_text())
         meta = json.loads((args.summary / "meta.json").read_text())
@@ -603,9 +663,11 @@ def main(argv: list[str] | None = None) -> int:
         args.min_time = 0.0 if args.quick else 0.5
     t0 = time.time()
     records = run(args)
+    if args.warm_part is not None:
+        return 0
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     meta = dict(device=_device_name(device), date=time.strftime("%Y-%m-%d"), torch=torch.__version__,
-                torch_hdao=__version__, python=platform.python_version(), command="python -m torch_hdao.bench " + " ".join(argv if argv is not None else os.sys.argv[1:]),
+                torch_hdao=__version__, python=platform.python_version(), command="python -m torch_hdao.bench " + " ".join(args.argv),
                 seconds=round(time.time() - t0, 1), gt_rays=GT_RAYS, gt_max_distance=GT_DISTANCE,
                 complete=args.remaining == 0, configurations_left=args.remaining)
     write_outputs(records, args.out, meta)
