@@ -4,8 +4,8 @@ the benchmark times it) and the host's time per call without synchronising.
 
     python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals]
 
-Each variant is LAYOUT:WARPS[:MAXNREG] (``triton_kernels.HDAO_LAYOUT``, the row kernel's warps,
-its register cap). Session 3 ran it, one variant set per device call, for the figures in
+Each variant is LAYOUT:WARPS[:MAXNREG[:VECTOR]] (``triton_kernels.HDAO_LAYOUT``, the row kernel's
+warps, its register cap, the number of shifted camera-Z copies; ``rows:8::1`` leaves the cap out). Session 3 ran it, one variant set per device call, for the figures in
 TRITON_NOTES.md (the device time left allowed nothing longer).
 """
 
@@ -29,14 +29,17 @@ def main():
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--variants", default="tile:8,rows:8")
     ap.add_argument("--normals", action="store_true")
+    ap.add_argument("--profile-host", action="store_true", help="also print cProfile's top functions of 500 calls")
     args = ap.parse_args()
     s = scenes.render(1080, 1920, seed=0)
     d = s.depth.cuda()
     kw = dict(near=s.near, far=s.far, rings=args.rings, skip=False, normals=s.normals.cuda() if args.normals else None)
     want = hdao(d, engine="shift", **kw)
+    default_vector = TK.VECTOR
     for variant in args.variants.split(","):
-        layout, warps, *cap = variant.split(":")
-        TK.HDAO_LAYOUT, TK.HDAO_MAXNREG = layout, int(cap[0]) if cap else None
+        layout, warps, *rest = variant.split(":") + ["", ""]
+        TK.HDAO_LAYOUT, TK.HDAO_MAXNREG = layout, int(rest[0]) if rest[0] else None
+        TK.VECTOR = int(rest[1]) if rest[1] else default_vector
         if layout == "rows":
             TK.HDAO_ROWS_WARPS = int(warps)
         else:
@@ -52,6 +55,23 @@ def main():
         print(dict(variant=variant, rings=args.rings, normals=args.normals, exact=torch.equal(got, want),
                    compile_s=round(compile_s, 1), kernels=kernels, call_us=round(call, 1), host_us=round(host, 1),
                    launchers=launchers), flush=True)
+        if args.profile_host:
+            profile_host(lambda: hdao(d, engine="triton", **kw))
+
+
+def profile_host(fn, calls=500):
+    """Where the host's time per call goes (cProfile adds its own overhead per Python call)."""
+    import cProfile
+    import pstats
+
+    torch.cuda.synchronize()
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(calls):
+        fn()
+    prof.disable()
+    torch.cuda.synchronize()
+    pstats.Stats(prof).sort_stats("tottime").print_stats(14)
 
 
 if __name__ == "__main__":
