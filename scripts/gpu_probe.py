@@ -29,7 +29,7 @@ def main():
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--variants", default="tile:8,rows:8")
     ap.add_argument("--normals", action="store_true")
-    ap.add_argument("--profile-host", action="store_true", help="also print cProfile's top functions of 500 calls")
+    ap.add_argument("--profile-host", action="store_true", help="also print cProfile's top functions of 500 calls of the first variant")
     args = ap.parse_args()
     s = scenes.render(1080, 1920, seed=0)
     d = s.depth.cuda()
@@ -55,7 +55,7 @@ def main():
         print(dict(variant=variant, rings=args.rings, normals=args.normals, exact=torch.equal(got, want),
                    compile_s=round(compile_s, 1), kernels=kernels, call_us=round(call, 1), host_us=round(host, 1),
                    launchers=launchers), flush=True)
-        if args.profile_host:
+        if args.profile_host and variant == args.variants.split(",")[0]:
             profile_host(lambda: hdao(d, engine="triton", **kw))
 
 
