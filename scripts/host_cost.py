@@ -40,13 +40,18 @@ class Kernel:
         return launch
 
 
-def per_call_us(fn, calls=3000):
+def per_call_us(fn, calls=2000, repeats=5):
+    """The fastest of ``repeats`` runs of ``calls`` calls: this shared 2-core machine's noise only
+    ever adds time."""
     for _ in range(5):
         fn()
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        fn()
-    return (time.perf_counter() - t0) / calls * 1e6
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / calls * 1e6)
+    return best
 
 
 def main():

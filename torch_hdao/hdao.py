@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from . import hdao_engines as E
+from . import triton_kernels as TK  # imports no Triton itself: that waits for a kernel's first launch
 from .check import (
     check_bool,
     check_choice,
@@ -21,7 +22,7 @@ from .check import (
     check_positive,
     check_same_batch_device_dtype,
 )
-from .depth import CONVENTIONS, camera_z, working_dtype
+from .depth import CONVENTIONS, camera_z, plane_constants, plane_values, working_dtype
 from .pattern import default_kernel_scale, valley_pairs
 
 __all__ = ["hdao", "HDAO", "HDAOStats", "ENGINES"]
@@ -82,15 +83,11 @@ def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any, work: 
 
 
 def _triton_ok() -> bool:
-    from .triton_kernels import available  # lazy: CPU installs never import Triton
-
-    return available()
+    return TK.available()
 
 
 def _triton_usable(device: torch.device) -> bool:
-    from .triton_kernels import usable
-
-    return usable(device)
+    return TK.usable(device)
 
 
 def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict[str, Any]) -> None:
@@ -261,16 +258,13 @@ def hdao(
     scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
     if engine == "triton" and b * h * w > 0:
         # Depth in, AO out, in two kernels (camera Z, then everything else per tile).
-        from .depth import plane_constants, plane_values
-        from .triton_kernels import f32s, hdao_triton
-
         if isinstance(near, torch.Tensor) or isinstance(far, torch.Tensor):
             planes = plane_constants(near, far, convention, b, depth.device, torch.float32)
         else:  # on the host, no tensors: the call stays two launches
-            planes = f32s(*plane_values(float(near), float(far), convention))
+            planes = TK.f32s(*plane_values(float(near), float(far), convention))
         # Thresholds as the float32 values the 0-d tensors of the other engines hold.
-        accept, reject, angle, n_scale, gain = f32s(accept_radius, reject_radius, accept_angle, normal_scale, intensity)
-        ao, flags = hdao_triton(
+        accept, reject, angle, n_scale, gain = TK.f32s(accept_radius, reject_radius, accept_angle, normal_scale, intensity)
+        ao, flags = TK.hdao_triton(
             depth, normals if (use_normals or normal_rejection) else None, planes, rings, scale,
             convention=convention, use_normals=use_normals, normal_rejection=normal_rejection,
             accept=accept, reject=reject, accept_angle=angle, normal_scale=n_scale, intensity=gain, skip=skip,

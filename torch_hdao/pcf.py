@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from . import pcf_sampling as S
+from . import triton_kernels as TK  # imports no Triton itself: that waits for a kernel's first launch
 from .check import (
     check_bool,
     check_choice,
@@ -99,9 +100,7 @@ def _resolve_method(method: str, separable: bool, device: torch.device | None = 
         if tracing():
             raise ValueError("method='triton' does not compile or export (a Triton kernel is not an export op); "
                              "use method='auto', 'reference', 'decomposed' or 'gather'")
-        from .triton_kernels import usable
-
-        if not usable(device):
+        if not TK.usable(device):
             raise ValueError(f"method='triton' needs a CUDA device and an importable Triton; got device {device}")
         if receiver_plane_bias:
             raise ValueError("method='triton' does not implement receiver_plane_bias; use method='gather'")
@@ -113,9 +112,7 @@ def _resolve_method(method: str, separable: bool, device: torch.device | None = 
         return method
     if (device is not None and device.type == "cuda" and not receiver_plane_bias and not tracing()
             and dtype != torch.float64):
-        from .triton_kernels import available
-
-        if available():
+        if TK.available():
             return "triton"
     # Separable weights: (N/2)^2 bilinear samples, the fewest loads and no per-texel weights.
     # Unique weights: (N/2)^2 gathers beat (N/2)(N-1) bilinear samples.
@@ -437,9 +434,7 @@ def pcf(
     method = _resolve_method(method, separable, uvz.device, receiver_plane_bias, uvz.dtype)
     n_samples = samples_per_receiver(size, method if method != "triton" else "gather", separable)
     if method == "triton":  # uvz in, visibility out: the whole filter in the kernel
-        from .triton_kernels import pcf_triton
-
-        out, filtered = pcf_triton(shadow_map, uvz, W, float(depth_bias), skip, factors)
+        out, filtered = TK.pcf_triton(shadow_map, uvz, W, float(depth_bias), skip, factors)
         if return_stats:
             return out, PCFStats(uvz.shape[0] * uvz.shape[-2] * uvz.shape[-1], int(filtered), method, n_samples)
         return out
