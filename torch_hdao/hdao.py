@@ -104,6 +104,26 @@ def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict
     check_bool(kw["return_stats"], "return_stats")
 
 
+# Repeated calls on the Triton path, by everything the checks and the engine choice read: the
+# tensors' shapes, strides, dtypes and devices, and every option's value and type. A call whose key
+# passed them before goes straight to the kernels: the checks and the plan took more host time than
+# the two launches. Only calls that passed every check are kept, and none with near/far tensors.
+_TRITON_CALLS: dict = {}
+
+
+def _triton_call_key(depth: Any, normals: Any, options: tuple) -> tuple | None:
+    if type(depth) is not torch.Tensor or not (normals is None or type(normals) is torch.Tensor):
+        return None
+    key = (depth.shape, depth.stride(), depth.dtype, depth.device,
+           None if normals is None else (normals.shape, normals.stride(), normals.dtype, normals.device),
+           options, tuple(map(type, options)))
+    try:
+        hash(key)
+    except TypeError:  # a list among the options: checked every time
+        return None
+    return key
+
+
 _OPTION_NAMES = ("rings", "reject_radius", "accept_radius", "intensity", "normal_scale", "accept_angle", "use_normals",
                  "normal_rejection", "skip", "kernel_scale", "convention", "engine")
 _CHECKED_OPTIONS: set = set()
@@ -240,6 +260,14 @@ def hdao(
         >>> ao.shape, bool(((ao >= 0) & (ao <= 1)).all())
         (torch.Size([1, 1, 96, 128]), True)
     """
+    options = (near, far, rings, reject_radius, accept_radius, intensity, normal_scale, accept_angle, use_normals,
+               normal_rejection, kernel_scale, convention, engine, skip, return_stats)
+    key = None
+    if not (torch.compiler.is_compiling() or torch.jit.is_tracing() or E.exporting()):
+        key = _triton_call_key(depth, normals, options)
+        run = _TRITON_CALLS.get(key) if key is not None else None
+        if run is not None:
+            return run(depth, normals)
     args = dict(
         near=near, far=far, rings=rings, reject_radius=reject_radius, accept_radius=accept_radius,
         intensity=intensity, normal_scale=normal_scale, accept_angle=accept_angle,
@@ -264,14 +292,23 @@ def hdao(
             planes = TK.f32s(*plane_values(float(near), float(far), convention))
         # Thresholds as the float32 values the 0-d tensors of the other engines hold.
         accept, reject, angle, n_scale, gain = TK.f32s(accept_radius, reject_radius, accept_angle, normal_scale, intensity)
-        ao, flags = TK.hdao_triton(
-            depth, normals if (use_normals or normal_rejection) else None, planes, rings, scale,
-            convention=convention, use_normals=use_normals, normal_rejection=normal_rejection,
-            accept=accept, reject=reject, accept_angle=angle, normal_scale=n_scale, intensity=gain, skip=skip,
-            tile=tile)
-        if return_stats:
-            return ao, HDAOStats(tiles_total, int(flags.sum()), tile, engine)
-        return ao
+        sources_need_normals = use_normals or normal_rejection
+        kernel_options = dict(convention=convention, use_normals=use_normals, normal_rejection=normal_rejection,
+                              accept=accept, reject=reject, accept_angle=angle, normal_scale=n_scale, intensity=gain,
+                              skip=skip, tile=tile)
+
+        def run(depth: torch.Tensor, normals: torch.Tensor | None):
+            ao, flags = TK.hdao_triton(depth, normals if sources_need_normals else None, planes, rings, scale,
+                                       **kernel_options)
+            if return_stats:
+                return ao, HDAOStats(tiles_total, int(flags.sum()), tile, "triton")
+            return ao
+
+        if key is not None and not isinstance(planes, torch.Tensor):
+            if len(_TRITON_CALLS) >= 256:
+                _TRITON_CALLS.clear()
+            _TRITON_CALLS[key] = run
+        return run(depth, normals)
 
     z = camera_z(depth, near, far, convention, dtype=work)[:, 0]
 

@@ -167,14 +167,13 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     b = depth.shape[0]
     out = torch.empty(depth.shape, dtype=depth.dtype, device=depth.device)
     flags = torch.empty(b * recipe["tiles"], dtype=torch.int8, device=depth.device)
-    for b0, nb, sources_args, ao_args in recipe["chunks"]:
+    for b0, nb, sources_args, ao_args, (sources_grid, sources_key), (ao_grid, ao_key) in recipe["chunks"]:
         d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
         consts = planes[b0:b0 + nb] if per_batch else depth
         scratch = torch.empty(recipe["scratch"] * nb, dtype=torch.float32, device=depth.device)
         f = flags if b0 == 0 else flags[b0 * recipe["tiles"]:]
-        _launch(sources_k, recipe["sources_grid"][nb], (d, n, consts, scratch), sources_args, recipe["sources_meta"],
-                recipe["key"])
-        _launch(ao_k, (nb * recipe["tiles"],), (scratch, n, o, f), ao_args, recipe["ao_meta"], recipe["key"])
+        _launch_as(sources_key, sources_k, sources_grid, (d, n, consts, scratch), sources_args, recipe["sources_meta"])
+        _launch_as(ao_key, ao_k, ao_grid, (scratch, n, o, f), ao_args, recipe["ao_meta"])
     return out, flags
 
 
@@ -198,7 +197,10 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     the scalar arguments, the compile-time constants, the batch chunks. ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap)."""
     layout, vector, warps, fence, asm, rows_warps, maxnreg = build
-    sources_k, ao_k, _, _, rows_k = _kernels()
+    sources_k, tile_k, _, _, rows_k = _kernels()
+    ao_k = rows_k if layout == "rows" else tile_k
+    key = (shape, d_dtype, n_dtype, rings, kernel_scale, use_normals, normal_rejection, skip, tile, build, convention,
+           per_batch)
     b, _, h, w = shape
     sources = 2 if use_normals else 1
     plan = _hdao_plan(h, w, rings, kernel_scale, sources, tile, vector)
@@ -223,7 +225,11 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
             ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip))
         else:
             ao_args += (accept_angle, norm, intensity)
-        chunks.append((b0, nb, sources_args, ao_args))
+        sources_grid, ao_grid = (_cdiv(wp, 128), _cdiv(hp, 8), nb), (nb * tiles,)
+        # Each launch's key, less the tensors' alignment, made once here (_launch_as).
+        chunks.append((b0, nb, sources_args, ao_args,
+                       (sources_grid, _static_key(sources_k, sources_grid, sources_args, key)),
+                       (ao_grid, _static_key(ao_k, ao_grid, ao_args, key))))
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, num_warps=4, enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
@@ -235,11 +241,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
             ao_meta["maxnreg"] = maxnreg
     else:
         ao_meta = dict(common, PAIRS=plan["table"], SKIP=skip, num_warps=warps)
-    return dict(kernels=(sources_k, rows_k if layout == "rows" else ao_k), tiles=tiles, scratch=scratch,
-                chunks=chunks, sources_meta=sources_meta, ao_meta=ao_meta,
-                sources_grid={nb: (_cdiv(wp, 128), _cdiv(hp, 8), nb) for _, nb, _, _ in chunks},
-                key=(shape, d_dtype, n_dtype, rings, kernel_scale, use_normals, normal_rejection, skip, tile, build,
-                     convention, per_batch))
+    return dict(kernels=(sources_k, ao_k), tiles=tiles, scratch=scratch, chunks=chunks, sources_meta=sources_meta,
+                ao_meta=ao_meta)
 
 
 @functools.lru_cache(maxsize=64)
@@ -280,8 +283,17 @@ def _launch(kernel, grid: tuple, tensors: tuple, scalars: tuple, meta: dict, con
     take its argument list as expected, or a launch hook is set (profilers), every call goes
     through ``kernel[grid]``.
     """
-    key = (kernel, grid, config, tuple([a for a in scalars if type(a) is not float]),
-           tuple([(t.dtype, t.data_ptr() & 15 == 0) for t in tensors]))
+    _launch_as(_static_key(kernel, grid, scalars, config), kernel, grid, tensors, scalars, meta)
+
+
+def _static_key(kernel, grid: tuple, scalars: tuple, config) -> tuple:
+    """The part of a launch's key that a recipe fixes: kernel, grid, options, integer scalars."""
+    return kernel, grid, config, tuple([a for a in scalars if type(a) is not float])
+
+
+def _launch_as(static: tuple, kernel, grid: tuple, tensors: tuple, scalars: tuple, meta: dict) -> None:
+    """:func:`_launch` with its fixed key part made once (:func:`_static_key`)."""
+    key = (static, tuple([(t.dtype, t.data_ptr() & 15 == 0) for t in tensors]))
     args = tensors + scalars
     fast = _LAUNCHES.get(key)
     if fast is not None and not _launch_hooks():
