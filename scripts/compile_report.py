@@ -34,7 +34,7 @@ def main():
     ap.add_argument("--rings", type=int, default=4)
     args = ap.parse_args()
     sources = 2 if args.normals else 1
-    plan = TK._hdao_plan(1080, 1920, args.rings, default_kernel_scale(1080, 1920), sources, 32, TK.VECTOR)
+    plan = TK._hdao_plan(1080, 1920, args.rings, default_kernel_scale(1080, 1920), sources, 32, TK.HDAO_ROWS_VECTOR)
     kernel = TK._kernels()[4]
     constexprs = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=args.normals,
                       REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,

@@ -35,11 +35,13 @@ def main():
     d = s.depth.cuda()
     kw = dict(near=s.near, far=s.far, rings=args.rings, skip=False, normals=s.normals.cuda() if args.normals else None)
     want = hdao(d, engine="shift", **kw)
-    default_vector = TK.VECTOR
+    default_vectors = {"rows": TK.HDAO_ROWS_VECTOR, "tile": TK.VECTOR}
     for variant in args.variants.split(","):
         layout, warps, *rest = variant.split(":") + ["", ""]
         TK.HDAO_LAYOUT, TK.HDAO_MAXNREG = layout, int(rest[0]) if rest[0] else None
-        TK.VECTOR = int(rest[1]) if rest[1] else default_vector
+        vector = int(rest[1]) if rest[1] else default_vectors[layout]
+        TK.HDAO_ROWS_VECTOR, TK.VECTOR = (vector, default_vectors["tile"]) if layout == "rows" else \
+            (default_vectors["rows"], vector)
         if layout == "rows":
             TK.HDAO_ROWS_WARPS = int(warps)
         else:

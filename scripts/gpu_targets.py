@@ -57,6 +57,17 @@ def graph_time(fn, repeats=50):
     return timed(graph.replay, repeats)
 
 
+def set_variant(variant):
+    """Set triton_kernels' build settings: (layout, camera-Z copies of that layout, tile-kernel
+    warps, fence, asm, row-kernel warps, register cap)."""
+    layout, vector, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS, TK.HDAO_MAXNREG = variant
+    TK.HDAO_LAYOUT = layout
+    if layout == "rows":
+        TK.HDAO_ROWS_VECTOR = vector
+    else:
+        TK.VECTOR = vector
+
+
 def kernel_times(fn):
     """Per-kernel CUDA time (us) of one call, from the profiler."""
     from torch.profiler import ProfilerActivity, profile
@@ -101,11 +112,10 @@ def main():
     want_n = hdao(d1, normals=n1, engine="shift", skip=False, **kw)
     if args.sweep and "hdao" in parts:
         # (layout, vector, tile-kernel warps, fence, asm, rows-kernel warps, register cap)
-        variants = [("tile", 2, 8, 8, True, 8, None), ("rows", 2, 8, 8, True, 8, None), ("rows", 2, 8, 8, True, 8, 64)]
+        variants = [("tile", 2, 8, 8, True, 8, None), ("rows", 1, 8, 8, True, 8, None), ("rows", 2, 8, 8, True, 8, None)]
         best = None
         for variant in variants:
-            (TK.HDAO_LAYOUT, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS,
-             TK.HDAO_MAXNREG) = variant
+            set_variant(variant)
             row = {"case": f"sweep {variant} ring4 b1 skip=False"}
             try:
                 t0 = time.time()
@@ -125,8 +135,7 @@ def main():
             print(row, flush=True)
         if best is None:
             raise SystemExit("no variant built and matched the shift engine")
-        (TK.HDAO_LAYOUT, TK.VECTOR, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS,
-         TK.HDAO_MAXNREG) = best[1]
+        set_variant(best[1])
         rows.append({"case": "best variant", "variant": best[1]})
         print(rows[-1], flush=True)
 

@@ -49,10 +49,11 @@ def _stack_bytes(compiled) -> int:
     ("rows", 4, 1, False, True), ("rows", 4, 2, True, True), ("rows", 1, 1, False, False), ("tile", 1, 2, True, True)])
 def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, skip):
     h, w = 1080, 1920
-    plan = TK._hdao_plan(h, w, rings, default_kernel_scale(h, w), sources, 32, TK.VECTOR)
+    vector = TK.HDAO_ROWS_VECTOR if layout == "rows" else TK.VECTOR
+    plan = TK._hdao_plan(h, w, rings, default_kernel_scale(h, w), sources, 32, vector)
     sources_k, ao_k, _, _, rows_k = TK._kernels()
     ptr = "*fp32"
-    _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=TK.VECTOR, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
+    _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
                              BY=8, BX=128), {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)

@@ -64,8 +64,10 @@ def _kernels():
 
 # Copies of the padded camera Z, shifted by 0..VECTOR-1 texels, so that every pair's loads are
 # aligned VECTOR-wide vector loads (see TRITON_NOTES.md); the scratch is VECTOR x sources x the
-# padded image.
+# padded image. VECTOR is the tile kernel's; the row kernel's loads are scalar, so one copy serves
+# it (HDAO_ROWS_VECTOR): camera Z in 5.2 us instead of 10.2 on the H100, the AO pass unchanged.
 VECTOR = 2
+HDAO_ROWS_VECTOR = 1
 HDAO_WARPS = 8
 HDAO_FENCE = 8
 _CONVENTION_CODES = {"d3d": 0, "reversed": 1, "opengl": 2, "linear": 3}
@@ -136,8 +138,8 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     """The whole of ``hdao`` in two kernels: depth in, AO out, bit-identical to the shift engine.
 
     ``hdao_sources`` writes camera Z (and the normal-offset Z) of the edge-padded map in
-    :data:`VECTOR` shifted copies; ``hdao_rows`` (or the v2 ``hdao_ao``, :data:`HDAO_LAYOUT`) runs
-    per tile: early-rejection factor, the exact tile test, the valley sums (texel offsets as
+    :data:`HDAO_ROWS_VECTOR` (or :data:`VECTOR`) shifted copies; ``hdao_rows`` (or the v2
+    ``hdao_ao``, :data:`HDAO_LAYOUT`) runs per tile: early-rejection factor, the exact tile test, the valley sums (texel offsets as
     compile-time constants) and the normalisation. The float32 operations are the torch engines'
     in the same order, with fp contraction off and IEEE division, so every rounding is the same.
     Everything that depends only on the shapes and options is prepared once (:func:`_hdao_recipe`);
@@ -162,7 +164,7 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
         tuple(depth.shape), depth.stride(), depth.dtype, tuple(nrm.shape), nrm.stride(), nrm.dtype, per_batch,
         None if per_batch else tuple(planes), rings, kernel_scale, convention, use_normals, normal_rejection,
         accept, reject, accept_angle, normal_scale, intensity, skip, tile,
-        (HDAO_LAYOUT, VECTOR, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG), interpreting())
+        build_settings(), interpreting())
     sources_k, ao_k = recipe["kernels"]
     b = depth.shape[0]
     out = torch.empty(depth.shape, dtype=depth.dtype, device=depth.device)
@@ -187,6 +189,13 @@ HDAO_ASM = True
 HDAO_ROWS_WARPS = 8
 # A register cap for hdao_rows (None: ptxas decides). 128 at 4 warps was no faster (73.6 us).
 HDAO_MAXNREG = None
+
+
+def build_settings() -> tuple:
+    """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
+    tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap)."""
+    vector = HDAO_ROWS_VECTOR if HDAO_LAYOUT == "rows" else VECTOR
+    return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG
 
 
 @functools.lru_cache(maxsize=64)
