@@ -448,6 +448,8 @@ def _warm(configs: list[Config], device: torch.device, part: int, parts: int) ->
             _sync(device)
         except Exception as exc:  # the timed run records it
             print(f"warm-up {c.op} {c.variant}: {type(exc).__name__}", file=sys.stderr)
+        if device.type == "cuda":  # the workers share the GPU's memory with each other
+            torch.cuda.empty_cache()
 
 
 def _start_warm_workers(args: argparse.Namespace) -> list[subprocess.Popen]:
