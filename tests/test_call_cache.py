@@ -83,3 +83,6 @@ def test_tensor_planes_and_list_options_are_never_cached(kernels):
         hdao_module.hdao(depth, engine="triton", near=torch.tensor([0.1, 0.2]), far=torch.tensor([9.0, 8.0]))
         hdao_module.hdao(depth, engine="triton", kernel_scale=[1.0, 1.0])
     assert len(checks) == 4 and len(calls) == 4 and not hdao_module._TRITON_CALLS
+    # No key at all: a tensor's == is elementwise, so it is never compared with a cached key.
+    assert hdao_module._triton_call_key(depth, None, (torch.tensor([0.1, 0.2]), 1000.0, 4)) is None
+    assert hdao_module._triton_call_key(depth, None, (0.1, 1000.0, torch.tensor(4))) is None

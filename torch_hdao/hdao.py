@@ -114,9 +114,14 @@ _TRITON_CALLS: dict = {}
 def _triton_call_key(depth: Any, normals: Any, options: tuple) -> tuple | None:
     if type(depth) is not torch.Tensor or not (normals is None or type(normals) is torch.Tensor):
         return None
+    types = tuple(map(type, options))
+    # A tensor among the options (near/far per image) is never cached, nor compared with a key:
+    # its == is elementwise.
+    if torch.Tensor in types or any(isinstance(o, torch.Tensor) for o in options[:2]):
+        return None
     key = (depth.shape, depth.stride(), depth.dtype, depth.device,
            None if normals is None else (normals.shape, normals.stride(), normals.dtype, normals.device),
-           options, tuple(map(type, options)))
+           options, types)
     try:
         hash(key)
     except TypeError:  # a list among the options: checked every time
@@ -304,7 +309,7 @@ def hdao(
                 return ao, HDAOStats(tiles_total, int(flags.sum()), tile, "triton")
             return ao
 
-        if key is not None and not isinstance(planes, torch.Tensor):
+        if key is not None:  # (never with per-image planes: a tensor option makes no key)
             if len(_TRITON_CALLS) >= 256:
                 _TRITON_CALLS.clear()
             _TRITON_CALLS[key] = run
