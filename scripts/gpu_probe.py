@@ -5,8 +5,9 @@ the benchmark times it) and the host's time per call without synchronising.
     python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals]
 
 Each variant is LAYOUT:WARPS[:MAXNREG[:VECTOR]] (``triton_kernels.HDAO_LAYOUT``, the row kernel's
-warps, its register cap, the number of shifted camera-Z copies; ``rows:8::1`` leaves the cap out). Session 3 ran it, one variant set per device call, for the figures in
-TRITON_NOTES.md (the device time left allowed nothing longer).
+warps, its register cap, the number of shifted camera-Z copies; ``rows:8::1`` leaves the cap out).
+Sessions 3 and 4 ran it for the figures in TRITON_NOTES.md (session 4 through
+``scripts/gpu_check.sh``).
 """
 
 import argparse
@@ -29,7 +30,8 @@ def main():
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--variants", default="tile:8,rows:8")
     ap.add_argument("--normals", action="store_true")
-    ap.add_argument("--profile-host", action="store_true", help="also print cProfile's top functions of 500 calls of the first variant")
+    ap.add_argument("--profile-host", action="store_true",
+                    help="also print cProfile's top functions of 500 calls of the first variant")
     args = ap.parse_args()
     s = scenes.render(1080, 1920, seed=0)
     d = s.depth.cuda()

@@ -238,8 +238,10 @@ def hdao(
             what an exported graph with the default kernel scale uses; no tile skipping),
             ``"triton"`` (CUDA: depth in, AO out in two kernels, float32; tiles with no possible
             valley and tiles the early-rejection test rejects whole skip the pair loop;
-            bit-identical to ``"shift"``; one kernel compile per rings, normals, skip and pattern
-            scale, so per resolution with the default scale) or ``"auto"`` (``"triton"`` on
+            bit-identical to ``"shift"``; one kernel compile per rings, normals and pattern
+            scale, so per resolution with the default scale; a call repeating an earlier one's
+            shapes, strides, dtypes, devices and option values skips the argument checks, which
+            that call passed) or ``"auto"`` (``"triton"`` on
             CUDA when Triton imports and the input is not float64, else ``"shift"``; ``"index"``
             under ``torch.export`` with ``kernel_scale=None``). ``"unfold"`` with
             ``kernel_scale=None`` does not export (its offsets would be frozen at the tracing

@@ -139,9 +139,10 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
 
     ``hdao_sources`` writes camera Z (and the normal-offset Z) of the edge-padded map in
     :data:`HDAO_ROWS_VECTOR` (or :data:`VECTOR`) shifted copies; ``hdao_rows`` (or the v2
-    ``hdao_ao``, :data:`HDAO_LAYOUT`) runs per tile: early-rejection factor, the exact tile test, the valley sums (texel offsets as
-    compile-time constants) and the normalisation. The float32 operations are the torch engines'
-    in the same order, with fp contraction off and IEEE division, so every rounding is the same.
+    ``hdao_ao``, :data:`HDAO_LAYOUT`) runs per tile: early-rejection factor, the exact tile
+    test, the valley sums (texel offsets as compile-time constants) and the normalisation. The
+    float32 operations are the torch engines' in the same order, with fp contraction off and IEEE
+    division, so every rounding is the same.
     Everything that depends only on the shapes and options is prepared once (:func:`_hdao_recipe`);
     a call allocates its outputs and launches.
 
