@@ -195,8 +195,9 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                         if dtype != torch.float32 and engine != "shift":
                             continue  # half inputs are widened on entry: one engine shows their cost
                         for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first):
-                            if compiled and (dtype != torch.float32 or engine in ("unfold", "triton")):
-                                continue  # compiled: the engines meant for graphs, in float32
+                            if compiled and (dtype != torch.float32 or engine in ("unfold", "triton")
+                                             or (args.quick and engine != "shift")):
+                                continue  # compiled: the engines meant for graphs, in float32 (--quick: one)
                             if engine == "unfold" and b * h * w * 160 * 4 * 6 > args.memory_limit_gb * 2**30:
                                 configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled, rings=rings,
                                                       normals=normals, extra={"skipped": "unfold stack over --memory-limit-gb"}))
