@@ -3,11 +3,15 @@ and nothing that differs from a call that passed them does. The kernels are repl
 stand-in that records its arguments (no GPU, no Triton needed); ``test_triton_interpret.py`` and
 ``test_gpu.py`` run the real kernels through the same path."""
 
+import importlib
+
 import pytest
 import torch
 
-hdao_module = pytest.importorskip("torch_hdao.hdao")
-from torch_hdao import triton_kernels as TK  # noqa: E402
+from torch_hdao import triton_kernels as TK
+
+# The module, not the function that torch_hdao exports under the same name.
+hdao_module = importlib.import_module("torch_hdao.hdao")
 
 
 @pytest.fixture
