@@ -20,7 +20,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gpu_targets import host_time, kernel_times, timed  # noqa: E402
+from gpu_targets import host_time, kernel_times, set_variant, timed  # noqa: E402
 from torch_hdao import hdao, scenes  # noqa: E402
 from torch_hdao import triton_kernels as TK  # noqa: E402
 
@@ -38,16 +38,12 @@ def main():
     kw = dict(near=s.near, far=s.far, rings=args.rings, skip=False, normals=s.normals.cuda() if args.normals else None)
     want = hdao(d, engine="shift", **kw)
     default_vectors = {"rows": TK.HDAO_ROWS_VECTOR, "tile": TK.VECTOR}
+    default_warps = {"rows": TK.HDAO_ROWS_WARPS, "tile": TK.HDAO_WARPS}
     for variant in args.variants.split(","):
         layout, warps, *rest = variant.split(":") + ["", ""]
-        TK.HDAO_LAYOUT, TK.HDAO_MAXNREG = layout, int(rest[0]) if rest[0] else None
-        vector = int(rest[1]) if rest[1] else default_vectors[layout]
-        TK.HDAO_ROWS_VECTOR, TK.VECTOR = (vector, default_vectors["tile"]) if layout == "rows" else \
-            (default_vectors["rows"], vector)
-        if layout == "rows":
-            TK.HDAO_ROWS_WARPS = int(warps)
-        else:
-            TK.HDAO_WARPS = int(warps)
+        warps = {**default_warps, layout: int(warps)}
+        set_variant((layout, int(rest[1]) if rest[1] else default_vectors[layout], warps["tile"], TK.HDAO_FENCE,
+                     TK.HDAO_ASM, warps["rows"], int(rest[0]) if rest[0] else None))
         t0 = time.time()
         got = hdao(d, engine="triton", **kw)
         torch.cuda.synchronize()

@@ -371,8 +371,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
                 break
     started = time.time()
     args.remaining = 0
-    todo = [c for c in configs if c.fn is not None and _config_key(vars(c)) not in done]
-    if args.warm_part is not None:
+    if args.warm_part is not None:  # a --jobs worker: its share of the compiles, then done
+        todo = [c for c in configs if c.fn is not None and _config_key(vars(c)) not in done]
         _warm(todo, device, *map(int, args.warm_part.split("/")))
         return []
     for w in workers:  # the timed run starts once they finish, or when --time-limit is up

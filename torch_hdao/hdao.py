@@ -270,7 +270,7 @@ def hdao(
     options = (near, far, rings, reject_radius, accept_radius, intensity, normal_scale, accept_angle, use_normals,
                normal_rejection, kernel_scale, convention, engine, skip, return_stats)
     key = None
-    if not (torch.compiler.is_compiling() or torch.jit.is_tracing() or E.exporting()):
+    if not (E.tracing() or torch.jit.is_tracing()):
         key = _triton_call_key(depth, normals, options)
         run = _TRITON_CALLS.get(key) if key is not None else None
         if run is not None:
