@@ -81,6 +81,30 @@ def test_float32_close_to_reference(scene_1024, with_normals):
     assert differ <= 1e-3, f"{differ:.2%} of pixels differ (threshold flips)"
 
 
+def test_non_finite_camera_z_matches_reference(fresh_seed):
+    """NaN and infinite texels (holes, sky) on random camera Z: every engine, with and without
+    skipping, against the float64 reference, where a comparison with NaN is false; and the float32
+    engines bit for bit alike (the CPU shift engine forms its test in float arithmetic)."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = 5 + 0.3 * torch.rand(2, 1, 52, 70, generator=g, dtype=torch.float64)
+    holes = torch.rand(z.shape, generator=g)
+    z[holes < 0.02] = float("nan")
+    z[(holes >= 0.02) & (holes < 0.03)] = float("inf")
+    z[(holes >= 0.03) & (holes < 0.035)] = -float("inf")
+    n = torch.nn.functional.normalize(torch.randn(2, 3, 52, 70, generator=g, dtype=torch.float64), dim=1)
+    for nrm in [None, n]:
+        want = hdao_reference(z, nrm, rings=4, kernel_scale=(1.0, 1.0), linear=True)
+        assert (want < 1).any() and (want == 1).any()
+        outs32 = []
+        for engine, skip in [("shift", True), ("shift", False), ("index", True), ("unfold", False)]:
+            kw = dict(normals=nrm, convention="linear", kernel_scale=(1.0, 1.0), engine=engine, skip=skip)
+            torch.testing.assert_close(hdao(z, **kw), want, rtol=0, atol=1e-12, msg=f"{engine} skip={skip}")
+            kw["normals"] = None if nrm is None else nrm.float()
+            outs32.append(hdao(z.float(), **kw))
+        for out in outs32[1:]:
+            assert torch.equal(out, outs32[0])
+
+
 def _linear(z):
     return z[None, None].double()
 

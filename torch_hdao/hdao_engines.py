@@ -112,6 +112,10 @@ def _window_last(src: torch.Tensor, reach: int, dx: int, dy: int, h: int, w: int
 def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar,
                 units: torch.Tensor, window: Callable[..., torch.Tensor], h: int, w: int) -> torch.Tensor:
     """The shift engine's loop, for either layout (``window`` picks the shifted view)."""
+    # On the CPU, comparisons that make bool tensors and bool-to-float adds run several times
+    # slower than float arithmetic (18-23 us against 3-4 us at 144x192, torch 2.13), so there the
+    # test is formed in floats: the same predicate, bit for bit (see _valley_indicator).
+    in_floats = units.device.type == "cpu" and not tracing()
     for src in sources:
         centre = window(src, reach, 0, 0, h, w)
         for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
@@ -119,9 +123,28 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
             to_twin = centre - window(src, reach, tdx, tdy, h, w)
             # min/max pick one of the two differences exactly (and propagate NaN), so this is the
             # spec's four comparisons in five operations instead of seven.
-            valley = (torch.minimum(to_main, to_twin) > accept) & (torch.maximum(to_main, to_twin) < reject)
-            units.add_(valley, alpha=weight)
+            nearest, farthest = torch.minimum(to_main, to_twin), torch.maximum(to_main, to_twin)
+            if in_floats:
+                units.add_(_valley_indicator(nearest, farthest, accept, reject), alpha=weight)
+            else:
+                units.add_((nearest > accept) & (farthest < reject), alpha=weight)
     return units
+
+
+def _valley_indicator(nearest: torch.Tensor, farthest: torch.Tensor, accept: Scalar, reject: Scalar) -> torch.Tensor:
+    """``((nearest > accept) & (farthest < reject))`` as 1.0 / 0.0 of their dtype, in float ops.
+
+    An IEEE subtraction has the sign of the exact difference and is zero only for equal operands
+    (gradual underflow), so ``fl(nearest - accept) > 0`` exactly when ``nearest > accept`` and
+    ``fl(reject - farthest) > 0`` exactly when ``farthest < reject``, infinities included. The
+    smaller of the two is positive when both hold; ``sign`` maps it to 1 and zero, negatives and
+    NaN to 0 or -1 (torch's CPU sign is ``(0 < x) - (x < 0)``: 0 for NaN, which the NaN-hole tests
+    check against the float64 reference), and the clamp keeps 1 and 0. With denormals flushed
+    (``torch.set_flush_denormal(True)``) a difference under 1.2e-38 would read as 0: the
+    comparisons would then differ for operands that close to a radius.
+    """
+    margin = torch.minimum(nearest - accept, reject - farthest)
+    return torch.sign(margin).clamp_min_(0)
 
 
 def valley_units_shift(
