@@ -72,6 +72,11 @@ def test_quick_writes_well_formed_output(tmp_path):
     assert {r["skip"] for r in ran if r.get("sweep") == "scattered_tiles"} == {True, False}
     ran = [r for r in ran if not r.get("sweep")]
     assert {r["variant"] for r in ran if r["op"] == "hdao"} == {"shift", "index", "unfold"}
+    # Every engine in float32 and half precision; quick compiles the shift engine.
+    assert {(r["variant"], r["dtype"]) for r in ran if r["op"] == "hdao"} == {
+        (e, d) for e in ("shift", "index", "unfold") for d in ("float32", "float16")}
+    assert {r["variant"] for r in ran if r["op"] == "hdao" and r["compiled"]} == {"shift"}
+    assert all(r["first_call_ms"] > 0 for r in ran)
     assert {r["variant"] for r in ran if r["op"] == "pcf"} == {"reference", "decomposed", "gather"}
     assert {r["op"] for r in ran} == {"hdao", "pcf", "ssao", "baseline"}
     for r in ran:

@@ -100,10 +100,14 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def measure(fn: Callable[[], torch.Tensor], device: torch.device, repeats: int, min_time: float) -> tuple[torch.Tensor, float, float]:
-    """(output, median ms, peak extra MB) of ``fn`` after a warm-up call."""
-    out = fn()  # warm-up (and compilation)
+def measure(fn: Callable[[], torch.Tensor], device: torch.device, repeats: int, min_time: float
+            ) -> tuple[torch.Tensor, float, float, float]:
+    """(output, median ms, peak extra MB, first call's ms) of ``fn``; the first call is the warm-up
+    (and the compilation, where nothing compiled it before)."""
+    first = time.perf_counter()
+    out = fn()
     _sync(device)
+    first_ms = (time.perf_counter() - first) * 1e3
     times: list[float] = []
     start = time.perf_counter()
     while len(times) < repeats or (time.perf_counter() - start < min_time and len(times) < 50):
@@ -131,7 +135,7 @@ def measure(fn: Callable[[], torch.Tensor], device: torch.device, repeats: int, 
         with _RssSampler() as s:
             out = fn()
         peak = s.extra_mb
-    return out, statistics.median(times), max(0.0, peak)
+    return out, statistics.median(times), max(0.0, peak), first_ms
 
 
 def _device_name(device: torch.device) -> str:
@@ -153,16 +157,20 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
     hdao_engines = ["shift", "index", "unfold"] + (["triton"] if device.type == "cuda" else [])
 
     def compiled_modes(rings: int | None = None, size: int | None = None, normals: bool = False,
-                       method: str = "", kernel: str = "", first_shape: bool = True) -> list[bool]:
+                       method: str = "", kernel: str = "", first_shape: bool = True,
+                       dtype: torch.dtype = torch.float32) -> list[bool]:
         # Compiling costs seconds to tens of seconds a configuration on a CPU: --quick compiles
-        # one HDAO and one PCF configuration, the full CPU run every configuration at the first
-        # shape; on CUDA every configuration at every shape.
+        # one HDAO and one PCF configuration; "first-shape" (the default) every float32
+        # configuration at the first shape and, in half precision, ring 4; "few" ring 4 depth only
+        # and PCF 8x8 Gaussian gather at the first shape; "all" everything everywhere.
         few = (rings == 4 and not normals) or (size == 8 and method == "gather" and kernel == "gaussian")
         if args.quick or args.compile == "few":
             return [False, True] if few and (args.quick or first_shape) else [False]
         if args.compile == "none":
             return [False]
-        return [False, True] if (args.compile == "all" or first_shape) else [False]
+        if args.compile == "all":
+            return [False, True]
+        return [False, True] if first_shape and (dtype == torch.float32 or rings == 4) else [False]
 
     configs: list[Config] = []
     # Every closure below binds its shape's tensors as default arguments: they run after the
@@ -192,12 +200,15 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
 
                 for engine in hdao_engines:
                     for dtype in dtypes:
-                        if dtype != torch.float32 and engine != "shift":
-                            continue  # half inputs are widened on entry: one engine shows their cost
-                        for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first):
-                            if compiled and (dtype != torch.float32 or engine in ("unfold", "triton")
-                                             or (args.quick and engine != "shift")):
-                                continue  # compiled: the engines meant for graphs, in float32 (--quick: one)
+                        for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first, dtype=dtype):
+                            if compiled and args.quick and (engine != "shift" or dtype != torch.float32):
+                                continue  # --quick compiles one engine: under a minute from cold caches
+                            if compiled and engine == "triton":  # hdao refuses it under torch.compile
+                                configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled,
+                                                      rings=rings, normals=normals,
+                                                      extra={"skipped": "engine='triton' is a compiled kernel: "
+                                                             "torch.compile refuses it"}))
+                                continue
                             if engine == "unfold" and b * h * w * 160 * 4 * 6 > args.memory_limit_gb * 2**30:
                                 configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled, rings=rings,
                                                       normals=normals, extra={"skipped": "unfold stack over --memory-limit-gb"}))
@@ -245,7 +256,11 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                 methods = ["reference", "decomposed", "gather"] + (["triton"] if device.type == "cuda" else [])
                 for method in methods:
                     for compiled in compiled_modes(size=size, method=method, kernel=kernel, first_shape=first):
-                        if compiled and method == "triton":
+                        if compiled and method == "triton":  # pcf refuses it under torch.compile
+                            configs.append(Config("pcf", method, None, exact, (b, h, w), torch.float32, compiled,
+                                                  size=size, kernel=kernel,
+                                                  extra={"skipped": "method='triton' is a compiled kernel: "
+                                                         "torch.compile refuses it"}))
                             continue
                         base = torch.compile(pcf, fullgraph=True, dynamic=False) if compiled else pcf
 
@@ -397,12 +412,12 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             records.append(rec)
             continue
         try:
-            out, ms, mem = measure(c.fn, device, args.repeats, args.min_time)
+            out, ms, mem, first_ms = measure(c.fn, device, args.repeats, args.min_time)
         except Exception as exc:  # a configuration that cannot run here is recorded, not fatal
             rec["skipped"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
             records.append(rec)
             continue
-        rec["time_ms"], rec["peak_mem_mb"] = ms, mem
+        rec["time_ms"], rec["peak_mem_mb"], rec["first_call_ms"] = ms, mem, first_ms
         if c.op == "augment":
             rec["images_per_s"] = c.shape[0] / (ms / 1e3)
         if c.exact is not None:
@@ -581,6 +596,29 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                 out.append(f"| {rings} | {'yes' if normals else 'no'} | " + " | ".join(cells) +
                            f" | {f(max((r['err_vs_exact'] or 0) for r in sel))} | {f(max((r.get('differing_fraction') or 0) for r in sel))}"
                            f" | {f(ref and ref['rmse_vs_gt'])} | {f(ref and ref['ssim_vs_gt'])} |")
+        out.append("")
+    half = [r for r in records if r["op"] == "hdao" and r["dtype"] != "float32" and r["rings"] == 4 and not r.get("sweep")]
+    if half:
+        engines = [e for e in ("shift", "index", "unfold", "triton") if any(r["variant"] == e for r in half)]
+        out += ["**HDAO ring 4, half-precision inputs** (widened to float32 on entry; ms, compiled in brackets; "
+                "err = max |AO - float64 spec on the rounded inputs|)", "",
+                "| shape | normals | dtype | " + " | ".join(engines) + " | err | differing |",
+                "|---|---|---|" + "---|" * (len(engines) + 2)]
+        for shape in sorted({tuple(r["shape"]) for r in half}):
+            for normals in (False, True):
+                for dtype in ("float16", "bfloat16"):
+                    sel = [r for r in half if tuple(r["shape"]) == shape and r["normals"] == normals and r["dtype"] == dtype]
+                    if not sel:
+                        continue
+                    cells = []
+                    for e in engines:
+                        eager = [r for r in sel if r["variant"] == e and not r["compiled"] and r["time_ms"]]
+                        comp = [r for r in sel if r["variant"] == e and r["compiled"] and r["time_ms"]]
+                        c = f(eager[0]["time_ms"]) if eager else ("skipped" if any(r["variant"] == e for r in sel) else "-")
+                        cells.append(c + (f" ({f(comp[0]['time_ms'])})" if comp else ""))
+                    out.append(f"| {list(shape)} | {'yes' if normals else 'no'} | {dtype} | " + " | ".join(cells) +
+                               f" | {f(max((r['err_vs_exact'] or 0) for r in sel))}"
+                               f" | {f(max((r.get('differing_fraction') or 0) for r in sel))} |")
         out.append("")
     ss = [r for r in records if r["op"] == "ssao" and r["time_ms"]]
     if ss:
