@@ -1,7 +1,7 @@
 """Compile the HDAO row kernel for the H100 (sm_90) on a machine without a GPU, with Triton's own
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
-    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4]
+    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--opcodes]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
 """
@@ -32,13 +32,16 @@ def main():
     ap.add_argument("--warps", type=int, default=TK.HDAO_ROWS_WARPS)
     ap.add_argument("--maxnreg", type=int, default=None)
     ap.add_argument("--rings", type=int, default=4)
+    ap.add_argument("--keys", action="store_true", help="the valley test on order keys (HDAO_KEYS)")
+    ap.add_argument("--opcodes", action="store_true", help="also count the SASS opcodes (the pair loop's mix)")
+    ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
     args = ap.parse_args()
     sources = 2 if args.normals else 1
     plan = TK._hdao_plan(1080, 1920, args.rings, default_kernel_scale(1080, 1920), sources, 32, TK.HDAO_ROWS_VECTOR)
     kernel = TK._kernels()[4]
     constexprs = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=args.normals,
                       REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,
-                      GROUPS=plan["groups"], ASM=TK.HDAO_ASM)
+                      GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=args.keys)
     pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
     names = kernel.arg_names
     signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
@@ -62,6 +65,15 @@ def main():
     print(f"rings {args.rings}, {'normals' if args.normals else 'depth only'}, {args.warps} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")
+    if args.sass:
+        args.sass.write_text(sass)
+    if args.opcodes:
+        ops = re.findall(r"^\s+/\*[0-9a-f]+\*/\s+(?:@!?U?P\w+\s+)?([A-Z][A-Z0-9_]*(?:\.[A-Z0-9_]+)*)", sass, flags=re.M)
+        hist: dict[str, int] = {}
+        for op in ops:
+            base = op.split(".")[0]
+            hist[base] = hist.get(base, 0) + 1
+        print(" ".join(f"{k}:{v}" for k, v in sorted(hist.items(), key=lambda kv: -kv[1])))
 
 
 if __name__ == "__main__":

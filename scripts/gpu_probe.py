@@ -4,8 +4,9 @@ the benchmark times it) and the host's time per call without synchronising.
 
     python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals]
 
-Each variant is LAYOUT:WARPS[:MAXNREG[:VECTOR]] (``triton_kernels.HDAO_LAYOUT``, the row kernel's
-warps, its register cap, the number of shifted camera-Z copies; ``rows:8::1`` leaves the cap out).
+Each variant is LAYOUT:WARPS[:MAXNREG[:VECTOR[:keys]]] (``triton_kernels.HDAO_LAYOUT``, the row
+kernel's warps, its register cap, the number of shifted camera-Z copies, ``keys`` for the valley
+test on order keys, ``HDAO_KEYS``; ``rows:8::1`` leaves the cap out, ``rows:8:::keys`` both).
 Sessions 3 and 4 ran it for the figures in TRITON_NOTES.md (session 4 through
 ``scripts/gpu_check.sh``).
 """
@@ -40,10 +41,10 @@ def main():
     default_vectors = {"rows": TK.HDAO_ROWS_VECTOR, "tile": TK.VECTOR}
     default_warps = {"rows": TK.HDAO_ROWS_WARPS, "tile": TK.HDAO_WARPS}
     for variant in args.variants.split(","):
-        layout, warps, *rest = variant.split(":") + ["", ""]
+        layout, warps, *rest = variant.split(":") + ["", "", ""]
         warps = {**default_warps, layout: int(warps)}
         set_variant((layout, int(rest[1]) if rest[1] else default_vectors[layout], warps["tile"], TK.HDAO_FENCE,
-                     TK.HDAO_ASM, warps["rows"], int(rest[0]) if rest[0] else None))
+                     TK.HDAO_ASM, warps["rows"], int(rest[0]) if rest[0] else None, rest[2] == "keys"))
         t0 = time.time()
         got = hdao(d, engine="triton", **kw)
         torch.cuda.synchronize()

@@ -83,6 +83,9 @@ def test_quick_writes_well_formed_output(tmp_path):
         assert r["time_ms"] > 0 and r["peak_mem_mb"] >= 0
         if r["op"] in ("hdao", "pcf"):
             assert r["err_vs_exact"] is not None and r["err_vs_exact"] < 1e-3
+        if r["op"] == "hdao":  # flips are counted beyond the output dtype's rounding
+            assert r["differing_above"] == max(1e-5, torch.finfo(getattr(torch, r["dtype"])).eps)
+            assert r["differing_fraction"] < 1e-3  # a 1e-5 bar counts float16 rounding: 0.3-1% of pixels
         if r["op"] in ("hdao", "ssao"):
             assert 0 <= r["rmse_vs_gt"] <= 1 and 0 <= r["mae_vs_gt"] <= 1 and -1 <= r["ssim_vs_gt"] <= 1
     hd = [r for r in ran if r["op"] == "hdao" and r["dtype"] == "float32"]

@@ -45,20 +45,23 @@ def _stack_bytes(compiled) -> int:
 
 # The default row-strip kernel in full; the v2 tile kernel (HDAO_LAYOUT="tile") at ring 1 only, to
 # keep this file's compiles near a minute.
-@pytest.mark.parametrize("layout, rings, sources, reject, skip", [
-    ("rows", 4, 1, False, True), ("rows", 4, 2, True, True), ("rows", 1, 1, False, False), ("tile", 1, 2, True, True)])
-def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, skip):
+# Both valley tests of the row kernel: on floats and on order keys (HDAO_KEYS).
+@pytest.mark.parametrize("layout, rings, sources, reject, skip, keys", [
+    ("rows", 4, 1, False, True, False), ("rows", 4, 2, True, True, False), ("rows", 1, 1, False, False, False),
+    ("tile", 1, 2, True, True, False), ("rows", 4, 1, False, True, True), ("rows", 4, 2, True, True, True)])
+def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, skip, keys):
     h, w = 1080, 1920
     vector = TK.HDAO_ROWS_VECTOR if layout == "rows" else TK.VECTOR
     plan = TK._hdao_plan(h, w, rings, default_kernel_scale(h, w), sources, 32, vector)
     sources_k, ao_k, _, _, rows_k = TK._kernels()
     ptr = "*fp32"
     _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
-                             BY=8, BX=128), {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
+                             BY=8, BX=128, KEYS=keys), {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)
     if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)
-        kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM), TK.HDAO_ROWS_WARPS
+        kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=keys), \
+            TK.HDAO_ROWS_WARPS
     else:
         kernel, constexprs, warps = ao_k, dict(common, PAIRS=plan["table"], SKIP=skip), TK.HDAO_WARPS
     compiled = _compile(kernel, constexprs, {"src_ptr": ptr, "normal_ptr": ptr, "out_ptr": ptr, "flag_ptr": "*i8"},

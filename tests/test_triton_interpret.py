@@ -125,8 +125,13 @@ SCRIPT = textwrap.dedent('''
 ''')
 
 
-def test_kernels_under_the_interpreter():
+@pytest.mark.parametrize("keys", [False, True], ids=["float-test", "key-test"])
+def test_kernels_under_the_interpreter(keys):
+    """Both valley tests of the row kernel: on floats, and on order keys (HDAO_KEYS)."""
     root = Path(__file__).resolve().parent.parent
     env = {**os.environ, "TRITON_INTERPRET": "1"}
-    r = subprocess.run([sys.executable, "-c", SCRIPT], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    script = SCRIPT.replace("from reference import pcf_reference\n",
+                            f"from reference import pcf_reference\nTK.HDAO_KEYS = {keys}\n", 1)
+    assert f"TK.HDAO_KEYS = {keys}" in script
+    r = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]

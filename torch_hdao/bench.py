@@ -423,7 +423,11 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         if c.exact is not None:
             rec["err_vs_exact"] = metrics.max_abs(out, c.exact())
             if c.op == "hdao":
-                rec["differing_fraction"] = float(((out.double() - c.exact()).abs() > 1e-5).double().mean())
+                # A threshold flip moves AO by ~1e-2; the output's own rounding (half outputs for
+                # half inputs) must not count as one: the bar is the larger of 1e-5 and its epsilon.
+                flip = max(1e-5, torch.finfo(out.dtype).eps)
+                rec["differing_fraction"] = float(((out.double() - c.exact()).abs() > flip).double().mean())
+                rec["differing_above"] = flip
         if c.gt is not None:
             o = out[:1].double()
             g = c.gt[:1]
@@ -600,8 +604,12 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     half = [r for r in records if r["op"] == "hdao" and r["dtype"] != "float32" and r["rings"] == 4 and not r.get("sweep")]
     if half:
         engines = [e for e in ("shift", "index", "unfold", "triton") if any(r["variant"] == e for r in half)]
-        out += ["**HDAO ring 4, half-precision inputs** (widened to float32 on entry; ms, compiled in brackets; "
-                "err = max |AO - float64 spec on the rounded inputs|)", "",
+        # Records from before the bar followed the dtype have no differing_above: theirs was 1e-5.
+        bars = ", ".join(f"{d} {f(r.get('differing_above', 1e-5))}" for d, r in
+                         {r["dtype"]: r for r in half if r.get("differing_fraction") is not None}.items())
+        out += ["**HDAO ring 4, half-precision inputs** (widened to float32 on entry, AO returned in the input's "
+                "dtype; ms, compiled in brackets; err = max |AO - float64 spec on the rounded inputs|, output "
+                f"rounding included; differing = fraction of pixels off by more than {bars})", "",
                 "| shape | normals | dtype | " + " | ".join(engines) + " | err | differing |",
                 "|---|---|---|" + "---|" * (len(engines) + 2)]
         for shape in sorted({tuple(r["shape"]) for r in half}):

@@ -15,10 +15,12 @@ import triton.language as tl
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
                  WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
-                 SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr):
+                 SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
+                 KEYS: tl.constexpr = False):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
-    # aligned vector load from one of them.
+    # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
+    # kernel's integer valley test.
     b = tl.program_id(2)
     py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None]
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :]
@@ -41,15 +43,32 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                 t = 1.0 - d
             z = tl.math.div_rn(near_far, near + t * span)
         dst = out_ptr + b * plane + k * copy_stride + py * WP + px
-        tl.store(dst, z, mask=m)
+        tl.store(dst, _stored(z, KEYS), mask=m)
         if SOURCES == 2:
             nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
-            tl.store(dst + source_stride, z + nz * normal_scale, mask=m)
+            tl.store(dst + source_stride, _stored(z + nz * normal_scale, KEYS), mask=m)
+
+
+@triton.jit
+def _stored(z, KEYS: tl.constexpr):
+    # A camera-Z texel as the scratch holds it: the float, or its order key's bits (a move).
+    if KEYS:
+        z = _key(z).to(tl.float32, bitcast=True)
+    return z
+
+
+@triton.jit
+def _loaded(v, KEYS: tl.constexpr):
+    # The float back from the scratch (_stored's inverse; exact, NaN payloads included).
+    if KEYS:
+        v = _unkey(v.to(tl.int32, bitcast=True))
+    return v
 
 
 @triton.jit
 def _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP: tl.constexpr,
-                           R: tl.constexpr, SOURCES: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr):
+                           R: tl.constexpr, SOURCES: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr,
+                           KEYS: tl.constexpr = False):
     # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
     # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
     # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
@@ -59,7 +78,7 @@ def _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accep
     hit = b < 0
     for si in tl.static_range(SOURCES):
         base = src_ptr + b * plane + si * source_stride
-        c = tl.load(base + (ys + R) * WP + (xs + R))
+        c = _loaded(tl.load(base + (ys + R) * WP + (xs + R)), KEYS)
         ok = inside & (c == c)
         c_hi = tl.max(tl.where(ok, c, float("-inf")))
         c_lo = tl.min(tl.where(ok, c, float("inf")))
@@ -70,7 +89,7 @@ def _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accep
                 ry = ys + by * T
                 rx = xs + bx * T
                 m = (ry < y0 + T + 2 * R) & (rx < x0 + T + 2 * R)
-                a = tl.load(base + ry * WP + rx, mask=m, other=float("nan"))
+                a = _loaded(tl.load(base + ry * WP + rx, mask=m, other=float("nan")), KEYS)
                 a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
                 a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
         hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
@@ -197,6 +216,39 @@ def _valley(units, a, b, alpha, rho, weight: tl.constexpr, ASM: tl.constexpr):
 
 
 @triton.jit
+def _key_interval(alpha, rho):
+    # The texels that pass both thresholds, rho <= a <= alpha, are the keys kr .. ka: returned as
+    # (-kr, count) for the unsigned test (key(a) - kr) < count. count is 0 where there is none
+    # (NaN thresholds, or rho > alpha), so no texel passes, NaN texels included (their keys lie
+    # beyond those of +-inf). Both zeros pass or neither: c - (-0) is c - (+0), and alpha and rho
+    # are the extreme keys that pass. ka - kr + 1 <= 2**32 - 2**24 fits an unsigned int32.
+    ka = _key(alpha)
+    kr = _key(rho)
+    count = tl.where((alpha == alpha) & (rho == rho) & (ka >= kr), ka - kr + 1, 0)
+    return -kr, count
+
+
+@triton.jit
+def _valley_keys(units, a, b, nkr, count, one, weight: tl.constexpr, ASM: tl.constexpr):
+    # _valley on order keys: both texels in [kr, ka] <=> max.u32(a - kr, b - kr) < count. The
+    # float test's 4 ALU-pipe instructions (FMNMX x2, FSETP, FSET) become 2 (IMNMX, ISETP) and
+    # two subtractions written as multiply-adds by a run-time 1 (`one`), which ptxas cannot fold
+    # into IADD3 (ALU pipe) and so issues as IMAD, on the FMA pipe; the add is predicated.
+    # units + w is fma(1.0, w, units) rounded once: the float test's sums, bit for bit.
+    if ASM:
+        w = tl.full(a.shape, weight, tl.float32)
+        units = tl.inline_asm_elementwise(
+            "{ .reg .pred p; .reg .u32 da, db; mad.lo.u32 da, $2, $6, $4; mad.lo.u32 db, $3, $6, $4; "
+            "max.u32 da, da, db; setp.lt.u32 p, da, $5; mov.b32 $0, $1; @p add.f32 $0, $1, $7; }",
+            "=r,r,r,r,r,r,r,r", [units, a, b, nkr, count, one, w], dtype=tl.float32, is_pure=True, pack=1)
+    else:
+        da = (a * one + nkr).to(tl.uint32, bitcast=True)
+        db = (b * one + nkr).to(tl.uint32, bitcast=True)
+        units = units + tl.where(tl.maximum(da, db) < count.to(tl.uint32, bitcast=True), weight, 0.0)
+    return units
+
+
+@triton.jit
 def _fence(x):
     # The arithmetic is pure, so the compiler would sink all of it below the last load and
     # keep every loaded value alive (spilling): an opaque move of the running sums pins it.
@@ -232,17 +284,20 @@ def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, int
     tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=(ys < H) & (xs < W))
 
 
-# skip_tiles is a run-time flag (not specialised on), so skip=True and skip=False share one compile.
-@triton.jit(do_not_specialize=["skip_tiles"])
+# skip_tiles is a run-time flag (not specialised on), so skip=True and skip=False share one compile;
+# `one` is 1, kept a run-time value (see _valley_keys).
+@triton.jit(do_not_specialize=["skip_tiles", "one"])
 def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
               tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
               accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity, skip_tiles,
-              WP: tl.constexpr, R: tl.constexpr, GROUPS: tl.constexpr, CENTRE: tl.constexpr,
+              one, WP: tl.constexpr, R: tl.constexpr, GROUPS: tl.constexpr, CENTRE: tl.constexpr,
               SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr,
-              APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr, ASM: tl.constexpr):
+              APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr, ASM: tl.constexpr,
+              KEYS: tl.constexpr = False):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
-    # test compares the texels themselves with per-pixel thresholds (see _thresholds).
+    # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
+    # or, with KEYS (the scratch holds order keys), as integers (_valley_keys).
     tile = tl.program_id(0)
     b = tile // tiles_per_image
     t = tile % tiles_per_image
@@ -263,7 +318,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
             go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
         go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP, R,
-                                         SOURCES, APRON_BLOCKS, T)
+                                         SOURCES, APRON_BLOCKS, T, KEYS)
     u0 = tl.zeros((T // 4, T), dtype=tl.float32)
     u1, u2, u3 = u0, u0, u0
     if go:
@@ -273,18 +328,25 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         for source in range(SOURCES):
             base = src_ptr + b * plane + source * source_stride
             centre = base + CENTRE[1] * copy_stride + row + CENTRE[0]
-            al0, rh0, ok0 = _thresholds(tl.load(centre), accept, reject, accept_hi, accept_lo, reject_hi, reject_lo)
-            al1, rh1, ok1 = _thresholds(tl.load(centre + WP), accept, reject, accept_hi, accept_lo, reject_hi, reject_lo)
-            al2, rh2, ok2 = _thresholds(tl.load(centre + 2 * WP), accept, reject, accept_hi, accept_lo, reject_hi,
-                                        reject_lo)
-            al3, rh3, ok3 = _thresholds(tl.load(centre + 3 * WP), accept, reject, accept_hi, accept_lo, reject_hi,
-                                        reject_lo)
+            al0, rh0, ok0 = _thresholds(_loaded(tl.load(centre), KEYS), accept, reject, accept_hi, accept_lo,
+                                        reject_hi, reject_lo)
+            al1, rh1, ok1 = _thresholds(_loaded(tl.load(centre + WP), KEYS), accept, reject, accept_hi, accept_lo,
+                                        reject_hi, reject_lo)
+            al2, rh2, ok2 = _thresholds(_loaded(tl.load(centre + 2 * WP), KEYS), accept, reject, accept_hi,
+                                        accept_lo, reject_hi, reject_lo)
+            al3, rh3, ok3 = _thresholds(_loaded(tl.load(centre + 3 * WP), KEYS), accept, reject, accept_hi,
+                                        accept_lo, reject_hi, reject_lo)
             if tl.max((~(ok0 & ok1 & ok2 & ok3)).to(tl.int32)) > 0:  # rare: extreme or tiny camera Z
                 steps = 33 + tl.minimum(tile, 0)  # 33, opaque to the compiler
-                al0, rh0 = _search(tl.load(centre), al0, rh0, ok0, accept, reject, steps)
-                al1, rh1 = _search(tl.load(centre + WP), al1, rh1, ok1, accept, reject, steps)
-                al2, rh2 = _search(tl.load(centre + 2 * WP), al2, rh2, ok2, accept, reject, steps)
-                al3, rh3 = _search(tl.load(centre + 3 * WP), al3, rh3, ok3, accept, reject, steps)
+                al0, rh0 = _search(_loaded(tl.load(centre), KEYS), al0, rh0, ok0, accept, reject, steps)
+                al1, rh1 = _search(_loaded(tl.load(centre + WP), KEYS), al1, rh1, ok1, accept, reject, steps)
+                al2, rh2 = _search(_loaded(tl.load(centre + 2 * WP), KEYS), al2, rh2, ok2, accept, reject, steps)
+                al3, rh3 = _search(_loaded(tl.load(centre + 3 * WP), KEYS), al3, rh3, ok3, accept, reject, steps)
+            if KEYS:  # the thresholds as key intervals; al* now hold -kr, rh* the counts
+                al0, rh0 = _key_interval(al0, rh0)
+                al1, rh1 = _key_interval(al1, rh1)
+                al2, rh2 = _key_interval(al2, rh2)
+                al3, rh3 = _key_interval(al3, rh3)
             for q in tl.static_range(len(GROUPS)):
                 # GROUPS[q]: main texel (offset, copy), twin texel (offset, copy), weight units
                 # of the pair (main row 0, twin row 1) and of (main row 1, twin row 0).
@@ -294,10 +356,25 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                     tl.load(mp + 4 * WP)
                 t0, t1, t2, t3, t4 = tl.load(tp), tl.load(tp + WP), tl.load(tp + 2 * WP), tl.load(tp + 3 * WP), \
                     tl.load(tp + 4 * WP)
-                u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5], ASM)
-                u1 = _valley(_valley(u1, m1, t2, al1, rh1, GROUPS[q][4], ASM), m2, t1, al1, rh1, GROUPS[q][5], ASM)
-                u2 = _valley(_valley(u2, m2, t3, al2, rh2, GROUPS[q][4], ASM), m3, t2, al2, rh2, GROUPS[q][5], ASM)
-                u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5], ASM)
+                if KEYS:
+                    m0, m1, m2, m3, m4 = m0.to(tl.int32, bitcast=True), m1.to(tl.int32, bitcast=True), \
+                        m2.to(tl.int32, bitcast=True), m3.to(tl.int32, bitcast=True), m4.to(tl.int32, bitcast=True)
+                    t0, t1, t2, t3, t4 = t0.to(tl.int32, bitcast=True), t1.to(tl.int32, bitcast=True), \
+                        t2.to(tl.int32, bitcast=True), t3.to(tl.int32, bitcast=True), t4.to(tl.int32, bitcast=True)
+                    w4, w5 = GROUPS[q][4], GROUPS[q][5]
+                    u0 = _valley_keys(_valley_keys(u0, m0, t1, al0, rh0, one, w4, ASM), m1, t0, al0, rh0, one, w5, ASM)
+                    u1 = _valley_keys(_valley_keys(u1, m1, t2, al1, rh1, one, w4, ASM), m2, t1, al1, rh1, one, w5, ASM)
+                    u2 = _valley_keys(_valley_keys(u2, m2, t3, al2, rh2, one, w4, ASM), m3, t2, al2, rh2, one, w5, ASM)
+                    u3 = _valley_keys(_valley_keys(u3, m3, t4, al3, rh3, one, w4, ASM), m4, t3, al3, rh3, one, w5, ASM)
+                else:
+                    u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5],
+                                 ASM)
+                    u1 = _valley(_valley(u1, m1, t2, al1, rh1, GROUPS[q][4], ASM), m2, t1, al1, rh1, GROUPS[q][5],
+                                 ASM)
+                    u2 = _valley(_valley(u2, m2, t3, al2, rh2, GROUPS[q][4], ASM), m3, t2, al2, rh2, GROUPS[q][5],
+                                 ASM)
+                    u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5],
+                                 ASM)
                 if FENCE > 0 and q % FENCE == FENCE - 1:
                     u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
     f0 = tl.zeros((T // 4, T), dtype=tl.float32)

@@ -190,13 +190,18 @@ HDAO_ASM = True
 HDAO_ROWS_WARPS = 8
 # A register cap for hdao_rows (None: ptxas decides). 128 at 4 warps was no faster (73.6 us).
 HDAO_MAXNREG = None
+# hdao_rows' valley test on order keys (the scratch holds camera Z's keys): 2 ALU-pipe
+# instructions a pair instead of 4, the ALU pipe being the kernel's limit (81% on the H100,
+# TRITON_NOTES.md). Exact either way (the interpreter tests check both).
+HDAO_KEYS = True
 
 
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
-    tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap)."""
+    tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys)."""
     vector = HDAO_ROWS_VECTOR if HDAO_LAYOUT == "rows" else VECTOR
-    return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG
+    keys = bool(HDAO_KEYS) and HDAO_LAYOUT == "rows"  # the tile kernel reads floats
+    return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys
 
 
 @functools.lru_cache(maxsize=64)
@@ -205,8 +210,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                  skip, tile, build, interpret) -> dict:
     """Everything about ``hdao_triton``'s launches that the shapes and options decide: the plan,
     the scalar arguments, the compile-time constants, the batch chunks. ``build`` holds the
-    module's kernel settings (layout, vector width, warps, fence, asm, register cap)."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg = build
+    module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys)."""
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys = build
     sources_k, tile_k, _, _, rows_k = _kernels()
     ao_k = rows_k if layout == "rows" else tile_k
     key = (shape, d_dtype, n_dtype, rings, kernel_scale, use_normals, normal_rejection, skip, tile, build, convention,
@@ -232,7 +237,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
                    n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
         if layout == "rows":  # skipping is a run-time flag there: one compile serves both
-            ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip))
+            ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip), 1)
         else:
             ao_args += (accept_angle, norm, intensity)
         sources_grid, ao_grid = (_cdiv(wp, 128), _cdiv(hp, 8), nb), (nb * tiles,)
@@ -241,12 +246,12 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                        (sources_grid, _static_key(sources_k, sources_grid, sources_args, key)),
                        (ao_grid, _static_key(ao_k, ao_grid, ao_args, key))))
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
-                        PER_BATCH=per_batch, BY=8, BX=128, num_warps=4, enable_fp_fusion=False)
+                        PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, num_warps=4, enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
     if layout == "rows":
-        ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, num_warps=rows_warps)
+        ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys, num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
