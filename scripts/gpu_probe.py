@@ -5,8 +5,10 @@ the benchmark times it) and the host's time per call without synchronising.
     python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals]
 
 Each variant is LAYOUT:WARPS[:MAXNREG[:VECTOR[:keys]]] (``triton_kernels.HDAO_LAYOUT``, the row
-kernel's warps, its register cap, the number of shifted camera-Z copies, ``keys`` for the valley
-test on order keys, ``HDAO_KEYS``; ``rows:8::1`` leaves the cap out, ``rows:8:::keys`` both).
+kernel's warps, its register cap, the number of shifted camera-Z copies, ``keys`` or ``floats`` for
+the valley test on order keys or on floats, ``HDAO_KEYS``, whose default uses keys without normals
+only; ``rows:8::1`` leaves the cap out, ``rows:8:::keys`` both). Session 5 ran
+``rows:8,rows:8:::keys,rows:8`` (then still meaning floats) and, with ``--normals``, ``rows:8:::keys,rows:8``.
 Sessions 3 and 4 ran it for the figures in TRITON_NOTES.md (session 4 through
 ``scripts/gpu_check.sh``).
 """
@@ -44,7 +46,8 @@ def main():
         layout, warps, *rest = variant.split(":") + ["", "", ""]
         warps = {**default_warps, layout: int(warps)}
         set_variant((layout, int(rest[1]) if rest[1] else default_vectors[layout], warps["tile"], TK.HDAO_FENCE,
-                     TK.HDAO_ASM, warps["rows"], int(rest[0]) if rest[0] else None, rest[2] == "keys"))
+                     TK.HDAO_ASM, warps["rows"], int(rest[0]) if rest[0] else None,
+                     {"keys": True, "floats": False}.get(rest[2], TK.HDAO_KEYS)))
         t0 = time.time()
         got = hdao(d, engine="triton", **kw)
         torch.cuda.synchronize()

@@ -61,7 +61,7 @@ def set_variant(variant):
     """Set triton_kernels' build settings: (layout, camera-Z copies of that layout, tile-kernel
     warps, fence, asm, row-kernel warps, register cap[, order keys])."""
     layout, vector, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS, TK.HDAO_MAXNREG = variant[:7]
-    TK.HDAO_KEYS = bool(variant[7]) if len(variant) > 7 else TK.HDAO_KEYS
+    TK.HDAO_KEYS = variant[7] if len(variant) > 7 else TK.HDAO_KEYS
     TK.HDAO_LAYOUT = layout
     if layout == "rows":
         TK.HDAO_ROWS_VECTOR = vector

@@ -192,15 +192,17 @@ HDAO_ROWS_WARPS = 8
 HDAO_MAXNREG = None
 # hdao_rows' valley test on order keys (the scratch holds camera Z's keys): 2 ALU-pipe
 # instructions a pair instead of 4, the ALU pipe being the kernel's limit (81% on the H100,
-# TRITON_NOTES.md). Exact either way (the interpreter tests check both).
-HDAO_KEYS = True
+# TRITON_NOTES.md). Exact either way (the interpreter tests check both). On the H100 (session 5)
+# it took the depth-only AO pass from 60.0 to 52.8 us but the normals pass from 182.4 to 214.2 us:
+# "depth-only" uses it without normals only; True always, False never.
+HDAO_KEYS: bool | str = "depth-only"
 
 
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys)."""
     vector = HDAO_ROWS_VECTOR if HDAO_LAYOUT == "rows" else VECTOR
-    keys = bool(HDAO_KEYS) and HDAO_LAYOUT == "rows"  # the tile kernel reads floats
+    keys = HDAO_KEYS if HDAO_LAYOUT == "rows" else False  # the tile kernel reads floats
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys
 
 
@@ -218,6 +220,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
            per_batch)
     b, _, h, w = shape
     sources = 2 if use_normals else 1
+    keys = keys is True or (keys == "depth-only" and sources == 1)
     plan = _hdao_plan(h, w, rings, kernel_scale, sources, tile, vector)
     hp, wp, plane, tiles = plan["hp"], plan["wp"], plan["plane"], plan["tiles"]
     norm = float((3 if use_normals else 2) * plan["total_units"])
