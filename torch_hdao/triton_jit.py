@@ -221,7 +221,7 @@ def _key_interval(alpha, rho):
     # (-kr, count) for the unsigned test (key(a) - kr) < count. count is 0 where there is none
     # (NaN thresholds, or rho > alpha), so no texel passes, NaN texels included (their keys lie
     # beyond those of +-inf). Both zeros pass or neither: c - (-0) is c - (+0), and alpha and rho
-    # are the extreme keys that pass. ka - kr + 1 <= 2**32 - 2**24 fits an unsigned int32.
+    # are the extreme keys that pass. ka - kr + 1 is at most 2**32 - 2**24 + 2: an unsigned int32.
     ka = _key(alpha)
     kr = _key(rho)
     count = tl.where((alpha == alpha) & (rho == rho) & (ka >= kr), ka - kr + 1, 0)
