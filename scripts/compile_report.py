@@ -13,6 +13,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import triton
@@ -69,11 +70,8 @@ def main():
         args.sass.write_text(sass)
     if args.opcodes:
         ops = re.findall(r"^\s+/\*[0-9a-f]+\*/\s+(?:@!?U?P\w+\s+)?([A-Z][A-Z0-9_]*(?:\.[A-Z0-9_]+)*)", sass, flags=re.M)
-        hist: dict[str, int] = {}
-        for op in ops:
-            base = op.split(".")[0]
-            hist[base] = hist.get(base, 0) + 1
-        print(" ".join(f"{k}:{v}" for k, v in sorted(hist.items(), key=lambda kv: -kv[1])))
+        hist = Counter(op.split(".")[0] for op in ops)
+        print(" ".join(f"{k}:{v}" for k, v in hist.most_common()))
 
 
 if __name__ == "__main__":

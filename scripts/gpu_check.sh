@@ -32,6 +32,8 @@ timeout 60 ncu --kernel-name regex:hdao_rows --launch-skip 2 --launch-count 1 \
   python3 -c "$rows_call" > "$OUT/ncu_pipes.txt" 2>&1
 timeout 130 python3 scripts/gpu_targets.py --parts hdao,pcf,skip --json "$OUT/targets.json" 2>&1 | tail -60 \
   > "$OUT/targets.txt"
-timeout 270 python3 -m pytest -q -n 8 -m gpu tests/test_gpu.py -p no:cacheprovider 2>&1 | tail -40 \
-  > "$OUT/gpu_tests.txt"
+# -v and SIGINT at the limit: pytest still prints each test's result and the durations (with -q and
+# a plain kill, sessions 4 and 5 lost the summary and the name of the test left running).
+timeout -s INT 270 python3 -m pytest -v -n 8 -m gpu tests/test_gpu.py -p no:cacheprovider --durations=0 \
+  > "$OUT/gpu_tests.txt" 2>&1
 tail -5 "$OUT/gpu_tests.txt"

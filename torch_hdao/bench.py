@@ -574,6 +574,17 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     def f(v, d=3):
         return "" if v is None else (f"{v:.{d}g}" if isinstance(v, float) else str(v))
 
+    def time_cells(sel: list[dict[str, Any]], variants) -> list[str]:
+        """One cell per variant: eager ms, compiled ms in brackets; "skipped" when it has only
+        records without a time, "-" when it has none."""
+        cells = []
+        for v in variants:
+            eager = [r for r in sel if r["variant"] == v and not r["compiled"] and r["time_ms"]]
+            comp = [r for r in sel if r["variant"] == v and r["compiled"] and r["time_ms"]]
+            c = f(eager[0]["time_ms"]) if eager else ("skipped" if any(r["variant"] == v for r in sel) else "-")
+            cells.append(c + (f" ({f(comp[0]['time_ms'])})" if comp else ""))
+        return cells
+
     out = [f"Command `{meta.get('command')}`; {meta.get('device')}; {meta.get('date')}; torch {meta.get('torch')}; "
            f"ground truth {meta.get('gt_rays')} rays within {meta.get('gt_max_distance')}.", ""]
     shapes = sorted({tuple(r["shape"]) for r in records if r["op"] == "hdao" and not r.get("sweep")})
@@ -588,14 +599,7 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                        and r["normals"] == normals and r["dtype"] == "float32" and not r.get("sweep")]
                 if not sel:
                     continue
-                cells = []
-                for e in ("shift", "index", "unfold", "triton"):
-                    eager = [r for r in sel if r["variant"] == e and not r["compiled"] and r["time_ms"]]
-                    comp = [r for r in sel if r["variant"] == e and r["compiled"] and r["time_ms"]]
-                    c = f(eager[0]["time_ms"]) if eager else ("skipped" if any(r["variant"] == e for r in sel) else "-")
-                    if comp:
-                        c += f" ({f(comp[0]['time_ms'])})"
-                    cells.append(c)
+                cells = time_cells(sel, ("shift", "index", "unfold", "triton"))
                 ref = next((r for r in sel if r["time_ms"]), None)
                 out.append(f"| {rings} | {'yes' if normals else 'no'} | " + " | ".join(cells) +
                            f" | {f(max((r['err_vs_exact'] or 0) for r in sel))} | {f(max((r.get('differing_fraction') or 0) for r in sel))}"
@@ -618,12 +622,7 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                     sel = [r for r in half if tuple(r["shape"]) == shape and r["normals"] == normals and r["dtype"] == dtype]
                     if not sel:
                         continue
-                    cells = []
-                    for e in engines:
-                        eager = [r for r in sel if r["variant"] == e and not r["compiled"] and r["time_ms"]]
-                        comp = [r for r in sel if r["variant"] == e and r["compiled"] and r["time_ms"]]
-                        c = f(eager[0]["time_ms"]) if eager else ("skipped" if any(r["variant"] == e for r in sel) else "-")
-                        cells.append(c + (f" ({f(comp[0]['time_ms'])})" if comp else ""))
+                    cells = time_cells(sel, engines)
                     out.append(f"| {list(shape)} | {'yes' if normals else 'no'} | {dtype} | " + " | ".join(cells) +
                                f" | {f(max((r['err_vs_exact'] or 0) for r in sel))}"
                                f" | {f(max((r.get('differing_fraction') or 0) for r in sel))} |")
@@ -645,11 +644,7 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                     sel = [r for r in pc if tuple(r["shape"]) == shape and r["size"] == size and r["kernel"] == kernel]
                     if not sel:
                         continue
-                    cells = []
-                    for m in methods:
-                        e = [r for r in sel if r["variant"] == m and not r["compiled"]]
-                        c = [r for r in sel if r["variant"] == m and r["compiled"]]
-                        cells.append((f(e[0]["time_ms"]) if e else "-") + (f" ({f(c[0]['time_ms'])})" if c else ""))
+                    cells = time_cells(sel, methods)
                     out.append(f"| {list(shape)} | {size} | {kernel} | " + " | ".join(cells) + f" | {f(max(r['err_vs_exact'] or 0 for r in sel))} |")
         out.append("")
     sw = [r for r in records if r.get("sweep") in ("active_fraction", "scattered_tiles") and r["time_ms"]]
