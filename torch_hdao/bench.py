@@ -162,10 +162,11 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
         # Compiling costs seconds to tens of seconds a configuration on a CPU: --quick compiles
         # one HDAO and one PCF configuration; "first-shape" (the default) every float32
         # configuration at the first shape and, in half precision, ring 4; "few" ring 4 depth only
-        # and PCF 8x8 Gaussian gather at the first shape; "all" everything everywhere.
+        # and PCF 8x8 Gaussian gather at every shape (what one device call can compile); "all"
+        # everything everywhere.
         few = (rings == 4 and not normals) or (size == 8 and method == "gather" and kernel == "gaussian")
         if args.quick or args.compile == "few":
-            return [False, True] if few and (args.quick or first_shape) else [False]
+            return [False, True] if few else [False]
         if args.compile == "none":
             return [False]
         if args.compile == "all":
