@@ -54,7 +54,8 @@ def test_first_launch_binds_later_ones_go_direct(kernel):
     (run,) = kernel.compiled.runs
     # grid (padded to 3-D), stream, function, metadata, no hooks, then every parameter in order
     assert run[:9] == (3, 1, 1, 1234, 7, "meta", None, None, None)
-    assert run[9:11] == (x, y) and run[11:] == (8, 0.5, 128, True)
+    # the tensors as their addresses: Triton's launcher then skips data_ptr() and the driver query
+    assert run[9:11] == (x.data_ptr(), y.data_ptr()) and run[11:] == (8, 0.5, 128, True)
 
 
 def test_specialisation_changes_take_triton_path_once(kernel):

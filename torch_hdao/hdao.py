@@ -117,16 +117,12 @@ def _triton_call_key(depth: Any, normals: Any, options: tuple) -> tuple | None:
     types = tuple(map(type, options))
     # A tensor among the options (near/far per image) is never cached, nor compared with a key:
     # its == is elementwise.
-    if torch.Tensor in types or any(isinstance(o, torch.Tensor) for o in options[:2]):
+    if torch.Tensor in types or isinstance(options[0], torch.Tensor) or isinstance(options[1], torch.Tensor):
         return None
-    key = (depth.shape, depth.stride(), depth.dtype, depth.device,
-           None if normals is None else (normals.shape, normals.stride(), normals.dtype, normals.device),
-           options, types)
-    try:
-        hash(key)
-    except TypeError:  # a list among the options: checked every time
-        return None
-    return key
+    # (Not yet known to be hashable: a list among the options makes the lookup raise TypeError.)
+    return (depth.shape, depth.stride(), depth.dtype, depth.device,
+            None if normals is None else (normals.shape, normals.stride(), normals.dtype, normals.device),
+            options, types)
 
 
 _OPTION_NAMES = ("rings", "reject_radius", "accept_radius", "intensity", "normal_scale", "accept_angle", "use_normals",
@@ -272,7 +268,10 @@ def hdao(
     key = None
     if not (E.tracing() or torch.jit.is_tracing()):
         key = _triton_call_key(depth, normals, options)
-        run = _TRITON_CALLS.get(key) if key is not None else None
+        try:
+            run = _TRITON_CALLS.get(key) if key is not None else None
+        except TypeError:  # an unhashable option (a list): checked every time
+            key = run = None
         if run is not None:
             return run(depth, normals)
     args = dict(

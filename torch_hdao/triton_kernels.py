@@ -311,12 +311,13 @@ def _static_key(kernel, grid: tuple, scalars: tuple, config) -> tuple:
 
 def _launch_as(static: tuple, kernel, grid: tuple, tensors: tuple, scalars: tuple, meta: dict) -> None:
     """:func:`_launch` with its fixed key part made once (:func:`_static_key`)."""
-    key = (static, tuple([(t.dtype, t.data_ptr() & 15 == 0) for t in tensors]))
-    args = tensors + scalars
+    pointers = [t.data_ptr() for t in tensors]
+    key = (static, tuple([(t.dtype, p & 15 == 0) for t, p in zip(tensors, pointers)]))
     fast = _LAUNCHES.get(key)
     if fast is not None and not _launch_hooks():
-        fast(args)
+        fast(tensors, pointers, scalars)
         return
+    args = tensors + scalars
     compiled = kernel[grid](*args, **meta)
     if fast is None:
         if len(_LAUNCHES) > 512:
@@ -325,9 +326,13 @@ def _launch_as(static: tuple, kernel, grid: tuple, tensors: tuple, scalars: tupl
 
 
 def _direct_launcher(compiled, kernel, grid, args, meta):
-    """A function launching ``compiled`` with new pointers: the compiled kernel's ``run``, which
-    takes (grid, stream, function, metadata, hooks, every parameter)."""
-    slow = lambda a: kernel[grid](*a, **meta)  # noqa: E731
+    """A function ``(tensors, pointers, scalars)`` launching ``compiled`` with new tensors: the
+    compiled kernel's ``run``, which takes (grid, stream, function, metadata, hooks, every
+    parameter). It gets the tensors' addresses as integers, which Triton's launcher takes as they
+    are: given a tensor, it calls ``data_ptr()`` and asks the driver about the address
+    (``cuPointerGetAttribute``), once per pointer and launch. The key already read the addresses,
+    and the tensors are CUDA tensors that ``hdao``/``pcf`` checked."""
+    slow = lambda tensors, pointers, scalars: kernel[grid](*tensors, *scalars, **meta)  # noqa: E731
     if interpreting():
         return slow
     try:
@@ -349,8 +354,9 @@ def _direct_launcher(compiled, kernel, grid, args, meta):
     if raw_stream is None:
         return slow
 
-    def launch(a):
-        run(g[0], g[1], g[2], raw_stream(torch.cuda.current_device()), function, packed, None, None, None, *a, *tail)
+    def launch(tensors, pointers, scalars):
+        run(g[0], g[1], g[2], raw_stream(torch.cuda.current_device()), function, packed, None, None, None, *pointers,
+            *scalars, *tail)
 
     return launch
 
