@@ -188,14 +188,18 @@ HDAO_ASM = True
 # 8 warps (one pixel column per thread) beat 4 (two, as 8-byte loads) and 16 on the H100: 61.1, 72.1
 # and 134.6 us at 1080p ring 4 (TRITON_NOTES.md).
 HDAO_ROWS_WARPS = 8
-# A register cap for hdao_rows (None: ptxas decides). 128 at 4 warps was no faster (73.6 us).
-HDAO_MAXNREG = None
+# A register cap for hdao_rows (None: ptxas decides). With the order keys, the H100's Triton 3.6
+# gives the kernel 127 registers (2 programs of 8 warps an SM); at 80, three fit: 52.6 us depth
+# only (53.6 uncapped), 166.2 with normals (172.4 with floats at 80; session 5 uncapped: keys 214.2,
+# floats 182.4). 72 and 64 were slower (54.1, 58.6). 128 at 4 warps was no faster (73.6 us).
+HDAO_MAXNREG: int | None = 80
 # hdao_rows' valley test on order keys (the scratch holds camera Z's keys): 2 ALU-pipe
 # instructions a pair instead of 4, the ALU pipe being the kernel's limit (81% on the H100,
 # TRITON_NOTES.md). Exact either way (the interpreter tests check both). On the H100 (session 5)
-# it took the depth-only AO pass from 60.0 to 52.8 us but the normals pass from 182.4 to 214.2 us:
-# "depth-only" uses it without normals only; True always, False never.
-HDAO_KEYS: bool | str = "depth-only"
+# it took the depth-only AO pass from 60.0 to 52.8 us but the normals pass from 182.4 to 214.2 us,
+# at 127 registers; capped at 80 (HDAO_MAXNREG), keys are faster with normals too (session 6).
+# True always, "depth-only" without normals only, False never.
+HDAO_KEYS: bool | str = True
 
 
 def build_settings() -> tuple:
