@@ -31,7 +31,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--normals", action="store_true", help="two sources and the early-rejection test")
     ap.add_argument("--warps", type=int, default=TK.HDAO_ROWS_WARPS)
-    ap.add_argument("--maxnreg", type=int, default=None)
+    ap.add_argument("--maxnreg", type=int, default=TK.HDAO_MAXNREG, help="register cap (default: the module's, HDAO_MAXNREG; 0: none)")
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--keys", action="store_true", help="the valley test on order keys (HDAO_KEYS)")
     ap.add_argument("--opcodes", action="store_true", help="also count the SASS opcodes (the pair loop's mix)")

@@ -20,14 +20,18 @@ TARGET = GPUTarget("cuda", 90, 32)
 FLOATS = {"accept", "reject", "accept_hi", "accept_lo", "reject_hi", "reject_lo", "accept_angle", "norm", "intensity", "normal_scale", "near_far", "span", "near", "bias32"}
 
 
-def _compile(fn, constexprs, pointers, num_warps, divisible=()):
+def _compile(fn, constexprs, pointers, num_warps, divisible=(), maxnreg=None):
     """Compile as a launch would: 16-byte aligned pointers, and the integers in ``divisible``
-    multiples of 16 (as Triton specialises them), so the vector loads are the real ones."""
+    multiples of 16 (as Triton specialises them), so the vector loads are the real ones; with
+    ``maxnreg``, under that register cap."""
     names = fn.arg_names
     signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
     attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in (*pointers, *divisible)}
     src = triton.compiler.ASTSource(fn=fn, signature=signature, constexprs=constexprs, attrs=attrs)
-    return triton.compile(src, target=TARGET, options={"num_warps": num_warps, "enable_fp_fusion": False})
+    options = {"num_warps": num_warps, "enable_fp_fusion": False}
+    if maxnreg:
+        options["maxnreg"] = maxnreg
+    return triton.compile(src, target=TARGET, options=options)
 
 
 def _stack_bytes(compiled) -> int:
@@ -62,10 +66,12 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)
         kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=keys), \
             TK.HDAO_ROWS_WARPS
+        maxnreg = TK.HDAO_MAXNREG  # the row kernel's register cap, as _hdao_recipe passes it
     else:
         kernel, constexprs, warps = ao_k, dict(common, PAIRS=plan["table"], SKIP=skip), TK.HDAO_WARPS
+        maxnreg = None
     compiled = _compile(kernel, constexprs, {"src_ptr": ptr, "normal_ptr": ptr, "out_ptr": ptr, "flag_ptr": "*i8"},
-                        warps, divisible=("plane", "copy_stride", "source_stride"))
+                        warps, divisible=("plane", "copy_stride", "source_stride"), maxnreg=maxnreg)
     # A small stack is the division's slow path; the unfenced kernel needed kilobytes.
     assert _stack_bytes(compiled) <= 256
 

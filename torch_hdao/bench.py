@@ -391,11 +391,20 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         todo = [c for c in configs if c.fn is not None and _config_key(vars(c)) not in done]
         _warm(todo, device, *map(int, args.warm_part.split("/")))
         return []
-    for w in workers:  # the timed run starts once they finish, or when --time-limit is up
+    # The timed run starts once the workers finish, or after half of --time-limit: in session 6 a
+    # fresh machine's compiles took all of it, and the call timed nothing. Workers still compiling
+    # then stop (they would slow the timings); the timed run compiles what they left, as
+    # first_call_ms records.
+    deadline = None if args.time_limit is None else started + args.time_limit / 2
+    for w in workers:
         try:
-            w.wait(None if args.time_limit is None else max(1.0, started + args.time_limit - time.time()))
+            w.wait(None if deadline is None else max(1.0, deadline - time.time()))
         except subprocess.TimeoutExpired:
             pass
+    for w in workers:
+        if w.poll() is None:
+            w.terminate()
+            w.wait()
     for index, c in enumerate(tqdm(configs, desc="bench", unit="config")):
         if index % 10 == 0 and records:  # what a run cut short still leaves behind
             partial.parent.mkdir(parents=True, exist_ok=True)
