@@ -160,10 +160,10 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                        method: str = "", kernel: str = "", first_shape: bool = True,
                        dtype: torch.dtype = torch.float32) -> list[bool]:
         # Compiling costs seconds to tens of seconds a configuration on a CPU: --quick compiles
-        # one HDAO and one PCF configuration; "first-shape" (the default) every float32
+        # one HDAO and one PCF configuration; "all" (the default) everything everywhere (about two
+        # hours on a 2-core CPU); "first-shape" every float32
         # configuration at the first shape and, in half precision, ring 4; "few" ring 4 depth only
-        # and PCF 8x8 Gaussian gather at every shape (what one device call can compile); "all"
-        # everything everywhere.
+        # and PCF 8x8 Gaussian gather at every shape (what one device call can compile).
         few = (rings == 4 and not normals) or (size == 8 and method == "gather" and kernel == "gaussian")
         if args.quick or args.compile == "few":
             return [False, True] if few else [False]
@@ -686,8 +686,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
     p.add_argument("--repeats", type=int, default=None, help="timed calls per configuration (at least)")
     p.add_argument("--min-time", type=float, default=None, help="keep timing until this many seconds (max 50 calls)")
-    p.add_argument("--compile", choices=["all", "first-shape", "few", "none"], default="first-shape",
-                   help="which configurations also run under torch.compile (compiling takes seconds each)")
+    p.add_argument("--compile", choices=["all", "first-shape", "few", "none"], default="all",
+                   help="which configurations also run under torch.compile (compiling takes seconds each): all "
+                        "(the whole matrix), first-shape (every float32 configuration and, in half precision, ring 4, "
+                        "at 640x480), few (ring 4 depth only and PCF 8x8 Gaussian gather, every shape), none")
     p.add_argument("--augment-only", action="store_true", help="only the augmentation throughput (640x480, batch 8)")
     p.add_argument("--skip-only", action="store_true",
                    help="only the skipping sweep (HDAO with and without skip=True against the active fraction)")
