@@ -1,7 +1,7 @@
 """Issue 7's targets on CUDA, with the baselines in the same run (median of CUDA-event timings,
 ``torch_hdao.bench.measure``).
 
-    python scripts/gpu_targets.py [--sweep] [--json OUT.json]
+    python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip] [--exact-apron]
 
 ``--sweep`` first times the Triton engine's build variants (tile or row-strip kernel, inline-asm
 valley test, warps, register cap) at 1920x1080 ring 4 and keeps the fastest for the rest of the run.
@@ -59,9 +59,10 @@ def graph_time(fn, repeats=50):
 
 def set_variant(variant):
     """Set triton_kernels' build settings: (layout, camera-Z copies of that layout, tile-kernel
-    warps, fence, asm, row-kernel warps, register cap[, order keys])."""
+    warps, fence, asm, row-kernel warps, register cap[, order keys[, block bounds]])."""
     layout, vector, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS, TK.HDAO_MAXNREG = variant[:7]
     TK.HDAO_KEYS = variant[7] if len(variant) > 7 else TK.HDAO_KEYS
+    TK.HDAO_BOUNDS = variant[8] if len(variant) > 8 else TK.HDAO_BOUNDS
     TK.HDAO_LAYOUT = layout
     if layout == "rows":
         TK.HDAO_ROWS_VECTOR = vector
@@ -93,7 +94,11 @@ def main():
     ap.add_argument("--sweep", action="store_true")
     ap.add_argument("--json")
     ap.add_argument("--parts", default="hdao,baselines,pcf,skip", help="comma-separated subset to run")
+    ap.add_argument("--exact-apron", action="store_true",
+                    help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
     args = ap.parse_args()
+    if args.exact_apron:
+        TK.HDAO_BOUNDS = False
     dev = torch.device("cuda")
     rows = []
     s = scenes.render(1080, 1920, seed=0)

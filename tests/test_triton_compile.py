@@ -59,12 +59,17 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     plan = TK._hdao_plan(h, w, rings, default_kernel_scale(h, w), sources, 32, vector)
     sources_k, ao_k, _, _, rows_k = TK._kernels()
     ptr = "*fp32"
+    # The block bounds of the row kernel's tile test, as _hdao_recipe lays them out.
+    bounds = layout == "rows" and TK.HDAO_BOUNDS
+    shift, nsy, nsx = TK._bounds_grid(plan) if bounds else (0, 1, 1)
     _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
-                             BY=8, BX=128, KEYS=keys), {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
+                             BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift),
+             {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)
     if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)
-        kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=keys), \
+        kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=keys,
+                                                 BOUNDS=TK._bounds_layout(plan["r"], 32, nsy, nsx) if bounds else None), \
             TK.HDAO_ROWS_WARPS
         maxnreg = TK.HDAO_MAXNREG  # the row kernel's register cap, as _hdao_recipe passes it
     else:

@@ -11,20 +11,26 @@ import triton
 import triton.language as tl
 
 
-@triton.jit
+@triton.jit(do_not_specialize=["write_bounds"])
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
+                 bounds_offset, bounds_source, write_bounds,
                  WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
                  SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
-                 KEYS: tl.constexpr = False):
+                 KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
+                 SHIFT: tl.constexpr = 0):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
     # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
-    # kernel's integer valley test.
+    # kernel's integer valley test. write_bounds: also the least and greatest non-NaN value of
+    # every 8 x 8 block of the padded map (_write_bounds), from which hdao_rows' tile test reads
+    # a superset of each tile's apron instead of the apron itself. The programs (and the blocks)
+    # start SHIFT texels before the map, so that a block boundary falls where every tile's
+    # centre starts (padded row and column y0 + R): a tile's centre is whole blocks.
     b = tl.program_id(2)
-    py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None]
-    px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :]
-    m = (py < HP) & (px < WP)
+    py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None] - SHIFT
+    px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
+    m = (py >= 0) & (py < HP) & (px >= 0) & (px < WP)
     y = tl.minimum(tl.maximum(py - R, 0), H - 1)  # clamp-to-edge addressing
     if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
         near_far = tl.load(consts_ptr + 3 * b)
@@ -44,9 +50,43 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
             z = tl.math.div_rn(near_far, near + t * span)
         dst = out_ptr + b * plane + k * copy_stride + py * WP + px
         tl.store(dst, _stored(z, KEYS), mask=m)
+        bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)
+        if k == 0:
+            if write_bounds != 0:
+                _write_bounds(bounds, z, m, BY, BX, NSY, NSX, KEYS)
         if SOURCES == 2:
             nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
-            tl.store(dst + source_stride, _stored(z + nz * normal_scale, KEYS), mask=m)
+            zn = z + nz * normal_scale
+            tl.store(dst + source_stride, _stored(zn, KEYS), mask=m)
+            if k == 0:
+                if write_bounds != 0:
+                    _write_bounds(bounds + bounds_source, zn, m, BY, BX, NSY, NSX, KEYS)
+
+
+@triton.jit
+def _write_bounds(bounds_ptr, z, m, BY: tl.constexpr, BX: tl.constexpr, NSY: tl.constexpr, NSX: tl.constexpr,
+                  KEYS: tl.constexpr):
+    # This program's BY x BX texels as BX / 8 blocks of BY x 8 (BY = 8): each block's least and
+    # greatest value, NaN and texels outside the padded map left out, at (block row, block
+    # column) of the NSY x NSX lows, then of the highs. A block with no such value gets the
+    # sentinels, which read back as NaN (keys) or +-inf (floats): they make no tile active.
+    ok = m & (z == z)
+    if KEYS:
+        key = _key(z)
+        lo = tl.where(ok, key, 2147483647)
+        hi = tl.where(ok, key, -2147483647)
+    else:
+        lo = tl.where(ok, z, float("inf"))
+        hi = tl.where(ok, z, float("-inf"))
+    lo = tl.min(tl.min(tl.reshape(lo, (BY, BX // 8, 8)), axis=2), axis=0)
+    hi = tl.max(tl.max(tl.reshape(hi, (BY, BX // 8, 8)), axis=2), axis=0)
+    if KEYS:
+        lo = lo.to(tl.float32, bitcast=True)
+        hi = hi.to(tl.float32, bitcast=True)
+    sx = tl.program_id(0) * (BX // 8) + tl.arange(0, BX // 8)
+    dst = bounds_ptr + tl.program_id(1) * NSX + sx
+    tl.store(dst, lo, mask=sx < NSX)
+    tl.store(dst + NSY * NSX, hi, mask=sx < NSX)
 
 
 @triton.jit
@@ -93,6 +133,46 @@ def _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accep
                 a_lo = tl.minimum(a_lo, tl.where(a == a, a, float("inf")))
                 a_hi = tl.maximum(a_hi, tl.where(a == a, a, float("-inf")))
         hit = hit | ((c_hi - tl.min(a_lo) > accept) & (c_lo - tl.max(a_hi) < reject))
+    return hit
+
+
+@triton.jit
+def _bounds_may_hold_valley(bounds_ptr, bounds_source, b, ty, tx, accept, reject, SOURCES: tl.constexpr,
+                            T: tl.constexpr, BOUNDS: tl.constexpr, KEYS: tl.constexpr = False):
+    # _apron_may_hold_valley on the 8 x 8 block bounds of hdao_sources. The tile's centre is
+    # C x C whole blocks; E = ceil(R / 8) blocks around them hold its apron and a little more.
+    # So the lows and highs bound the centre's values exactly (the partial tiles' centres hold
+    # edge copies beyond the image too) and the apron's from outside. With c_hi' >= c_hi,
+    # a_lo' <= a_lo (and the reverse for the other arm), fl(c_hi' - a_lo') >= fl(c_hi - a_lo)
+    # (rounding is monotonic; a NaN or infinity on the superset's side only where the exact
+    # sets hold no value that could pass), so a tile this test lets go holds no valley either.
+    # BOUNDS: (block rows NSY, block columns NSX, the power-of-two side P >= C + 2E, E, C).
+    iy = tl.arange(0, BOUNDS[2])[:, None]
+    ix = tl.arange(0, BOUNDS[2])[None, :]
+    sy = ty * BOUNDS[4] + iy  # the apron's first block row is the tile's C blocks a row down
+    sx = tx * BOUNDS[4] + ix
+    span = BOUNDS[4] + 2 * BOUNDS[3]
+    apron = (iy < span) & (ix < span) & (sy < BOUNDS[0]) & (sx < BOUNDS[1])
+    centre = apron & (iy >= BOUNDS[3]) & (iy < BOUNDS[3] + BOUNDS[4]) & (ix >= BOUNDS[3]) \
+        & (ix < BOUNDS[3] + BOUNDS[4])
+    hit = b < 0
+    for si in tl.static_range(SOURCES):
+        p = bounds_ptr + si * bounds_source + b * (2 * BOUNDS[0] * BOUNDS[1]) + sy * BOUNDS[1] + sx
+        lo = tl.load(p, mask=apron, other=0.0)
+        hi = tl.load(p + BOUNDS[0] * BOUNDS[1], mask=apron, other=0.0)
+        if KEYS:
+            lo = lo.to(tl.int32, bitcast=True)
+            hi = hi.to(tl.int32, bitcast=True)
+            c_hi = _unkey(tl.max(tl.where(centre, hi, -2147483647)))
+            c_lo = _unkey(tl.min(tl.where(centre, lo, 2147483647)))
+            a_lo = _unkey(tl.min(tl.where(apron, lo, 2147483647)))
+            a_hi = _unkey(tl.max(tl.where(apron, hi, -2147483647)))
+        else:
+            c_hi = tl.max(tl.where(centre, hi, float("-inf")))
+            c_lo = tl.min(tl.where(centre, lo, float("inf")))
+            a_lo = tl.min(tl.where(apron, lo, float("inf")))
+            a_hi = tl.max(tl.where(apron, hi, float("-inf")))
+        hit = hit | ((c_hi - a_lo > accept) & (c_lo - a_hi < reject))
     return hit
 
 
@@ -290,10 +370,10 @@ def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, int
 def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
               tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
               accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity, skip_tiles,
-              one, WP: tl.constexpr, R: tl.constexpr, GROUPS: tl.constexpr, CENTRE: tl.constexpr,
-              SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr,
+              one, bounds_offset, bounds_source, WP: tl.constexpr, R: tl.constexpr, GROUPS: tl.constexpr,
+              CENTRE: tl.constexpr, SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr,
               APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr, ASM: tl.constexpr,
-              KEYS: tl.constexpr = False):
+              KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
     # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
@@ -317,8 +397,12 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                                & (_rejection(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS) > 0.5))
             go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
-        go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP, R,
-                                         SOURCES, APRON_BLOCKS, T, KEYS)
+        if BOUNDS is None:  # the exact apron
+            go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP, R,
+                                             SOURCES, APRON_BLOCKS, T, KEYS)
+        else:  # hdao_sources' block bounds
+            go = go & _bounds_may_hold_valley(src_ptr + bounds_offset, bounds_source, b, t // tiles_x, t % tiles_x,
+                                              accept, reject, SOURCES, T, BOUNDS, KEYS)
     u0 = tl.zeros((T // 4, T), dtype=tl.float32)
     u1, u2, u3 = u0, u0, u0
     if go:

@@ -200,14 +200,23 @@ HDAO_MAXNREG: int | None = 80
 # at 127 registers; capped at 80 (HDAO_MAXNREG), keys are faster with normals too (session 6).
 # True always, "depth-only" without normals only, False never.
 HDAO_KEYS: bool | str = True
+# hdao_rows' tile test on the least and greatest value of every 8 x 16 block, written by
+# hdao_sources (True), or on the tile's exact apron (False). The apron test's loads and reductions
+# cost every tile ~22 us of the row kernel on the H100 at any active fraction (session 5): the
+# block bounds are 2 x 6 x 4 values a tile. They bound a superset of the apron, so a tile that
+# either test lets go holds no valley, and the output is the same; a few more tiles may run.
+HDAO_BOUNDS = True
 
 
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
-    tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys)."""
-    vector = HDAO_ROWS_VECTOR if HDAO_LAYOUT == "rows" else VECTOR
-    keys = HDAO_KEYS if HDAO_LAYOUT == "rows" else False  # the tile kernel reads floats
-    return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys
+    tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
+    block bounds)."""
+    rows = HDAO_LAYOUT == "rows"
+    vector = HDAO_ROWS_VECTOR if rows else VECTOR
+    keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
+    return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
+        HDAO_BOUNDS and rows
 
 
 @functools.lru_cache(maxsize=64)
@@ -216,8 +225,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                  skip, tile, build, interpret) -> dict:
     """Everything about ``hdao_triton``'s launches that the shapes and options decide: the plan,
     the scalar arguments, the compile-time constants, the batch chunks. ``build`` holds the
-    module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys)."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys = build
+    module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds)."""
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds = build
     sources_k, tile_k, _, _, rows_k = _kernels()
     ao_k = rows_k if layout == "rows" else tile_k
     key = (shape, d_dtype, n_dtype, rings, kernel_scale, use_normals, normal_rejection, skip, tile, build, convention,
@@ -230,41 +239,75 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     norm = float((3 if use_normals else 2) * plan["total_units"])
     scalars = (0.0, 0.0, 0.0) if per_batch else planes
     fence = 0 if interpret else fence
+    # The block bounds (hdao_sources' _write_bounds) follow the camera-Z copies in the scratch:
+    # per source and image, the lows then the highs of the NSY x NSX blocks of 8 x 8 texels, whose
+    # grid starts `shift` texels before the padded map (_bounds_layout).
+    shift, nsy, nsx = _bounds_grid(plan) if bounds else (0, 1, 1)
+    bounds_image = 2 * nsy * nsx if bounds else 0
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
-    scratch = sources * vector * plane
+    scratch = sources * (vector * plane + bounds_image)
     chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     chunks = []
     for b0 in range(0, b, chunk):
         nb = min(chunk, b - b0)
         copy_stride, source_stride = nb * plane, vector * nb * plane
+        bounds_offset, bounds_source = sources * vector * nb * plane, nb * bounds_image
         sources_args = (h, w, hp, plane, copy_stride, source_stride, d_stride[0], d_stride[2], d_stride[3],
-                        n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars)
+                        n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars, bounds_offset,
+                        bounds_source, int(bounds and skip))
         ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
                    n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
         if layout == "rows":  # skipping is a run-time flag there: one compile serves both
-            ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip), 1)
+            ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip), 1, bounds_offset,
+                        bounds_source)
         else:
             ao_args += (accept_angle, norm, intensity)
-        sources_grid, ao_grid = (_cdiv(wp, 128), _cdiv(hp, 8), nb), (nb * tiles,)
+        sources_grid, ao_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb), (nb * tiles,)
         # Each launch's key, less the tensors' alignment, made once here (_launch_as).
         chunks.append((b0, nb, sources_args, ao_args,
                        (sources_grid, _static_key(sources_k, sources_grid, sources_args, key)),
                        (ao_grid, _static_key(ao_k, ao_grid, ao_args, key))))
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
-                        PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, num_warps=4, enable_fp_fusion=False)
+                        PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, num_warps=4,
+                        enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
     if layout == "rows":
-        ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys, num_warps=rows_warps)
+        ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
+                       BOUNDS=_bounds_layout(plan["r"], tile, nsy, nsx) if bounds else None, num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
         ao_meta = dict(common, PAIRS=plan["table"], SKIP=skip, num_warps=warps)
     return dict(kernels=(sources_k, ao_k), tiles=tiles, scratch=scratch, chunks=chunks, sources_meta=sources_meta,
                 ao_meta=ao_meta)
+
+
+def _bounds_grid(plan: dict) -> tuple[int, int, int]:
+    """(shift, NSY, NSX) of the 8 x 8 block bounds of a plan's padded map (see _bounds_layout)."""
+    shift = (8 - plan["r"] % 8) % 8
+    return shift, _cdiv(plan["hp"] + shift, 8), _cdiv(plan["wp"] + shift, 8)
+
+
+def _bounds_layout(r: int, tile: int, nsy: int, nsx: int) -> tuple:
+    """``hdao_rows``' BOUNDS: (NSY, NSX, P, E, C). The block grid (NSY x NSX blocks of 8 x 8
+    texels) starts ``(8 - r % 8) % 8`` texels before the padded map, so block boundaries fall at
+    padded rows and columns ``r (mod 8)``: where every tile's centre starts (``y0 + r``, ``y0`` a
+    multiple of the tile side). A tile's centre is then C x C blocks (C = tile / 8), its block
+    row and column ``ty * C + E`` with E = ceil(r / 8); with E more blocks on each side they
+    hold its apron ([y0, y0 + tile + 2r)). A tile loads a P x P block, P the power of two >= C + 2E."""
+    if tile % 8:
+        raise ValueError(f"the block bounds need a tile side that is a multiple of 8, got {tile}")
+    e, c = _cdiv(r, 8), tile // 8
+    return nsy, nsx, triton_next_pow2(c + 2 * e), e, c
+
+
+def triton_next_pow2(n: int) -> int:
+    """The least power of two >= ``n`` (a Triton block's side)."""
+    return 1 << max(0, n - 1).bit_length()
 
 
 @functools.lru_cache(maxsize=64)
