@@ -88,6 +88,34 @@ SCRIPT = textwrap.dedent('''
             assert torch.equal(hdao(edges, convention="linear", engine="triton", skip=skip, **opts), want), opts
     _, stats = hdao(flat_top, near=s.near, far=s.far, engine="triton", return_stats=True)
     assert stats.tiles_computed < stats.tiles_total
+    # The tile test on hdao_sources' block bounds (HDAO_BOUNDS, the default) runs every tile that
+    # the test on each tile's exact apron runs: its bounds hold a superset of the apron.
+    def tile_flags(bounds, **opts):  # (AO, the kernel's per-tile flags: 1 where it ran the pairs)
+        kernels, seen = TK.hdao_triton, []
+
+        def spy(*args, **kwargs):
+            seen.append(kernels(*args, **kwargs))
+            return seen[-1]
+
+        TK.HDAO_BOUNDS, TK.hdao_triton = bounds, spy
+        try:
+            hdao(**opts, engine="triton")
+        finally:
+            TK.hdao_triton, TK.HDAO_BOUNDS = kernels, True
+        return seen[-1]
+    # A flat wall whose middle tile has valleys only from its apron: at its top-left corner pixel
+    # (32, 32) a pair takes one texel from the nearer patch above the tile, its twin from the
+    # patch to its left. A tile test that read the centre only would skip the tile.
+    corner = torch.full((1, 1, 96, 96), 5.0)
+    corner[..., 24:32, 32:41] = 4.9
+    corner[..., 32:41, 24:32] = 4.9
+    corner_opts = dict(depth=corner, rings=4, convention="linear", kernel_scale=(1.0, 1.0))
+    assert hdao(**corner_opts, engine="shift", skip=False)[0, 0, 32, 32] < 1
+    for case in [dict(depth=holes, normals=s.normals, rings=4), dict(depth=flat_top, rings=4), corner_opts]:
+        (ao_blocks, on_blocks), (ao_apron, on_apron) = (tile_flags(b, **(dict(near=s.near, far=s.far) | case))
+                                                        for b in (True, False))
+        assert torch.equal(ao_blocks, ao_apron) and bool((on_blocks >= on_apron).all()) and on_apron.sum() < on_apron.numel()
+        assert torch.equal(ao_blocks, hdao(**(dict(near=s.near, far=s.far) | case), engine="shift", skip=False))
     # Launches split by batch (what int32 offsets need for huge batches) give the same output.
     whole = hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton")
     chunk_limit = TK._chunk_limit
