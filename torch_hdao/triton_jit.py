@@ -149,7 +149,7 @@ def _bounds_may_hold_valley(bounds_ptr, bounds_source, b, ty, tx, accept, reject
     # BOUNDS: (block rows NSY, block columns NSX, the power-of-two side P >= C + 2E, E, C).
     iy = tl.arange(0, BOUNDS[2])[:, None]
     ix = tl.arange(0, BOUNDS[2])[None, :]
-    sy = ty * BOUNDS[4] + iy  # the apron's first block row is the tile's C blocks a row down
+    sy = ty * BOUNDS[4] + iy  # block row ty * C lies E above the tile's centre: the apron's first
     sx = tx * BOUNDS[4] + ix
     span = BOUNDS[4] + 2 * BOUNDS[3]
     apron = (iy < span) & (ix < span) & (sy < BOUNDS[0]) & (sx < BOUNDS[1])

@@ -200,11 +200,12 @@ HDAO_MAXNREG: int | None = 80
 # at 127 registers; capped at 80 (HDAO_MAXNREG), keys are faster with normals too (session 6).
 # True always, "depth-only" without normals only, False never.
 HDAO_KEYS: bool | str = True
-# hdao_rows' tile test on the least and greatest value of every 8 x 16 block, written by
+# hdao_rows' tile test on the least and greatest value of every 8 x 8 block, written by
 # hdao_sources (True), or on the tile's exact apron (False). The apron test's loads and reductions
-# cost every tile ~22 us of the row kernel on the H100 at any active fraction (session 5): the
-# block bounds are 2 x 6 x 4 values a tile. They bound a superset of the apron, so a tile that
-# either test lets go holds no valley, and the output is the same; a few more tiles may run.
+# cost the row kernel ~22 us on the H100 at any active fraction (session 5), for 60 x 60 texels a
+# tile at 1080p ring 4; the block bounds are 2 x 8 x 8 values. They bound a superset of the
+# apron, so a tile that either test lets go holds no valley and the output is the same; a few
+# more tiles may run (on the tests' and the benchmark's scenes, none did).
 HDAO_BOUNDS = True
 
 
@@ -302,10 +303,10 @@ def _bounds_layout(r: int, tile: int, nsy: int, nsx: int) -> tuple:
     if tile % 8:
         raise ValueError(f"the block bounds need a tile side that is a multiple of 8, got {tile}")
     e, c = _cdiv(r, 8), tile // 8
-    return nsy, nsx, triton_next_pow2(c + 2 * e), e, c
+    return nsy, nsx, _next_pow2(c + 2 * e), e, c
 
 
-def triton_next_pow2(n: int) -> int:
+def _next_pow2(n: int) -> int:
     """The least power of two >= ``n`` (a Triton block's side)."""
     return 1 << max(0, n - 1).bit_length()
 
