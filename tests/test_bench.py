@@ -136,3 +136,18 @@ def test_warm_shares_deal_each_compile_once():
     assert max(loads) == 120.0 and sorted(loads) == [60.0, 60.0, 120.0]
     # On the CPU the engine "auto" runs no Triton kernel.
     assert configs[5] not in [c for s in bench._warm_shares(configs, 3, cuda=False) for c in s]
+
+
+def test_compile_workers_stop_at_the_deadline():
+    """--jobs: the timed run waits for the compile workers until half of --time-limit, then stops
+    the ones still compiling, so that it always has time left to time."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    quick = subprocess.Popen([sys.executable, "-c", "pass"])
+    slow = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    bench._await_warm_workers([quick, slow], deadline=time.time() + 2.0)
+    # The slow one was stopped (SIGTERM), not waited for; the quick one finished on its own.
+    assert quick.returncode == 0 and slow.returncode == -signal.SIGTERM

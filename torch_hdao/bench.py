@@ -391,20 +391,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         todo = [c for c in configs if c.fn is not None and _config_key(vars(c)) not in done]
         _warm(todo, device, *map(int, args.warm_part.split("/")))
         return []
-    # The timed run starts once the workers finish, or after half of --time-limit: in session 6 a
-    # fresh machine's compiles took all of it, and the call timed nothing. Workers still compiling
-    # then stop (they would slow the timings); the timed run compiles what they left, as
-    # first_call_ms records.
-    deadline = None if args.time_limit is None else started + args.time_limit / 2
-    for w in workers:
-        try:
-            w.wait(None if deadline is None else max(1.0, deadline - time.time()))
-        except subprocess.TimeoutExpired:
-            pass
-    for w in workers:
-        if w.poll() is None:
-            w.terminate()
-            w.wait()
+    _await_warm_workers(workers, None if args.time_limit is None else started + args.time_limit / 2)
     for index, c in enumerate(tqdm(configs, desc="bench", unit="config")):
         if index % 10 == 0 and records:  # what a run cut short still leaves behind
             partial.parent.mkdir(parents=True, exist_ok=True)
@@ -480,6 +467,22 @@ def _warm(configs: list[Config], device: torch.device, part: int, parts: int) ->
             print(f"warm-up {c.op} {c.variant}: {type(exc).__name__}", file=sys.stderr)
         if device.type == "cuda":  # the workers share the GPU's memory with each other
             torch.cuda.empty_cache()
+
+
+def _await_warm_workers(workers: list[subprocess.Popen], deadline: float | None) -> None:
+    """Wait for the compile workers until ``deadline`` (a ``time.time()``; None: until they
+    finish), then stop those still compiling: they would slow the timed run, which compiles
+    what they left (as its first calls). The timed run gets half of ``--time-limit`` at least: in
+    session 6 a fresh machine's compiles took all of it, and the device call timed nothing."""
+    for w in workers:
+        try:
+            w.wait(None if deadline is None else max(1.0, deadline - time.time()))
+        except subprocess.TimeoutExpired:
+            pass
+    for w in workers:
+        if w.poll() is None:
+            w.terminate()
+            w.wait()
 
 
 def _start_warm_workers(args: argparse.Namespace) -> list[subprocess.Popen]:
