@@ -50,7 +50,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
             z = tl.math.div_rn(near_far, near + t * span)
         dst = out_ptr + b * plane + k * copy_stride + py * WP + px
         tl.store(dst, _stored(z, KEYS), mask=m)
-        bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)
+        bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)  # only copy 0 writes them
         if k == 0:
             if write_bounds != 0:
                 _write_bounds(bounds, z, m, BY, BX, NSY, NSX, KEYS)
@@ -71,13 +71,10 @@ def _write_bounds(bounds_ptr, z, m, BY: tl.constexpr, BX: tl.constexpr, NSY: tl.
     # column) of the NSY x NSX lows, then of the highs. A block with no such value gets the
     # sentinels, which read back as NaN (keys) or +-inf (floats): they make no tile active.
     ok = m & (z == z)
-    if KEYS:
-        key = _key(z)
-        lo = tl.where(ok, key, 2147483647)
-        hi = tl.where(ok, key, -2147483647)
-    else:
-        lo = tl.where(ok, z, float("inf"))
-        hi = tl.where(ok, z, float("-inf"))
+    v = _key(z) if KEYS else z
+    least, greatest = _bound_sentinels(KEYS)
+    lo = tl.where(ok, v, least)
+    hi = tl.where(ok, v, greatest)
     lo = tl.min(tl.min(tl.reshape(lo, (BY, BX // 8, 8)), axis=2), axis=0)
     hi = tl.max(tl.max(tl.reshape(hi, (BY, BX // 8, 8)), axis=2), axis=0)
     if KEYS:
@@ -87,6 +84,16 @@ def _write_bounds(bounds_ptr, z, m, BY: tl.constexpr, BX: tl.constexpr, NSY: tl.
     dst = bounds_ptr + tl.program_id(1) * NSX + sx
     tl.store(dst, lo, mask=sx < NSX)
     tl.store(dst + NSY * NSX, hi, mask=sx < NSX)
+
+
+@triton.jit
+def _bound_sentinels(KEYS: tl.constexpr):
+    # (for a low, for a high) where a block or a mask holds no value: above and below every
+    # non-NaN value, as keys (they read back as NaN) or as floats (+-inf).
+    if KEYS:
+        return 2147483647, -2147483647
+    else:
+        return float("inf"), float("-inf")
 
 
 @triton.jit
@@ -163,15 +170,12 @@ def _bounds_may_hold_valley(bounds_ptr, bounds_source, b, ty, tx, accept, reject
         if KEYS:
             lo = lo.to(tl.int32, bitcast=True)
             hi = hi.to(tl.int32, bitcast=True)
-            c_hi = _unkey(tl.max(tl.where(centre, hi, -2147483647)))
-            c_lo = _unkey(tl.min(tl.where(centre, lo, 2147483647)))
-            a_lo = _unkey(tl.min(tl.where(apron, lo, 2147483647)))
-            a_hi = _unkey(tl.max(tl.where(apron, hi, -2147483647)))
-        else:
-            c_hi = tl.max(tl.where(centre, hi, float("-inf")))
-            c_lo = tl.min(tl.where(centre, lo, float("inf")))
-            a_lo = tl.min(tl.where(apron, lo, float("inf")))
-            a_hi = tl.max(tl.where(apron, hi, float("-inf")))
+        least, greatest = _bound_sentinels(KEYS)
+        # Reduced as keys (their order is the floats'), then back to floats as the scratch's are.
+        c_hi = _loaded(tl.max(tl.where(centre, hi, greatest)).to(tl.float32, bitcast=True), KEYS)
+        c_lo = _loaded(tl.min(tl.where(centre, lo, least)).to(tl.float32, bitcast=True), KEYS)
+        a_lo = _loaded(tl.min(tl.where(apron, lo, least)).to(tl.float32, bitcast=True), KEYS)
+        a_hi = _loaded(tl.max(tl.where(apron, hi, greatest)).to(tl.float32, bitcast=True), KEYS)
         hit = hit | ((c_hi - a_lo > accept) & (c_lo - a_hi < reject))
     return hit
 

@@ -278,7 +278,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                   enable_fp_fusion=False)
     if layout == "rows":
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
-                       BOUNDS=_bounds_layout(plan["r"], tile, nsy, nsx) if bounds else None, num_warps=rows_warps)
+                       BOUNDS=_bounds_layout(plan, tile) if bounds else None, num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
@@ -293,16 +293,17 @@ def _bounds_grid(plan: dict) -> tuple[int, int, int]:
     return shift, _cdiv(plan["hp"] + shift, 8), _cdiv(plan["wp"] + shift, 8)
 
 
-def _bounds_layout(r: int, tile: int, nsy: int, nsx: int) -> tuple:
+def _bounds_layout(plan: dict, tile: int) -> tuple:
     """``hdao_rows``' BOUNDS: (NSY, NSX, P, E, C). The block grid (NSY x NSX blocks of 8 x 8
-    texels) starts ``(8 - r % 8) % 8`` texels before the padded map, so block boundaries fall at
+    texels, :func:`_bounds_grid`) starts ``(8 - r % 8) % 8`` texels before the padded map, so block boundaries fall at
     padded rows and columns ``r (mod 8)``: where every tile's centre starts (``y0 + r``, ``y0`` a
     multiple of the tile side). A tile's centre is then C x C blocks (C = tile / 8), its block
     row and column ``ty * C + E`` with E = ceil(r / 8); with E more blocks on each side they
     hold its apron ([y0, y0 + tile + 2r)). A tile loads a P x P block, P the power of two >= C + 2E."""
     if tile % 8:
         raise ValueError(f"the block bounds need a tile side that is a multiple of 8, got {tile}")
-    e, c = _cdiv(r, 8), tile // 8
+    _, nsy, nsx = _bounds_grid(plan)
+    e, c = _cdiv(plan["r"], 8), tile // 8
     return nsy, nsx, _next_pow2(c + 2 * e), e, c
 
 
