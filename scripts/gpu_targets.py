@@ -2,6 +2,7 @@
 ``torch_hdao.bench.measure``).
 
     python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip] [--exact-apron]
+        [--pcf-layouts 128:0:4,128:8:4]
 
 ``--sweep`` first times the Triton engine's build variants (tile or row-strip kernel, inline-asm
 valley test, warps, register cap) at 1920x1080 ring 4 and keeps the fastest for the rest of the run.
@@ -96,6 +97,8 @@ def main():
     ap.add_argument("--parts", default="hdao,baselines,pcf,skip", help="comma-separated subset to run")
     ap.add_argument("--exact-apron", action="store_true",
                     help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
+    ap.add_argument("--pcf-layouts", default="",
+                    help="comma-separated pcf_fused layouts to time first, BLOCK:TILE_X:WARPS (TILE_X 0: raster order)")
     args = ap.parse_args()
     if args.exact_apron:
         TK.HDAO_BOUNDS = False
@@ -152,6 +155,8 @@ def main():
     if "baselines" in parts:
         baselines_part(add, d1, kw)
     if "pcf" in parts:
+        if args.pcf_layouts:
+            pcf_layouts(args.pcf_layouts, s, dev, rows)
         pcf_part(add, s, dev, rows)
     if "skip" in parts:
         skip_part(dev, rows)
@@ -210,6 +215,31 @@ def pcf_part(add, s, dev, rows):
     print(rows[-1], flush=True)
     add("pcf 8x8 gaussian gather eager", lambda: pcf(sm, uvz, method="gather", **pk), 10)
     rows.append({"case": "kernels pcf 8x8 triton skip=True", "kernels_us": kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))})
+    print(rows[-1], flush=True)
+
+
+def pcf_layouts(layouts, s, dev, rows):
+    """pcf_fused's receivers a program, tile width and warps (PCF_BLOCK, PCF_TILE_X, PCF_WARPS):
+    each layout's kernel times and call; the fastest exact one is kept for the rest of the run."""
+    light = scenes.default_light_view_proj()
+    sm = scenes.render_shadow_map(s, light, size=2048).to(dev)
+    uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
+    pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
+    want = pcf(sm, uvz, method="gather", skip=False, **pk)
+    best = None
+    for layout in layouts.split(","):
+        TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = map(int, layout.split(":"))
+        err = float((pcf(sm, uvz, method="triton", **pk) - want).abs().max())
+        kern = kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))
+        fused = sum(t for k, t in kern.items() if k.startswith("pcf_fused"))
+        rows.append({"case": f"pcf 8x8 gaussian layout {layout} skip=True", "err": err, "kernels_us": kern,
+                     "call_us": round(timed(lambda: pcf(sm, uvz, method="triton", **pk)), 1),
+                     "graph_us": graph_time(lambda: pcf(sm, uvz, method="triton", **pk))})
+        print(rows[-1], flush=True)
+        if err < 1e-6 and (best is None or fused < best[0]):
+            best = (fused, layout)
+    TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = map(int, best[1].split(":"))
+    rows.append({"case": "pcf best layout", "layout": best[1]})
     print(rows[-1], flush=True)
 
 

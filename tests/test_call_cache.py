@@ -19,14 +19,16 @@ def kernels(monkeypatch):
     """hdao's Triton path with a stand-in for the kernels: AO = 0.5 everywhere, every tile computed."""
     calls = []
 
-    def hdao_triton(depth, normals, planes, rings, scale, **kw):
-        calls.append(dict(depth=depth, normals=normals, planes=planes, rings=rings, scale=scale, **kw))
-        b, _, h, w = depth.shape
-        tiles = b * -(-h // kw["tile"]) * -(-w // kw["tile"])
-        return torch.full_like(depth, 0.5), torch.ones(tiles, dtype=torch.int8)
+    def hdao_launcher(depth, normals, planes, rings, scale, **kw):
+        def launch(depth, normals):
+            calls.append(dict(depth=depth, normals=normals, planes=planes, rings=rings, scale=scale, **kw))
+            b, _, h, w = depth.shape
+            tiles = b * -(-h // kw["tile"]) * -(-w // kw["tile"])
+            return torch.full_like(depth, 0.5), torch.ones(tiles, dtype=torch.int8)
+        return launch
 
     monkeypatch.setattr(TK, "usable", lambda device: True)
-    monkeypatch.setattr(TK, "hdao_triton", hdao_triton)
+    monkeypatch.setattr(TK, "hdao_launcher", hdao_launcher)
     checks = []
     real_check = hdao_module._check_hdao_args
     monkeypatch.setattr(hdao_module, "_check_hdao_args", lambda *a: (checks.append(a), real_check(*a)))

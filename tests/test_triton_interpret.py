@@ -22,6 +22,7 @@ SCRIPT = textwrap.dedent('''
     from torch_hdao import hdao, pcf, scenes
     from torch_hdao import triton_kernels as TK
     from torch_hdao.pcf import tap_weights
+    hdao_module = sys.modules["torch_hdao.hdao"]
     from reference import pcf_reference
 
     s = scenes.render(40, 70, seed=2)
@@ -91,17 +92,19 @@ SCRIPT = textwrap.dedent('''
     # The tile test on hdao_sources' block bounds (HDAO_BOUNDS, the default) runs every tile that
     # the test on each tile's exact apron runs: its bounds hold a superset of the apron.
     def tile_flags(bounds, **opts):  # (AO, the kernel's per-tile flags: 1 where it ran the pairs)
-        kernels, seen = TK.hdao_triton, []
+        launcher, seen = TK.hdao_launcher, []
 
         def spy(*args, **kwargs):
-            seen.append(kernels(*args, **kwargs))
-            return seen[-1]
+            launch = launcher(*args, **kwargs)
+            return lambda *tensors: seen.append(launch(*tensors)) or seen[-1]
 
-        TK.HDAO_BOUNDS, TK.hdao_triton = bounds, spy
+        TK.HDAO_BOUNDS, TK.hdao_launcher = bounds, spy
+        hdao_module._TRITON_CALLS.clear()  # (its launchers were made before the spy)
         try:
             hdao(**opts, engine="triton")
         finally:
-            TK.hdao_triton, TK.HDAO_BOUNDS = kernels, True
+            TK.hdao_launcher, TK.HDAO_BOUNDS = launcher, True
+            hdao_module._TRITON_CALLS.clear()
         return seen[-1]
     # A flat wall whose middle tile has valleys only from its apron: at its top-left corner pixel
     # (32, 32) a pair takes one texel from the nearer patch above the tile, its twin from the
@@ -137,12 +140,14 @@ SCRIPT = textwrap.dedent('''
         want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
         torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
-        filtered = {}
-        for skip in (True, False):
+        filtered, default_tile_x = {}, TK.PCF_TILE_X
+        for skip, tile_x in [(True, 0), (False, 0), (True, 8), (False, 4)]:  # raster order, and tiles (PCF_TILE_X)
+            TK.PCF_TILE_X = tile_x
             got, stats = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True, **opts)
             assert got.shape == want.shape and float((got.double() - want)[defined].abs().max()) < 1e-6, (size, kernel, skip)
             assert float((got - torch_path).abs().max()) < 1e-6
-            filtered[skip] = stats.filtered
+            assert filtered.setdefault(skip, stats.filtered) == stats.filtered  # the layout filters the same receivers
+        TK.PCF_TILE_X = default_tile_x
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         if size == 2:  # PCF split by batch too
             TK._chunk_limit = lambda per_image: 1

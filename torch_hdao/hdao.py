@@ -303,9 +303,11 @@ def hdao(
                               accept=accept, reject=reject, accept_angle=angle, normal_scale=n_scale, intensity=gain,
                               skip=skip, tile=tile)
 
+        launch = TK.hdao_launcher(depth, normals if sources_need_normals else None, planes, rings, scale,
+                                  **kernel_options)
+
         def run(depth: torch.Tensor, normals: torch.Tensor | None):
-            ao, flags = TK.hdao_triton(depth, normals if sources_need_normals else None, planes, rings, scale,
-                                       **kernel_options)
+            ao, flags = launch(depth, normals if sources_need_normals else None)
             if return_stats:
                 return ao, HDAOStats(tiles_total, int(flags.sum()), tile, "triton")
             return ao

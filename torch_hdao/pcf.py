@@ -436,7 +436,7 @@ def pcf(
     if method == "triton":  # uvz in, visibility out: the whole filter in the kernel
         out, filtered = TK.pcf_triton(shadow_map, uvz, W, float(depth_bias), skip, factors)
         if return_stats:
-            return out, PCFStats(uvz.shape[0] * uvz.shape[-2] * uvz.shape[-1], int(filtered), method, n_samples)
+            return out, PCFStats(uvz.shape[0] * uvz.shape[-2] * uvz.shape[-1], int(filtered.sum()), method, n_samples)
         return out
 
     W = [list(row) for row in W]  # the torch paths build rows of W as lists

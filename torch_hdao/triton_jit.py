@@ -480,7 +480,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
 
 
 @triton.jit
-def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x,
+def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, hi_offset,
                BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
     # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
     # lights): the coarse bounds of the skip test. A program reads one row of PER_PROGRAM blocks.
@@ -496,25 +496,38 @@ def pcf_bounds(map_ptr, lo_ptr, hi_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, bloc
     hi = tl.max(tl.reshape(tl.where(m, tex, float("-inf")), (BLOCK, PER_PROGRAM, BLOCK)), axis=2)
     cells = bx0 + tl.arange(0, PER_PROGRAM)
     dst = (b * blocks_y + by) * blocks_x + cells
-    tl.store(lo_ptr + dst, tl.min(lo, axis=0), mask=cells < blocks_x)
-    tl.store(hi_ptr + dst, tl.max(hi, axis=0), mask=cells < blocks_x)
+    tl.store(bounds_ptr + dst, tl.min(lo, axis=0), mask=cells < blocks_x)
+    tl.store(bounds_ptr + hi_offset + dst, tl.max(hi, axis=0), mask=cells < blocks_x)
 
 
 @triton.jit
-def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, n, H, W, HS, WS,
-              sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, bias32,
+def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H, W, HS, WS,
+              sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32,
               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
-              SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr):
+              SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
-    # N x N footprint, each texel read once with its summed bilinear tap weight.
-    i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
-    m = i < n
-    b = i // (H * W)
-    r = i % (H * W)
-    y = r // W
-    x = r % W
+    # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
+    # BLOCK receivers in raster order (TX = 0) or a tile of BLOCK / TX rows of TX receivers: a
+    # warp's 32 lanes then cover 32 / TX rows, whose footprints overlap in fewer shadow-map rows
+    # (cache lines) than those of 32 receivers in one row.
+    if TX == 0:
+        i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
+        m = i < n
+        b = i // (H * W)
+        r = i % (H * W)
+        y = r // W
+        x = r % W
+    else:
+        tiles_x = tl.cdiv(W, TX)
+        tiles = tiles_x * tl.cdiv(H, BLOCK // TX)
+        b = tl.program_id(0) // tiles
+        t = tl.program_id(0) % tiles
+        lane = tl.arange(0, BLOCK)
+        y = (t // tiles_x) * (BLOCK // TX) + lane // TX
+        x = (t % tiles_x) * TX + lane % TX
+        m = (y < H) & (x < W)
     src = uvz_ptr + b * su_b + y * su_y + x * su_x
     u = tl.load(src, mask=m, other=0.0).to(tl.float32)
     v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
@@ -554,8 +567,8 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, 
         for j in tl.static_range(SKIP_SPAN):
             for k in tl.static_range(SKIP_SPAN):
                 cell = (b * blocks_y + tl.minimum(y0 + j, y1)) * blocks_x + tl.minimum(x0 + k, x1)
-                lo = tl.minimum(lo, tl.load(lo_ptr + cell, mask=todo, other=float("inf")))
-                hi = tl.maximum(hi, tl.load(hi_ptr + cell, mask=todo, other=float("-inf")))
+                lo = tl.minimum(lo, tl.load(bounds_ptr + cell, mask=todo, other=float("inf")))
+                hi = tl.maximum(hi, tl.load(bounds_ptr + hi_offset + cell, mask=todo, other=float("-inf")))
         lit = (zc <= lo) & (zc > float("-inf"))
         dark = zc > hi
         vis = tl.where(todo & lit, 1.0, vis)
@@ -584,4 +597,4 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, lo_ptr, hi_ptr, bias64_ptr, 
                 acc += row_sum
         vis = tl.where(todo, acc * INV_TOTAL, vis)
     tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
-    tl.atomic_add(count_ptr, filtered)
+    tl.store(count_ptr + tl.program_id(0), filtered)  # per program: no atomics on one address

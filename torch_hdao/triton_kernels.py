@@ -17,12 +17,13 @@ import functools
 import math
 import os
 import struct
+from collections.abc import Callable
 
 import torch
 
 from .pattern import REJECTION_OFFSETS, valley_pairs
 
-__all__ = ["available", "interpreting", "usable", "hdao_triton", "pcf_triton"]
+__all__ = ["available", "interpreting", "usable", "hdao_triton", "hdao_launcher", "pcf_triton"]
 
 
 def interpreting() -> bool:
@@ -143,7 +144,7 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     test, the valley sums (texel offsets as compile-time constants) and the normalisation. The
     float32 operations are the torch engines' in the same order, with fp contraction off and IEEE
     division, so every rounding is the same.
-    Everything that depends only on the shapes and options is prepared once (:func:`_hdao_recipe`);
+    Everything that depends only on the shapes and options is prepared once (:func:`hdao_launcher`);
     a call allocates its outputs and launches.
 
     Args:
@@ -159,25 +160,49 @@ def hdao_triton(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple
     Returns:
         AO (B, 1, H, W) in ``depth``'s dtype, and a (B * tiles) int8 tensor: 1 where a tile was computed.
     """
+    return hdao_launcher(depth, normals, planes, rings, kernel_scale, convention=convention, use_normals=use_normals,
+                         normal_rejection=normal_rejection, accept=accept, reject=reject, accept_angle=accept_angle,
+                         normal_scale=normal_scale, intensity=intensity, skip=skip, tile=tile)(depth, normals)
+
+
+def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tuple[float, float, float] | torch.Tensor,
+                  rings: int, kernel_scale: tuple[float, float], **options) -> Callable:
+    """:func:`hdao_triton` for every call with tensors like ``depth`` and ``normals`` (shapes,
+    strides, dtypes, device) and these options: a function ``(depth, normals) -> (ao, flags)``
+    that allocates and launches, with the recipe, the launch keys and the compiled kernels'
+    launchers found once (``hdao``'s call cache keeps it). It prepares itself again where the
+    module's kernel settings (:func:`build_settings`) changed since."""
     per_batch = isinstance(planes, torch.Tensor)
     nrm = normals if normals is not None else depth
+    build = build_settings()
     recipe = _hdao_recipe(
         tuple(depth.shape), depth.stride(), depth.dtype, tuple(nrm.shape), nrm.stride(), nrm.dtype, per_batch,
-        None if per_batch else tuple(planes), rings, kernel_scale, convention, use_normals, normal_rejection,
-        accept, reject, accept_angle, normal_scale, intensity, skip, tile,
-        build_settings(), interpreting())
+        None if per_batch else tuple(planes), rings, kernel_scale, options["convention"], options["use_normals"],
+        options["normal_rejection"], options["accept"], options["reject"], options["accept_angle"],
+        options["normal_scale"], options["intensity"], options["skip"], options["tile"], build, interpreting())
     sources_k, ao_k = recipe["kernels"]
+    sources_meta, ao_meta = recipe["sources_meta"], recipe["ao_meta"]
     b = depth.shape[0]
-    out = torch.empty(depth.shape, dtype=depth.dtype, device=depth.device)
-    flags = torch.empty(b * recipe["tiles"], dtype=torch.int8, device=depth.device)
-    for b0, nb, sources_args, ao_args, (sources_grid, sources_key), (ao_grid, ao_key) in recipe["chunks"]:
-        d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
-        consts = planes[b0:b0 + nb] if per_batch else depth
-        scratch = torch.empty(recipe["scratch"] * nb, dtype=torch.float32, device=depth.device)
-        f = flags if b0 == 0 else flags[b0 * recipe["tiles"]:]
-        _launch_as(sources_key, sources_k, sources_grid, (d, n, consts, scratch), sources_args, recipe["sources_meta"])
-        _launch_as(ao_key, ao_k, ao_grid, (scratch, n, o, f), ao_args, recipe["ao_meta"])
-    return out, flags
+    shape, dtype, device, tiles, scratch_size = depth.shape, depth.dtype, depth.device, recipe["tiles"], recipe["scratch"]
+    launches = [(sources_k, *chunk[4], chunk[2], sources_meta, {}) for chunk in recipe["chunks"]], \
+        [(ao_k, *chunk[5], chunk[3], ao_meta, {}) for chunk in recipe["chunks"]]
+
+    def launch(depth: torch.Tensor, normals: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        if build_settings() != build:
+            return hdao_launcher(depth, normals, planes, rings, kernel_scale, **options)(depth, normals)
+        nrm = normals if normals is not None else depth
+        out = torch.empty(shape, dtype=dtype, device=device)
+        flags = torch.empty(b * tiles, dtype=torch.int8, device=device)
+        for i, (b0, nb, *_) in enumerate(recipe["chunks"]):
+            d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
+            consts = planes[b0:b0 + nb] if per_batch else depth
+            scratch = torch.empty(scratch_size * nb, dtype=torch.float32, device=device)
+            f = flags if b0 == 0 else flags[b0 * tiles:]
+            _launch_cached(launches[0][i], (d, n, consts, scratch))
+            _launch_cached(launches[1][i], (scratch, n, o, f))
+        return out, flags
+
+    return launch
 
 
 # The tile kernel: "rows" (hdao_rows: 4-pixel columns per thread, per-pixel thresholds) or "tile"
@@ -374,6 +399,23 @@ def _launch_as(static: tuple, kernel, grid: tuple, tensors: tuple, scalars: tupl
         _LAUNCHES[key] = _direct_launcher(compiled, kernel, grid, args, meta)
 
 
+def _launch_cached(prepared: tuple, tensors: tuple) -> None:
+    """:func:`_launch_as` for a launch prepared as (kernel, grid, static key, scalars, meta, {}):
+    the last dict keeps the direct launchers found by the tensors' 16-byte alignment, so a call
+    looks up four booleans instead of the whole key."""
+    kernel, grid, static, scalars, meta, fast_by_alignment = prepared
+    pointers = [t.data_ptr() for t in tensors]
+    alignment = tuple([p & 15 == 0 for p in pointers])
+    fast = fast_by_alignment.get(alignment)
+    if fast is not None and not _launch_hooks():
+        fast(tensors, pointers, scalars)
+        return
+    _launch_as(static, kernel, grid, tensors, scalars, meta)
+    key = (static, tuple([(t.dtype, a) for t, a in zip(tensors, alignment)]))
+    if key in _LAUNCHES and len(fast_by_alignment) < 16:
+        fast_by_alignment[alignment] = _LAUNCHES[key]
+
+
 def _direct_launcher(compiled, kernel, grid, args, meta):
     """A function ``(tensors, pointers, scalars)`` launching ``compiled`` with new tensors: the
     compiled kernel's ``run``, which takes (grid, stream, function, metadata, hooks, every
@@ -444,6 +486,9 @@ def _device_scalar(value: float, device: torch.device) -> torch.Tensor:
 
 PCF_BLOCK = 128
 PCF_WARPS = 4
+# pcf_fused's receivers a program: PCF_BLOCK in raster order (0) or tiles of PCF_BLOCK / PCF_TILE_X
+# rows of PCF_TILE_X (TRITON_NOTES.md).
+PCF_TILE_X = 0
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
 
@@ -461,38 +506,75 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
         separable_factors: ``(wx, wy)`` with ``W[j][i] = wy[j] wx[i]``, or None.
 
     Returns:
-        Visibility (B, 1, H, W) in ``uvz``'s dtype, and the number of receivers filtered (a 1-element
-        int32 tensor).
+        Visibility (B, 1, H, W) in ``uvz``'s dtype, and the receivers filtered by each program of
+        ``pcf_fused`` (an int32 tensor: its sum is the number filtered).
     """
-    b, _, h, w = uvz.shape
-    hs, ws = shadow_map.shape[-2:]
     wkey = W if isinstance(W, tuple) else tuple(tuple(map(float, row)) for row in W)
     fkey = None if separable_factors is None else (tuple(map(float, separable_factors[0])),
                                                    tuple(map(float, separable_factors[1])))
-    recipe = _pcf_recipe(wkey, fkey, float(depth_bias), bool(skip))
+    key = (shadow_map.shape, shadow_map.stride(), uvz.shape, uvz.stride(), uvz.dtype, uvz.device, wkey, fkey,
+           float(depth_bias), bool(skip), (PCF_BLOCK, PCF_TILE_X, PCF_WARPS), interpreting())
+    launch = _PCF_LAUNCHERS.get(key)
+    if launch is None:
+        if len(_PCF_LAUNCHERS) >= 64:
+            _PCF_LAUNCHERS.clear()
+        launch = _PCF_LAUNCHERS[key] = _pcf_launcher(shadow_map, uvz, *key[6:11])
+    return launch(shadow_map, uvz)
+
+
+# pcf_triton's launchers by everything they fix: shapes, strides, dtype, device, filter, layout.
+_PCF_LAUNCHERS: dict = {}
+
+
+def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors: tuple | None, depth_bias: float,
+                  skip: bool, layout: tuple) -> Callable:
+    """``pcf_triton`` for every call with tensors like these: a function ``(shadow_map, uvz)`` that
+    allocates the output, the per-program counts and the block bounds, and launches."""
+    recipe = _pcf_recipe(W, factors, depth_bias, skip, layout)
     bounds_k, fused_k = recipe["kernels"]
-    out = torch.empty(b, 1, h, w, dtype=uvz.dtype, device=uvz.device)
-    count = torch.zeros(1, dtype=torch.int32, device=uvz.device)
+    block, tile_x = recipe["fused_meta"]["BLOCK"], recipe["fused_meta"]["TX"]
+    b, _, h, w = uvz.shape
+    hs, ws = shadow_map.shape[-2:]
+    dtype, device = uvz.dtype, uvz.device
     blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
-    bias64 = _device_scalar(float(depth_bias), uvz.device) if depth_bias != 0.0 else count
-    chunk = _batch_chunk(shadow_map, uvz, out)  # int32 offsets inside each launch
+    bias64 = _device_scalar(float(depth_bias), device) if depth_bias != 0.0 else None
+    chunk = _batch_chunk(shadow_map, uvz, scratch_per_image=h * w)  # int32 offsets in a launch (the output's too)
+    chunks, programs_total = [], 0  # (b0, nb, first program, bounds launch, fused launch)
     for b0 in range(0, b if h * w else 0, chunk):
         nb = min(chunk, b - b0)
-        sm, rv, o = (shadow_map, uvz, out) if nb == b else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb], out[b0:b0 + nb])
-        if skip:
-            lo = torch.empty(nb * blocks_y * blocks_x, dtype=torch.float32, device=uvz.device)
-            hi = torch.empty_like(lo)
-            _launch(bounds_k, (_cdiv(blocks_x, PCF_BOUNDS_ROW), blocks_y, nb), (sm, lo, hi),
-                    (hs, ws, sm.stride(0), sm.stride(2), sm.stride(3), blocks_y, blocks_x),
-                    recipe["bounds_meta"], recipe["key"])
-        else:
-            lo = hi = count
         n = nb * h * w
-        _launch(fused_k, (_cdiv(n, PCF_BLOCK),), (sm, rv, o, count, lo, hi, bias64),
-                (n, h, w, hs, ws, sm.stride(0), sm.stride(2), sm.stride(3), rv.stride(0), rv.stride(1), rv.stride(2),
-                 rv.stride(3), o.stride(0), o.stride(2), o.stride(3), blocks_y, blocks_x, recipe["bias32"]),
-                recipe["fused_meta"], recipe["key"])
-    return out, count
+        programs = _cdiv(n, block) if tile_x == 0 else nb * _cdiv(w, tile_x) * _cdiv(h, block // tile_x)
+        hi_offset = nb * blocks_y * blocks_x
+        bounds_grid = (_cdiv(blocks_x, PCF_BOUNDS_ROW), blocks_y, nb)
+        bounds_args = (hs, ws, shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3), blocks_y, blocks_x,
+                       hi_offset)
+        fused_args = (n, h, w, hs, ws, shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3),
+                      uvz.stride(0), uvz.stride(1), uvz.stride(2), uvz.stride(3), h * w, w, 1, blocks_y, blocks_x,
+                      hi_offset, recipe["bias32"])
+        chunks.append((b0, nb, programs_total, 2 * hi_offset,
+                       (bounds_k, bounds_grid, _static_key(bounds_k, bounds_grid, bounds_args, recipe["key"]),
+                        bounds_args, recipe["bounds_meta"], {}),
+                       (fused_k, (programs,), _static_key(fused_k, (programs,), fused_args, recipe["key"]), fused_args,
+                        recipe["fused_meta"], {})))
+        programs_total += programs
+
+    def launch(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = torch.empty((b, 1, h, w), dtype=dtype, device=device)
+        counts = torch.empty(max(programs_total, 1), dtype=torch.int32, device=device)
+        for b0, nb, first, bounds_size, bounds_launch, fused_launch in chunks:
+            sm, rv, o = (shadow_map, uvz, out) if nb == b else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb], out[b0:b0 + nb])
+            c = counts if first == 0 else counts[first:]
+            if skip:
+                bounds = torch.empty(bounds_size, dtype=torch.float32, device=device)
+                _launch_cached(bounds_launch, (sm, bounds))
+            else:
+                bounds = c  # not read
+            _launch_cached(fused_launch, (sm, rv, o, c, bounds, c if bias64 is None else bias64))
+        if not chunks:
+            counts.zero_()
+        return out, counts
+
+    return launch
 
 
 # Blocks of PCF_SKIP_BLOCK x PCF_SKIP_BLOCK texels a pcf_bounds program reads, in one row.
@@ -500,8 +582,10 @@ PCF_BOUNDS_ROW = 32
 
 
 @functools.lru_cache(maxsize=64)
-def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool) -> dict:
-    """The compile-time constants of one filter: padded taps, factors, normalisation."""
+def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, layout: tuple) -> dict:
+    """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
+    is (receivers a program, tile width or 0, warps)."""
+    block, tile_x, warps = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -513,11 +597,11 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool) 
     fused_meta = dict(SIZE=size, TAPS=tuple(tuple(r) for r in taps), GX=(0.0, *map(float, wx), 0.0),
                       GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
-                      SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=PCF_BLOCK,
-                      num_warps=PCF_WARPS)
+                      SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
+                      TX=tile_x, num_warps=warps)
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4)
     return dict(kernels=(bounds_k, fused_k), fused_meta=fused_meta, bounds_meta=bounds_meta, bias32=f32(depth_bias),
-                key=(W, factors, has_bias, skip))
+                key=(W, factors, has_bias, skip, layout))
 
 
 def _batch_chunk(*tensors: torch.Tensor, scratch_per_image: int = 0) -> int:

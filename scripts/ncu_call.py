@@ -1,0 +1,43 @@
+"""Four calls of one Triton operator at 1920x1080 on CUDA, for Nsight Compute to profile one of
+them (``ncu --kernel-name regex:NAME --launch-skip 2 --launch-count 1 python3 scripts/ncu_call.py WHAT``).
+
+    python scripts/ncu_call.py depth|normals|pcf [--skip]
+
+``depth`` and ``normals``: ``hdao`` ring 4 (``skip=False`` unless ``--skip``); ``pcf``: the 8x8
+Gaussian filter of ``scripts/gpu_targets.py`` (``skip=True`` with ``--skip``).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from torch_hdao import hdao, lights, pcf, scenes  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("what", choices=("depth", "normals", "pcf"))
+    ap.add_argument("--skip", action="store_true")
+    args = ap.parse_args()
+    s = scenes.render(1080, 1920, seed=0)
+    if args.what == "pcf":
+        light = scenes.default_light_view_proj()
+        sm = scenes.render_shadow_map(s, light, size=2048).cuda()
+        uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).cuda()
+        call = lambda: pcf(sm, uvz, size=8, kernel="gaussian", depth_bias=2e-4, method="triton",  # noqa: E731
+                           skip=args.skip)
+    else:
+        d = s.depth.cuda()
+        n = s.normals.cuda() if args.what == "normals" else None
+        call = lambda: hdao(d, normals=n, near=s.near, far=s.far, engine="triton", skip=args.skip)  # noqa: E731
+    for _ in range(4):
+        call()
+    torch.cuda.synchronize()
+
+
+if __name__ == "__main__":
+    main()
