@@ -43,7 +43,8 @@ def main():
     constexprs = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=args.normals,
                       REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,
                       GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=args.keys,
-                      BOUNDS=TK._bounds_layout(plan, 32) if TK.HDAO_BOUNDS else None)
+                      BOUNDS=TK._bounds_layout(plan, 32) if TK.HDAO_BOUNDS else None,
+                      FACTORS=TK.HDAO_FACTORS and args.normals)
     pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
     names = kernel.arg_names
     signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}

@@ -2,7 +2,7 @@
 shift engine, per-kernel GPU time (profiler), the call (CUDA events, synchronised per call, as
 the benchmark times it) and the host's time per call without synchronising.
 
-    python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals]
+    python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals] [--no-factors] [--skip]
 
 Each variant is LAYOUT:WARPS[:MAXNREG[:VECTOR[:keys]]] (``triton_kernels.HDAO_LAYOUT``, the row
 kernel's warps, its register cap, the number of shifted camera-Z copies, ``keys`` or ``floats`` for
@@ -33,12 +33,16 @@ def main():
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--variants", default="tile:8,rows:8")
     ap.add_argument("--normals", action="store_true")
+    ap.add_argument("--skip", action="store_true", help="skip=True (the default of hdao); without it skip=False")
+    ap.add_argument("--no-factors", action="store_true",
+                    help="hdao_rows computes the early-rejection factors itself (HDAO_FACTORS = False)")
     ap.add_argument("--profile-host", action="store_true",
                     help="also print cProfile's top functions of 500 calls of the first variant")
     args = ap.parse_args()
+    TK.HDAO_FACTORS = not args.no_factors
     s = scenes.render(1080, 1920, seed=0)
     d = s.depth.cuda()
-    kw = dict(near=s.near, far=s.far, rings=args.rings, skip=False, normals=s.normals.cuda() if args.normals else None)
+    kw = dict(near=s.near, far=s.far, rings=args.rings, skip=args.skip, normals=s.normals.cuda() if args.normals else None)
     want = hdao(d, engine="shift", **kw)
     default_vectors = {"rows": TK.HDAO_ROWS_VECTOR, "tile": TK.VECTOR}
     default_warps = {"rows": TK.HDAO_ROWS_WARPS, "tile": TK.HDAO_WARPS}
@@ -56,7 +60,8 @@ def main():
         call = timed(lambda: hdao(d, engine="triton", **kw))
         host = host_time(lambda: hdao(d, engine="triton", **kw))
         launchers = sorted({getattr(v, "__name__", "?") for v in TK._LAUNCHES.values()})
-        print(dict(variant=variant, rings=args.rings, normals=args.normals, exact=torch.equal(got, want),
+        print(dict(variant=variant, rings=args.rings, normals=args.normals, factors=TK.HDAO_FACTORS,
+                   exact=torch.equal(got, want),
                    compile_s=round(compile_s, 1), kernels=kernels, call_us=round(call, 1), host_us=round(host, 1),
                    launchers=launchers), flush=True)
         if args.profile_host and variant == args.variants.split(",")[0]:

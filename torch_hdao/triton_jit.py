@@ -14,11 +14,11 @@ import triton.language as tl
 @triton.jit(do_not_specialize=["write_bounds"])
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
-                 bounds_offset, bounds_source, write_bounds,
+                 bounds_offset, bounds_source, write_bounds, factor_offset, accept_angle,
                  WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
                  SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
                  KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
-                 SHIFT: tl.constexpr = 0):
+                 SHIFT: tl.constexpr = 0, FACTORS: tl.constexpr = False, REJECT_PAIRS: tl.constexpr = None):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
     # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
@@ -26,7 +26,9 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # every 8 x 8 block of the padded map (_write_bounds), from which hdao_rows' tile test reads
     # a superset of each tile's apron instead of the apron itself. The programs (and the blocks)
     # start SHIFT texels before the map, so that a block boundary falls where every tile's
-    # centre starts (padded row and column y0 + R): a tile's centre is whole blocks.
+    # centre starts (padded row and column y0 + R): a tile's centre is whole blocks. FACTORS:
+    # also the early-rejection factor of every pixel (padded position y + R, x + R), which
+    # hdao_rows then loads instead of computing it twice from 24 normal components.
     b = tl.program_id(2)
     py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None] - SHIFT
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
@@ -54,6 +56,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
         if k == 0:
             if write_bounds != 0:
                 _write_bounds(bounds, z, m, BY, BX, NSY, NSX, KEYS)
+            if FACTORS:
+                f = _rejection(normal_ptr + b * sn_b, py - R, px - R, H, W, sn_c, sn_y, sn_x, accept_angle,
+                               REJECT_PAIRS)
+                tl.store(out_ptr + factor_offset + b * plane + py * WP + px, f, mask=m)
         if SOURCES == 2:
             nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
             zn = z + nz * normal_scale
@@ -356,6 +362,17 @@ def _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: t
 
 
 @triton.jit
+def _factor(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: tl.constexpr, src_ptr, factor_offset, b,
+            plane, WP: tl.constexpr, R: tl.constexpr, FACTORS: tl.constexpr):
+    # The early-rejection factor of pixels (ys, xs): hdao_sources' (FACTORS) or computed here.
+    if FACTORS:
+        f = tl.load(src_ptr + factor_offset + b * plane + (ys + R) * WP + (xs + R))
+    else:
+        f = _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+    return f
+
+
+@triton.jit
 def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT: tl.constexpr):
     # hdao's epilogue, operation for operation.
     if REJECT:
@@ -374,14 +391,16 @@ def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, int
 def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
               tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
               accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity, skip_tiles,
-              one, bounds_offset, bounds_source, WP: tl.constexpr, R: tl.constexpr, GROUPS: tl.constexpr,
-              CENTRE: tl.constexpr, SOURCES: tl.constexpr, REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr,
-              APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr, ASM: tl.constexpr,
-              KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None):
+              one, bounds_offset, bounds_source, factor_offset, WP: tl.constexpr, R: tl.constexpr,
+              GROUPS: tl.constexpr, CENTRE: tl.constexpr, SOURCES: tl.constexpr, REJECT: tl.constexpr,
+              REJECT_PAIRS: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr,
+              ASM: tl.constexpr, KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None,
+              FACTORS: tl.constexpr = False):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
     # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
-    # or, with KEYS (the scratch holds order keys), as integers (_valley_keys).
+    # or, with KEYS (the scratch holds order keys), as integers (_valley_keys). FACTORS: the
+    # early-rejection factors come from hdao_sources (at factor_offset, padded positions).
     tile = tl.program_id(0)
     b = tile // tiles_per_image
     t = tile % tiles_per_image
@@ -395,10 +414,12 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         if skip_tiles != 0:  # the valleys count only where f > 0.5: a tile with no such pixel is done
             # (The factors are computed again for the epilogue: kept alive across the pair loop,
             # they made the normals kernel take minutes to compile.)
-            live = (gy < H) & (_rejection(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS) > 0.5)
+            live = (gy < H) & (_factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr,
+                                       factor_offset, b, plane, WP, R, FACTORS) > 0.5)
             for k in tl.static_range(1, 4):
                 live = live | ((gy + k < H)
-                               & (_rejection(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS) > 0.5))
+                               & (_factor(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr,
+                                          factor_offset, b, plane, WP, R, FACTORS) > 0.5))
             go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
         if BOUNDS is None:  # the exact apron
@@ -468,10 +489,14 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     f0 = tl.zeros((T // 4, T), dtype=tl.float32)
     f1, f2, f3 = f0, f0, f0
     if REJECT:
-        f0 = _rejection(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
-        f1 = _rejection(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
-        f2 = _rejection(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
-        f3 = _rejection(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
+        f0 = _factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b, plane,
+                     WP, R, FACTORS)
+        f1 = _factor(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b,
+                     plane, WP, R, FACTORS)
+        f2 = _factor(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b,
+                     plane, WP, R, FACTORS)
+        f3 = _factor(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b,
+                     plane, WP, R, FACTORS)
     _finish(u0, f0, out_ptr, b, gy, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u1, f1, out_ptr, b, gy + 1, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)

@@ -232,17 +232,22 @@ HDAO_KEYS: bool | str = True
 # apron, so a tile that either test lets go holds no valley and the output is the same; a few
 # more tiles may run (on the tests' and the benchmark's scenes, none did).
 HDAO_BOUNDS = True
+# The early-rejection factors (normal_rejection) computed once by hdao_sources, which writes them
+# into the scratch for hdao_rows to load (True), or by hdao_rows itself, twice with skipping: for the
+# tile test and for the epilogue (False; kept alive across the pair loop they slowed its compile).
+# The same operations in the same order either way.
+HDAO_FACTORS = True
 
 
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
-    block bounds)."""
+    block bounds, rejection factors from hdao_sources)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
-        HDAO_BOUNDS and rows
+        HDAO_BOUNDS and rows, HDAO_FACTORS and rows
 
 
 @functools.lru_cache(maxsize=64)
@@ -251,8 +256,9 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                  skip, tile, build, interpret) -> dict:
     """Everything about ``hdao_triton``'s launches that the shapes and options decide: the plan,
     the scalar arguments, the compile-time constants, the batch chunks. ``build`` holds the
-    module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds)."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds = build
+    module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
+    factors)."""
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors = build
     sources_k, tile_k, _, _, rows_k = _kernels()
     ao_k = rows_k if layout == "rows" else tile_k
     key = (shape, d_dtype, n_dtype, rings, kernel_scale, use_normals, normal_rejection, skip, tile, build, convention,
@@ -270,9 +276,10 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     # grid starts `shift` texels before the padded map (_bounds_layout).
     shift, nsy, nsx = _bounds_grid(plan) if bounds else (0, 1, 1)
     bounds_image = 2 * nsy * nsx if bounds else 0
+    factors = factors and normal_rejection  # then a plane of factors follows the bounds
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
-    scratch = sources * (vector * plane + bounds_image)
+    scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0)
     chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     chunks = []
@@ -280,14 +287,15 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         nb = min(chunk, b - b0)
         copy_stride, source_stride = nb * plane, vector * nb * plane
         bounds_offset, bounds_source = sources * vector * nb * plane, nb * bounds_image
+        factor_offset = bounds_offset + sources * nb * bounds_image
         sources_args = (h, w, hp, plane, copy_stride, source_stride, d_stride[0], d_stride[2], d_stride[3],
                         n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars, bounds_offset,
-                        bounds_source, int(bounds and skip))
+                        bounds_source, int(bounds and skip), factor_offset, accept_angle)
         ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
                    n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
         if layout == "rows":  # skipping is a run-time flag there: one compile serves both
             ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip), 1, bounds_offset,
-                        bounds_source)
+                        bounds_source, factor_offset)
         else:
             ao_args += (accept_angle, norm, intensity)
         sources_grid, ao_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb), (nb * tiles,)
@@ -296,14 +304,14 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                        (sources_grid, _static_key(sources_k, sources_grid, sources_args, key)),
                        (ao_grid, _static_key(ao_k, ao_grid, ao_args, key))))
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
-                        PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, num_warps=4,
-                        enable_fp_fusion=False)
+                        PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
+                        REJECT_PAIRS=plan["reject_pairs"], num_warps=4, enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
     if layout == "rows":
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
-                       BOUNDS=_bounds_layout(plan, tile) if bounds else None, num_warps=rows_warps)
+                       BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
