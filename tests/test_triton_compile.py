@@ -93,7 +93,7 @@ def test_pcf_kernels_compile(size, separable, tile_x):
     factors = (0.0, *([0.5] * (size - 1)), 0.0)
     compiled = _compile(fused_k, dict(SIZE=size, TAPS=taps, GX=factors, GY=factors, SEPARABLE=separable, INV_TOTAL=0.1,
                                       HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2, BLOCK=TK.PCF_BLOCK,
-                                      TX=tile_x),
+                                      TX=tile_x, ASM=True),
                         {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
                          "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
     assert _stack_bytes(compiled) <= 256

@@ -505,6 +505,20 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
 
 
 @triton.jit
+def _add_if_lit(acc, zc, tex, weight, ASM: tl.constexpr):
+    # acc + weight where the texel lights the receiver (zc <= tex; a NaN texel never does), else
+    # acc. ASM: a compare and a predicated add (Triton's select and add take one more
+    # instruction); the same add, rounded once, either way.
+    if ASM:
+        acc = tl.inline_asm_elementwise(
+            "{ .reg .pred p; setp.le.f32 p, $2, $3; mov.b32 $0, $1; @p add.f32 $0, $1, $4; }",
+            "=r,r,r,r,r", [acc, zc, tex, weight], dtype=tl.float32, is_pure=True, pack=1)
+    else:
+        acc = acc + tl.where(zc <= tex, weight, 0.0)
+    return acc
+
+
+@triton.jit
 def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, hi_offset,
                BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
     # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
@@ -530,7 +544,8 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
               sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32,
               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
-              SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0):
+              SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0,
+              ASM: tl.constexpr = False):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
     # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
@@ -608,14 +623,14 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
             row_ptr = map_ptr + plane + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y
             row_sum = tl.zeros((BLOCK,), dtype=tl.float32)
             for tx in tl.static_range(SIZE):
-                tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x, mask=todo,
-                              other=0.0).to(tl.float32)
+                # (Lanes not filtering load nothing and leave `tex` undefined: their sums are dropped.)
+                tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x, mask=todo).to(tl.float32)
                 if SEPARABLE:  # t(x, y) = Ty(y) Tx(x); the compiler keeps the 2N factors
                     weight = gx0 * GX[tx + 1] + fx * GX[tx]
                 else:  # TAPS holds w padded by a zero row and column on each side
                     weight = gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
                         + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
-                row_sum += tl.where(zc <= tex, weight, 0.0)
+                row_sum = _add_if_lit(row_sum, zc, tex, weight, ASM)
             if SEPARABLE:
                 acc += (gy0 * GY[ty + 1] + fy * GY[ty]) * row_sum
             else:

@@ -538,7 +538,7 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                   skip: bool, layout: tuple) -> Callable:
     """``pcf_triton`` for every call with tensors like these: a function ``(shadow_map, uvz)`` that
     allocates the output, the per-program counts and the block bounds, and launches."""
-    recipe = _pcf_recipe(W, factors, depth_bias, skip, layout)
+    recipe = _pcf_recipe(W, factors, depth_bias, skip, layout, interpreting())
     bounds_k, fused_k = recipe["kernels"]
     block, tile_x = recipe["fused_meta"]["BLOCK"], recipe["fused_meta"]["TX"]
     b, _, h, w = uvz.shape
@@ -590,7 +590,7 @@ PCF_BOUNDS_ROW = 32
 
 
 @functools.lru_cache(maxsize=64)
-def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, layout: tuple) -> dict:
+def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, layout: tuple, interpret: bool) -> dict:
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
     is (receivers a program, tile width or 0, warps)."""
     block, tile_x, warps = layout
@@ -606,7 +606,7 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
-                      TX=tile_x, num_warps=warps)
+                      TX=tile_x, ASM=not interpret, num_warps=warps)
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4)
     return dict(kernels=(bounds_k, fused_k), fused_meta=fused_meta, bounds_meta=bounds_meta, bias32=f32(depth_bias),
                 key=(W, factors, has_bias, skip, layout))
