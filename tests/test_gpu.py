@@ -8,6 +8,7 @@ import torch
 
 from reference import gaussian_taps, pcf_reference
 from torch_hdao import hdao, pcf, scenes
+from torch_hdao import triton_kernels as TK
 
 pytestmark = pytest.mark.gpu
 
@@ -102,8 +103,13 @@ def test_pcf_triton_matches_reference(size, kind):
         w, opts = torch.ones(size - 1, size - 1, dtype=torch.float64), dict(kernel="uniform")
     sm32, uvz32 = sm.float(), uvz.float()
     want = pcf_reference(sm32.double(), uvz32.double(), size, w, 0.003)
-    for skip in (True, False):
-        got = pcf(sm32.cuda(), uvz32.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip, **opts)
-        torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-6)
+    default_tile_x = TK.PCF_TILE_X
+    try:  # receivers in raster order and in tiles of 4 x 8 and 8 x 16 (PCF_TILE_X)
+        for skip, tile_x in [(True, 0), (False, 0), (True, 8), (False, 16)]:
+            TK.PCF_TILE_X = tile_x
+            got = pcf(sm32.cuda(), uvz32.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip, **opts)
+            torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-6)
+    finally:
+        TK.PCF_TILE_X = default_tile_x
     _, stats = pcf(sm32.cuda(), uvz32.cuda(), size=size, return_stats=True, **opts)
     assert stats.method == "triton"
