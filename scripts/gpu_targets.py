@@ -239,6 +239,8 @@ def pcf_layouts(layouts, s, dev, rows):
         print(rows[-1], flush=True)
         if err < 1e-6 and (best is None or fused < best[0]):
             best = (fused, layout)
+    if best is None:
+        raise SystemExit("no PCF layout matched the gather method within 1e-6")
     TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = map(int, best[1].split(":"))
     rows.append({"case": "pcf best layout", "layout": best[1]})
     print(rows[-1], flush=True)

@@ -412,7 +412,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     nb = normal_ptr + b * sn_b
     if REJECT:
         if skip_tiles != 0:  # the valleys count only where f > 0.5: a tile with no such pixel is done
-            # (The factors are computed again for the epilogue: kept alive across the pair loop,
+            # (The epilogue reads or computes the factors again: kept alive across the pair loop,
             # they made the normals kernel take minutes to compile.)
             live = (gy < H) & (_factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr,
                                        factor_offset, b, plane, WP, R, FACTORS) > 0.5)
