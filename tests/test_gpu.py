@@ -104,7 +104,7 @@ def test_pcf_triton_matches_reference(size, kind):
     sm32, uvz32 = sm.float(), uvz.float()
     want = pcf_reference(sm32.double(), uvz32.double(), size, w, 0.003)
     default_tile_x = TK.PCF_TILE_X
-    # Receivers in raster order and in tiles of 4 x 8 and 8 x 16 (PCF_TILE_X); the tiles not at
+    # Receivers in raster order and in tiles 8 and 16 receivers wide (PCF_TILE_X); the tiles not at
     # N = 16, whose unrolled footprint compiles for ~50 s a configuration on the H100's host.
     layouts = [(True, 0), (False, 0)] + ([(True, 8), (False, 16)] if size < 16 else [])
     try:
