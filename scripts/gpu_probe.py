@@ -42,7 +42,8 @@ def main():
     TK.HDAO_FACTORS = not args.no_factors
     s = scenes.render(1080, 1920, seed=0)
     d = s.depth.cuda()
-    kw = dict(near=s.near, far=s.far, rings=args.rings, skip=args.skip, normals=s.normals.cuda() if args.normals else None)
+    kw = dict(near=s.near, far=s.far, rings=args.rings, skip=args.skip,
+              normals=s.normals.cuda() if args.normals else None)
     want = hdao(d, engine="shift", **kw)
     default_vectors = {"rows": TK.HDAO_ROWS_VECTOR, "tile": TK.VECTOR}
     default_warps = {"rows": TK.HDAO_ROWS_WARPS, "tile": TK.HDAO_WARPS}
@@ -59,7 +60,7 @@ def main():
         kernels = kernel_times(lambda: hdao(d, engine="triton", **kw))
         call = timed(lambda: hdao(d, engine="triton", **kw))
         host = host_time(lambda: hdao(d, engine="triton", **kw))
-        launchers = sorted({getattr(v, "__name__", "?") for v in TK._LAUNCHES.values()})
+        launchers = sorted({getattr(f, "__name__", "?") for d in TK._LAUNCHES.values() for f in d.values()})
         print(dict(variant=variant, rings=args.rings, normals=args.normals, factors=TK.HDAO_FACTORS,
                    exact=torch.equal(got, want),
                    compile_s=round(compile_s, 1), kernels=kernels, call_us=round(call, 1), host_us=round(host, 1),

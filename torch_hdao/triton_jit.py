@@ -362,11 +362,12 @@ def _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: t
 
 
 @triton.jit
-def _factor(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: tl.constexpr, src_ptr, factor_offset, b,
-            plane, WP: tl.constexpr, R: tl.constexpr, FACTORS: tl.constexpr):
-    # The early-rejection factor of pixels (ys, xs): hdao_sources' (FACTORS) or computed here.
+def _factor(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: tl.constexpr, factors_ptr,
+            WP: tl.constexpr, R: tl.constexpr, FACTORS: tl.constexpr):
+    # The early-rejection factor of pixels (ys, xs): hdao_sources' (FACTORS: from this image's
+    # plane of factors at factors_ptr, padded positions) or computed here.
     if FACTORS:
-        f = tl.load(src_ptr + factor_offset + b * plane + (ys + R) * WP + (xs + R))
+        f = tl.load(factors_ptr + (ys + R) * WP + (xs + R))
     else:
         f = _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS)
     return f
@@ -410,16 +411,17 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     xs = x0 + tl.arange(0, T)[None, :]
     go = tile >= 0
     nb = normal_ptr + b * sn_b
+    fb = src_ptr + factor_offset + b * plane  # this image's factors (FACTORS)
     if REJECT:
         if skip_tiles != 0:  # the valleys count only where f > 0.5: a tile with no such pixel is done
             # (The epilogue reads or computes the factors again: kept alive across the pair loop,
             # they made the normals kernel take minutes to compile.)
-            live = (gy < H) & (_factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr,
-                                       factor_offset, b, plane, WP, R, FACTORS) > 0.5)
+            live = (gy < H) & (_factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R,
+                                       FACTORS) > 0.5)
             for k in tl.static_range(1, 4):
                 live = live | ((gy + k < H)
-                               & (_factor(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr,
-                                          factor_offset, b, plane, WP, R, FACTORS) > 0.5))
+                               & (_factor(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb,
+                                          WP, R, FACTORS) > 0.5))
             go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
         if BOUNDS is None:  # the exact apron
@@ -489,14 +491,10 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     f0 = tl.zeros((T // 4, T), dtype=tl.float32)
     f1, f2, f3 = f0, f0, f0
     if REJECT:
-        f0 = _factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b, plane,
-                     WP, R, FACTORS)
-        f1 = _factor(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b,
-                     plane, WP, R, FACTORS)
-        f2 = _factor(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b,
-                     plane, WP, R, FACTORS)
-        f3 = _factor(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, src_ptr, factor_offset, b,
-                     plane, WP, R, FACTORS)
+        f0 = _factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+        f1 = _factor(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+        f2 = _factor(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+        f3 = _factor(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
     _finish(u0, f0, out_ptr, b, gy, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u1, f1, out_ptr, b, gy + 1, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)

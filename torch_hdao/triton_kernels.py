@@ -180,12 +180,9 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
         None if per_batch else tuple(planes), rings, kernel_scale, options["convention"], options["use_normals"],
         options["normal_rejection"], options["accept"], options["reject"], options["accept_angle"],
         options["normal_scale"], options["intensity"], options["skip"], options["tile"], build, interpreting())
-    sources_k, ao_k = recipe["kernels"]
-    sources_meta, ao_meta = recipe["sources_meta"], recipe["ao_meta"]
     b = depth.shape[0]
-    shape, dtype, device, tiles, scratch_size = depth.shape, depth.dtype, depth.device, recipe["tiles"], recipe["scratch"]
-    launches = [(sources_k, *chunk[4], chunk[2], sources_meta, {}) for chunk in recipe["chunks"]], \
-        [(ao_k, *chunk[5], chunk[3], ao_meta, {}) for chunk in recipe["chunks"]]
+    shape, dtype, device = depth.shape, depth.dtype, depth.device
+    tiles, scratch_size = recipe["tiles"], recipe["scratch"]
 
     def launch(depth: torch.Tensor, normals: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         if build_settings() != build:
@@ -193,13 +190,13 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
         nrm = normals if normals is not None else depth
         out = torch.empty(shape, dtype=dtype, device=device)
         flags = torch.empty(b * tiles, dtype=torch.int8, device=device)
-        for i, (b0, nb, *_) in enumerate(recipe["chunks"]):
+        for b0, nb, sources_launch, ao_launch in recipe["chunks"]:
             d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
             consts = planes[b0:b0 + nb] if per_batch else depth
             scratch = torch.empty(scratch_size * nb, dtype=torch.float32, device=device)
             f = flags if b0 == 0 else flags[b0 * tiles:]
-            _launch_cached(launches[0][i], (d, n, consts, scratch))
-            _launch_cached(launches[1][i], (scratch, n, o, f))
+            _launch_prepared(sources_launch, (d, n, consts, scratch))
+            _launch_prepared(ao_launch, (scratch, n, o, f))
         return out, flags
 
     return launch
@@ -255,7 +252,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                  convention, use_normals, normal_rejection, accept, reject, accept_angle, normal_scale, intensity,
                  skip, tile, build, interpret) -> dict:
     """Everything about ``hdao_triton``'s launches that the shapes and options decide: the plan,
-    the scalar arguments, the compile-time constants, the batch chunks. ``build`` holds the
+    the scalar arguments, the compile-time constants, the batch chunks with their two launches
+    prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
     factors)."""
     layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors = build
@@ -282,6 +280,19 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0)
     chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
+    sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
+                        PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
+                        REJECT_PAIRS=plan["reject_pairs"], num_warps=4, enable_fp_fusion=False)
+    common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
+                  REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
+                  enable_fp_fusion=False)
+    if layout == "rows":
+        ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
+                       BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, num_warps=rows_warps)
+        if maxnreg:
+            ao_meta["maxnreg"] = maxnreg
+    else:
+        ao_meta = dict(common, PAIRS=plan["table"], SKIP=skip, num_warps=warps)
     chunks = []
     for b0 in range(0, b, chunk):
         nb = min(chunk, b - b0)
@@ -299,25 +310,10 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         else:
             ao_args += (accept_angle, norm, intensity)
         sources_grid, ao_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb), (nb * tiles,)
-        # Each launch's key, less the tensors' alignment, made once here (_launch_as).
-        chunks.append((b0, nb, sources_args, ao_args,
-                       (sources_grid, _static_key(sources_k, sources_grid, sources_args, key)),
-                       (ao_grid, _static_key(ao_k, ao_grid, ao_args, key))))
-    sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
-                        PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
-                        REJECT_PAIRS=plan["reject_pairs"], num_warps=4, enable_fp_fusion=False)
-    common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
-                  REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
-                  enable_fp_fusion=False)
-    if layout == "rows":
-        ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
-                       BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, num_warps=rows_warps)
-        if maxnreg:
-            ao_meta["maxnreg"] = maxnreg
-    else:
-        ao_meta = dict(common, PAIRS=plan["table"], SKIP=skip, num_warps=warps)
-    return dict(kernels=(sources_k, ao_k), tiles=tiles, scratch=scratch, chunks=chunks, sources_meta=sources_meta,
-                ao_meta=ao_meta)
+        # Both launches with all but their tensors fixed (_prepared).
+        chunks.append((b0, nb, _prepared(sources_k, sources_grid, sources_args, sources_meta, key),
+                       _prepared(ao_k, ao_grid, ao_args, ao_meta, key)))
+    return dict(tiles=tiles, scratch=scratch, chunks=chunks)
 
 
 def _bounds_grid(plan: dict) -> tuple[int, int, int]:
@@ -368,7 +364,8 @@ def _chunk_limit(per_image: int) -> int:
 
 # Launches with Triton's per-call work done once. kernel[grid](...) binds ~40 arguments, the pair
 # table among them, on every call: ~50 us of host time a launch, more than the GPU's work. The
-# compiled kernel's own launcher takes the argument list as is.
+# compiled kernel's own launcher takes the argument list as is. Per fixed part of a launch's key
+# (_prepared), the direct launchers by the tensors' part of it.
 _LAUNCHES: dict = {}
 
 
@@ -383,45 +380,32 @@ def _launch(kernel, grid: tuple, tensors: tuple, scalars: tuple, meta: dict, con
     take its argument list as expected, or a launch hook is set (profilers), every call goes
     through ``kernel[grid]``.
     """
-    _launch_as(_static_key(kernel, grid, scalars, config), kernel, grid, tensors, scalars, meta)
+    _launch_prepared(_prepared(kernel, grid, scalars, meta, config), tensors)
 
 
-def _static_key(kernel, grid: tuple, scalars: tuple, config) -> tuple:
-    """The part of a launch's key that a recipe fixes: kernel, grid, options, integer scalars."""
-    return kernel, grid, config, tuple([a for a in scalars if type(a) is not float])
+def _prepared(kernel, grid: tuple, scalars: tuple, meta: dict, config) -> tuple:
+    """A launch with everything but its tensors fixed: (kernel, grid, scalars, meta, the direct
+    launchers of its fixed key part by the tensors' dtypes and alignments). Made once by a recipe,
+    it spares each call hashing the fixed part (kernel, grid, options, integer scalars)."""
+    static = (kernel, grid, config, tuple([a for a in scalars if type(a) is not float]))
+    if len(_LAUNCHES) > 512:
+        _LAUNCHES.clear()
+    return kernel, grid, scalars, meta, _LAUNCHES.setdefault(static, {})
 
 
-def _launch_as(static: tuple, kernel, grid: tuple, tensors: tuple, scalars: tuple, meta: dict) -> None:
-    """:func:`_launch` with its fixed key part made once (:func:`_static_key`)."""
+def _launch_prepared(prepared: tuple, tensors: tuple) -> None:
+    """:func:`_launch` of a :func:`_prepared` launch with these tensors."""
+    kernel, grid, scalars, meta, launchers = prepared
     pointers = [t.data_ptr() for t in tensors]
-    key = (static, tuple([(t.dtype, p & 15 == 0) for t, p in zip(tensors, pointers)]))
-    fast = _LAUNCHES.get(key)
+    key = tuple([(t.dtype, p & 15 == 0) for t, p in zip(tensors, pointers)])
+    fast = launchers.get(key)
     if fast is not None and not _launch_hooks():
         fast(tensors, pointers, scalars)
         return
     args = tensors + scalars
     compiled = kernel[grid](*args, **meta)
-    if fast is None:
-        if len(_LAUNCHES) > 512:
-            _LAUNCHES.clear()
-        _LAUNCHES[key] = _direct_launcher(compiled, kernel, grid, args, meta)
-
-
-def _launch_cached(prepared: tuple, tensors: tuple) -> None:
-    """:func:`_launch_as` for a launch prepared as (kernel, grid, static key, scalars, meta, {}):
-    the last dict keeps the direct launchers found by the tensors' 16-byte alignment, so a call
-    looks up four booleans instead of the whole key."""
-    kernel, grid, static, scalars, meta, fast_by_alignment = prepared
-    pointers = [t.data_ptr() for t in tensors]
-    alignment = tuple([p & 15 == 0 for p in pointers])
-    fast = fast_by_alignment.get(alignment)
-    if fast is not None and not _launch_hooks():
-        fast(tensors, pointers, scalars)
-        return
-    _launch_as(static, kernel, grid, tensors, scalars, meta)
-    key = (static, tuple([(t.dtype, a) for t, a in zip(tensors, alignment)]))
-    if key in _LAUNCHES and len(fast_by_alignment) < 16:
-        fast_by_alignment[alignment] = _LAUNCHES[key]
+    if fast is None and len(launchers) < 64:
+        launchers[key] = _direct_launcher(compiled, kernel, grid, args, meta)
 
 
 def _direct_launcher(compiled, kernel, grid, args, meta):
@@ -560,24 +544,23 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                       uvz.stride(0), uvz.stride(1), uvz.stride(2), uvz.stride(3), h * w, w, 1, blocks_y, blocks_x,
                       hi_offset, recipe["bias32"])
         chunks.append((b0, nb, programs_total, 2 * hi_offset,
-                       (bounds_k, bounds_grid, _static_key(bounds_k, bounds_grid, bounds_args, recipe["key"]),
-                        bounds_args, recipe["bounds_meta"], {}),
-                       (fused_k, (programs,), _static_key(fused_k, (programs,), fused_args, recipe["key"]), fused_args,
-                        recipe["fused_meta"], {})))
+                       _prepared(bounds_k, bounds_grid, bounds_args, recipe["bounds_meta"], recipe["key"]),
+                       _prepared(fused_k, (programs,), fused_args, recipe["fused_meta"], recipe["key"])))
         programs_total += programs
 
     def launch(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = torch.empty((b, 1, h, w), dtype=dtype, device=device)
         counts = torch.empty(max(programs_total, 1), dtype=torch.int32, device=device)
         for b0, nb, first, bounds_size, bounds_launch, fused_launch in chunks:
-            sm, rv, o = (shadow_map, uvz, out) if nb == b else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb], out[b0:b0 + nb])
+            whole = nb == b
+            sm, rv, o = (shadow_map, uvz, out) if whole else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb], out[b0:b0 + nb])
             c = counts if first == 0 else counts[first:]
             if skip:
                 bounds = torch.empty(bounds_size, dtype=torch.float32, device=device)
-                _launch_cached(bounds_launch, (sm, bounds))
+                _launch_prepared(bounds_launch, (sm, bounds))
             else:
                 bounds = c  # not read
-            _launch_cached(fused_launch, (sm, rv, o, c, bounds, c if bias64 is None else bias64))
+            _launch_prepared(fused_launch, (sm, rv, o, c, bounds, c if bias64 is None else bias64))
         if not chunks:
             counts.zero_()
         return out, counts
