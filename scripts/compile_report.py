@@ -2,11 +2,13 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--opcodes]
+    python scripts/compile_report.py --pcf [--opcodes]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
 """
 
 import argparse
+import importlib
 import os
 import re
 import subprocess
@@ -24,7 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from torch_hdao import triton_kernels as TK  # noqa: E402
 from torch_hdao.pattern import default_kernel_scale  # noqa: E402
 
-FLOATS = {"accept", "reject", "accept_hi", "accept_lo", "reject_hi", "reject_lo", "accept_angle", "norm", "intensity"}
+pcf_module = importlib.import_module("torch_hdao.pcf")  # the module, not the function torch_hdao exports
+
+FLOATS = {"bias32", "accept", "reject", "accept_hi", "accept_lo", "reject_hi", "reject_lo", "accept_angle", "norm", "intensity"}
 
 
 def main():
@@ -36,23 +40,16 @@ def main():
     ap.add_argument("--keys", action="store_true", help="the valley test on order keys (HDAO_KEYS)")
     ap.add_argument("--opcodes", action="store_true", help="also count the SASS opcodes (the pair loop's mix)")
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
+    ap.add_argument("--pcf", action="store_true",
+                    help="pcf_fused instead: the 8x8 Gaussian with skipping and a depth bias, the module's layout")
     args = ap.parse_args()
-    sources = 2 if args.normals else 1
-    plan = TK._hdao_plan(1080, 1920, args.rings, default_kernel_scale(1080, 1920), sources, 32, TK.HDAO_ROWS_VECTOR)
-    kernel = TK._kernels()[4]
-    constexprs = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=args.normals,
-                      REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,
-                      GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=args.keys,
-                      BOUNDS=TK._bounds_layout(plan, 32) if TK.HDAO_BOUNDS else None,
-                      FACTORS=TK.HDAO_FACTORS and args.normals)
-    pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
+    if args.pcf:
+        kernel, constexprs, pointers, attrs, options = pcf_kernel()
+    else:
+        kernel, constexprs, pointers, attrs, options = rows_kernel(args)
     names = kernel.arg_names
     signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
-    # As a launch specialises them: aligned pointers, the scratch strides multiples of 16.
-    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in (*pointers, "plane", "copy_stride", "source_stride")}
-    options = {"num_warps": args.warps, "enable_fp_fusion": False}
-    if args.maxnreg:
-        options["maxnreg"] = args.maxnreg
+    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in attrs}
     t0 = time.time()
     compiled = triton.compile(triton.compiler.ASTSource(fn=kernel, signature=signature, constexprs=constexprs,
                                                         attrs=attrs), target=GPUTarget("cuda", 90, 32), options=options)
@@ -65,7 +62,8 @@ def main():
         sass = subprocess.run([tool, "-sass", f.name], capture_output=True, text=True, check=True).stdout
     regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
-    print(f"rings {args.rings}, {'normals' if args.normals else 'depth only'}, {args.warps} warps: compile {seconds:.1f} s "
+    what = "pcf_fused 8x8 Gaussian" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+    print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")
     if args.sass:
@@ -74,6 +72,35 @@ def main():
         ops = re.findall(r"^\s+/\*[0-9a-f]+\*/\s+(?:@!?U?P\w+\s+)?([A-Z][A-Z0-9_]*(?:\.[A-Z0-9_]+)*)", sass, flags=re.M)
         hist = Counter(op.split(".")[0] for op in ops)
         print(" ".join(f"{k}:{v}" for k, v in hist.most_common()))
+
+
+def rows_kernel(args):
+    """hdao_rows at 1920x1080 as _hdao_recipe builds it: (kernel, constexprs, pointer types, the
+    arguments divisible by 16, options)."""
+    sources = 2 if args.normals else 1
+    plan = TK._hdao_plan(1080, 1920, args.rings, default_kernel_scale(1080, 1920), sources, 32, TK.HDAO_ROWS_VECTOR)
+    constexprs = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=args.normals,
+                      REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,
+                      GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=args.keys,
+                      BOUNDS=TK._bounds_layout(plan, 32) if TK.HDAO_BOUNDS else None,
+                      FACTORS=TK.HDAO_FACTORS and args.normals)
+    pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
+    options = {"num_warps": args.warps, "enable_fp_fusion": False}
+    if args.maxnreg:
+        options["maxnreg"] = args.maxnreg
+    # As a launch specialises them: aligned pointers, the scratch strides multiples of 16.
+    return TK._kernels()[4], constexprs, pointers, (*pointers, "plane", "copy_stride", "source_stride"), options
+
+
+def pcf_kernel():
+    """pcf_fused as _pcf_recipe builds it for pcf(size=8, kernel="gaussian", depth_bias=2e-4) on a GPU."""
+    W, _, _, factors = pcf_module._standard_filter(8, "gaussian", None)
+    recipe = TK._pcf_recipe(W, factors, 2e-4, True, (TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS), False)
+    constexprs = dict(recipe["fused_meta"])
+    options = {"num_warps": constexprs.pop("num_warps")}
+    pointers = {"map_ptr": "*fp32", "uvz_ptr": "*fp32", "out_ptr": "*fp32", "count_ptr": "*i32", "bounds_ptr": "*fp32",
+                "bias64_ptr": "*fp64"}
+    return TK._kernels()[3], constexprs, pointers, tuple(pointers), options
 
 
 if __name__ == "__main__":
