@@ -6,6 +6,7 @@ Run through the device tool: ``python -m pytest -m gpu tests/test_gpu.py``.
 import pytest
 import torch
 
+from reduced_reference import hdao_reduced_reference
 from reference import gaussian_taps, pcf_reference
 from torch_hdao import hdao, pcf, scenes
 from torch_hdao import triton_kernels as TK
@@ -36,6 +37,21 @@ def test_triton_equals_shift(hw, batch, with_normals, rings):
             got = hdao(depth, normals=nrm, near=s.near, far=s.far, rings=rings, engine="triton", skip=skip)
             assert torch.equal(got, want), f"skip={skip}, call {call}"
     assert (want < 1).any()
+
+
+@pytest.mark.parametrize("hw, batch, with_normals", [((1080, 1920), 1, False), ((389, 500), 3, True)])
+def test_reduced_precision_equals_its_definition(hw, batch, with_normals):
+    """precision="reduced": the packed kernel (inline asm on sm_90) against the reduced test's
+    definition on the CPU (tests/reduced_reference.py), bit for bit, with and without skipping;
+    only valleys are added to the exact output."""
+    depth, normals, s = _scene(*hw, seed=7 + batch, batch=batch)
+    nrm = normals if with_normals else None
+    want = hdao_reduced_reference(depth, nrm, near=s.near, far=s.far)
+    exact = hdao(depth, normals=nrm, near=s.near, far=s.far, engine="triton")
+    for skip in (True, False):
+        got = hdao(depth, normals=nrm, near=s.near, far=s.far, engine="triton", skip=skip, precision="reduced")
+        assert torch.equal(got.cpu(), want), f"skip={skip}"
+    assert bool((want <= exact.cpu()).all()) and (want < 1).any()
 
 
 def test_triton_equals_shift_on_noise_and_odd_inputs():

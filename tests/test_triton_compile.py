@@ -49,11 +49,14 @@ def _stack_bytes(compiled) -> int:
 
 # The default row-strip kernel in full; the v2 tile kernel (HDAO_LAYOUT="tile") at ring 1 only, to
 # keep this file's compiles near a minute.
-# Both valley tests of the row kernel: on floats and on order keys (HDAO_KEYS).
-@pytest.mark.parametrize("layout, rings, sources, reject, skip, keys", [
-    ("rows", 4, 1, False, True, False), ("rows", 4, 2, True, True, False), ("rows", 1, 1, False, False, False),
-    ("tile", 1, 2, True, True, False), ("rows", 4, 1, False, True, True), ("rows", 4, 2, True, True, True)])
-def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, skip, keys):
+# Both valley tests of the row kernel: on floats and on order keys (HDAO_KEYS); and
+# precision="reduced" (qscale 2**11: the packed 16-bit test's inline asm, the float64 tile test).
+@pytest.mark.parametrize("layout, rings, sources, reject, skip, keys, qscale", [
+    ("rows", 4, 1, False, True, False, 0.0), ("rows", 4, 2, True, True, False, 0.0),
+    ("rows", 1, 1, False, False, False, 0.0), ("tile", 1, 2, True, True, False, 0.0),
+    ("rows", 4, 1, False, True, True, 0.0), ("rows", 4, 2, True, True, True, 0.0),
+    ("rows", 4, 1, False, True, True, 2048.0), ("rows", 4, 2, True, True, True, 2048.0)])
+def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, skip, keys, qscale):
     h, w = 1080, 1920
     vector = TK.HDAO_ROWS_VECTOR if layout == "rows" else TK.VECTOR
     plan = TK._hdao_plan(h, w, rings, default_kernel_scale(h, w), sources, 32, vector)
@@ -65,14 +68,14 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     factors = layout == "rows" and TK.HDAO_FACTORS and reject  # the rejection factors from hdao_sources
     _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
                              BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
-                             REJECT_PAIRS=plan["reject_pairs"]),
+                             REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale),
              {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)
     if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)
         kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=keys,
                                                  BOUNDS=TK._bounds_layout(plan, 32) if bounds else None,
-                                                 FACTORS=factors), \
+                                                 FACTORS=factors, QSCALE=qscale), \
             TK.HDAO_ROWS_WARPS
         maxnreg = TK.HDAO_MAXNREG  # the row kernel's register cap, as _hdao_recipe passes it
     else:

@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from . import hdao_engines as E
+from . import reduced as R
 from . import triton_kernels as TK  # imports no Triton itself: that waits for a kernel's first launch
 from .check import (
     check_bool,
@@ -126,7 +127,8 @@ def _triton_call_key(depth: Any, normals: Any, options: tuple) -> tuple | None:
 
 
 _OPTION_NAMES = ("rings", "reject_radius", "accept_radius", "intensity", "normal_scale", "accept_angle", "use_normals",
-                 "normal_rejection", "skip", "kernel_scale", "convention", "engine")
+                 "normal_rejection", "skip", "kernel_scale", "convention", "engine", "precision")
+PRECISIONS = ("exact", "reduced")
 _CHECKED_OPTIONS: set = set()
 
 
@@ -162,6 +164,10 @@ def _check_hdao_options_now(kw: dict[str, Any]) -> None:
         check_pair(kw["kernel_scale"], "kernel_scale")
     check_choice(kw["convention"], "convention", CONVENTIONS)
     check_choice(kw["engine"], "engine", ENGINES)
+    check_choice(kw["precision"], "precision", PRECISIONS)
+    if kw["precision"] == "reduced" and kw["engine"] not in ("auto", "triton"):
+        raise ValueError(f"precision='reduced' runs on engine='triton' only (where it is faster), got engine="
+                         f"{kw['engine']!r}")
 
 
 def hdao(
@@ -182,6 +188,7 @@ def hdao(
     convention: str = "d3d",
     engine: str = "auto",
     skip: bool = True,
+    precision: str = "exact",
     return_stats: bool = False,
 ) -> torch.Tensor | tuple[torch.Tensor, HDAOStats]:
     r"""High Definition Ambient Occlusion of a depth buffer, as AMD's HDAO10.1 sample computes it.
@@ -245,6 +252,15 @@ def hdao(
         skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
             :func:`torch_hdao.hdao_engines.active_tiles`) and tiles the early-rejection test rejects
             whole. ``skip=False`` computes every tile; the output is bit-identical.
+        precision: ``"exact"`` (the spec's float32 comparisons) or ``"reduced"``, opt-in and on
+            ``engine="triton"`` only (``"auto"`` resolving to it; elsewhere a ``ValueError``): the
+            valley test on camera Z quantised to ``2**-k`` units (:func:`torch_hdao.reduced.step_log2`:
+            a quarter of the accept radius or finer; 2**-11 at the defaults), two pixels a
+            register, about half the pair loop's instructions. Every exact valley stays one; pairs
+            within a step outside the radii, or a whole number of key wraps (``2**16`` steps, 32
+            units at the defaults) beyond them, are added (:mod:`torch_hdao.reduced` defines the
+            test; ``python -m torch_hdao.bench`` measures the flip rate). ``skip`` keeps the
+            output the same in either precision.
         return_stats: also return an :class:`HDAOStats` with the tiles computed.
 
     Returns:
@@ -264,7 +280,7 @@ def hdao(
         (torch.Size([1, 1, 96, 128]), True)
     """
     options = (near, far, rings, reject_radius, accept_radius, intensity, normal_scale, accept_angle, use_normals,
-               normal_rejection, kernel_scale, convention, engine, skip, return_stats)
+               normal_rejection, kernel_scale, convention, engine, skip, precision, return_stats)
     key = None
     if not (E.tracing() or torch.jit.is_tracing()):
         key = _triton_call_key(depth, normals, options)
@@ -278,7 +294,7 @@ def hdao(
         near=near, far=far, rings=rings, reject_radius=reject_radius, accept_radius=accept_radius,
         intensity=intensity, normal_scale=normal_scale, accept_angle=accept_angle,
         use_normals=use_normals, normal_rejection=normal_rejection, kernel_scale=kernel_scale,
-        convention=convention, engine=engine, skip=skip, return_stats=return_stats,
+        convention=convention, engine=engine, skip=skip, precision=precision, return_stats=return_stats,
     )
     _check_hdao_args(depth, normals, args)
     use_normals = normals is not None if use_normals is None else use_normals
@@ -286,6 +302,9 @@ def hdao(
     b, _, h, w = depth.shape
     work = working_dtype(depth.dtype)
     engine = _resolve_engine(engine, depth.device, kernel_scale, work)
+    if precision == "reduced" and engine != "triton":
+        raise ValueError(f"precision='reduced' runs on the Triton engine only (CUDA with Triton, float32 work); "
+                         f"here the engine is {engine!r} (device {depth.device}, input {depth.dtype})")
 
     tile = E.TILE_SIZE
     tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
@@ -299,9 +318,10 @@ def hdao(
         # Thresholds as the float32 values the 0-d tensors of the other engines hold.
         accept, reject, angle, n_scale, gain = TK.f32s(accept_radius, reject_radius, accept_angle, normal_scale, intensity)
         sources_need_normals = use_normals or normal_rejection
+        qscale = 2.0 ** R.step_log2(accept, reject) if precision == "reduced" else 0.0
         kernel_options = dict(convention=convention, use_normals=use_normals, normal_rejection=normal_rejection,
                               accept=accept, reject=reject, accept_angle=angle, normal_scale=n_scale, intensity=gain,
-                              skip=skip, tile=tile)
+                              skip=skip, tile=tile, qscale=qscale)
 
         launch = TK.hdao_launcher(depth, normals if sources_need_normals else None, planes, rings, scale,
                                   **kernel_options)
@@ -405,13 +425,14 @@ class HDAO(nn.Module):
         convention: str = "d3d",
         engine: str = "auto",
         skip: bool = True,
+        precision: str = "exact",
     ) -> None:
         super().__init__()
         self.options: dict[str, Any] = dict(
             near=near, far=far, rings=rings, reject_radius=reject_radius,
             accept_radius=accept_radius, intensity=intensity, normal_scale=normal_scale,
             accept_angle=accept_angle, use_normals=use_normals, normal_rejection=normal_rejection,
-            kernel_scale=kernel_scale, convention=convention, engine=engine, skip=skip,
+            kernel_scale=kernel_scale, convention=convention, engine=engine, skip=skip, precision=precision,
         )
         # Fail at construction rather than at the first call (near/far tensors are checked per call).
         _check_hdao_options(self.options)

@@ -14,11 +14,12 @@ import triton.language as tl
 @triton.jit(do_not_specialize=["write_bounds"])
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
-                 bounds_offset, bounds_source, write_bounds, factor_offset, accept_angle,
+                 bounds_offset, bounds_source, write_bounds, factor_offset, accept_angle, packed_offset,
                  WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
                  SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
                  KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
-                 SHIFT: tl.constexpr = 0, FACTORS: tl.constexpr = False, REJECT_PAIRS: tl.constexpr = None):
+                 SHIFT: tl.constexpr = 0, FACTORS: tl.constexpr = False, REJECT_PAIRS: tl.constexpr = None,
+                 QSCALE: tl.constexpr = 0.0):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
     # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
@@ -28,7 +29,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # start SHIFT texels before the map, so that a block boundary falls where every tile's
     # centre starts (padded row and column y0 + R): a tile's centre is whole blocks. FACTORS:
     # also the early-rejection factor of every pixel (padded position y + R, x + R), which
-    # hdao_rows then loads instead of computing it twice from 24 normal components.
+    # hdao_rows then loads instead of computing it twice from 24 normal components. QSCALE (the
+    # reduced test's 2**k, 0 for the exact one): also each texel's quantised key with the one
+    # below it, as two 16-bit lanes of a word (_packed_keys), at packed_offset; the block
+    # bounds are then those of the values the keys quantise (_quantised).
     b = tl.program_id(2)
     py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None] - SHIFT
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
@@ -41,21 +45,19 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     for k in tl.static_range(V):
         x = tl.minimum(tl.maximum(px - R + k, 0), W - 1)
         d = tl.load(depth_ptr + b * sd_b + y * sd_y + x * sd_x).to(tl.float32)
-        # camera_z's operations in its order, each rounded (fp fusion is off): its bits.
-        if CONVENTION == 3:
-            z = d
-        else:
-            if CONVENTION == 1:
-                t = d
-            else:
-                t = 1.0 - d
-            z = tl.math.div_rn(near_far, near + t * span)
+        z = _camera_z(d, near_far, span, near, CONVENTION)
         dst = out_ptr + b * plane + k * copy_stride + py * WP + px
         tl.store(dst, _stored(z, KEYS), mask=m)
         bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)  # only copy 0 writes them
+        if QSCALE != 0.0:  # (the row kernels read one copy: V is 1)
+            y1 = tl.minimum(tl.maximum(py + 1 - R, 0), H - 1)
+            d1 = tl.load(depth_ptr + b * sd_b + y1 * sd_y + x * sd_x).to(tl.float32)
+            z1 = _camera_z(d1, near_far, span, near, CONVENTION)
+            packed = out_ptr + packed_offset + b * plane + py * WP + px
+            tl.store(packed, _packed_keys(z, z1, QSCALE), mask=m)
         if k == 0:
             if write_bounds != 0:
-                _write_bounds(bounds, z, m, BY, BX, NSY, NSX, KEYS)
+                _write_bounds(bounds, _quantised(z, QSCALE), m, BY, BX, NSY, NSX, KEYS)
             if FACTORS:
                 f = _rejection(normal_ptr + b * sn_b, py - R, px - R, H, W, sn_c, sn_y, sn_x, accept_angle,
                                REJECT_PAIRS)
@@ -64,9 +66,44 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
             nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
             zn = z + nz * normal_scale
             tl.store(dst + source_stride, _stored(zn, KEYS), mask=m)
+            if QSCALE != 0.0:
+                nz1 = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y1 * sn_y + x * sn_x).to(tl.float32)
+                tl.store(packed + copy_stride, _packed_keys(zn, z1 + nz1 * normal_scale, QSCALE), mask=m)
             if k == 0:
                 if write_bounds != 0:
-                    _write_bounds(bounds + bounds_source, zn, m, BY, BX, NSY, NSX, KEYS)
+                    _write_bounds(bounds + bounds_source, _quantised(zn, QSCALE), m, BY, BX, NSY, NSX, KEYS)
+
+
+@triton.jit
+def _camera_z(d, near_far, span, near, CONVENTION: tl.constexpr):
+    # camera_z's operations in its order, each rounded (fp fusion is off): its bits.
+    if CONVENTION == 3:
+        z = d
+    else:
+        if CONVENTION == 1:
+            t = d
+        else:
+            t = 1.0 - d
+        z = tl.math.div_rn(near_far, near + t * span)
+    return z
+
+
+@triton.jit
+def _quantised(z, QSCALE: tl.constexpr):
+    # The value a texel's reduced key quantises (torch_hdao.reduced.quantize): z, or 0 where
+    # z * 2**k is not below 2**31 in magnitude (NaN and the infinities too). Exact: z as is.
+    if QSCALE != 0.0:
+        z = tl.where(tl.abs(z * QSCALE) < 2147483648.0, z, 0.0)
+    return z
+
+
+@triton.jit
+def _packed_keys(z0, z1, QSCALE: tl.constexpr):
+    # The low 16 bits of floor(z * 2**k) of a texel (low lane) and of the texel below it (high
+    # lane), as a float32's bits: hdao_rows' packed test reads both pixel rows of a pair at once.
+    q0 = tl.floor(_quantised(z0, QSCALE) * QSCALE).to(tl.int32) & 0xFFFF
+    q1 = tl.floor(_quantised(z1, QSCALE) * QSCALE).to(tl.int32) & 0xFFFF
+    return (q0 | (q1 << 16)).to(tl.float32, bitcast=True)
 
 
 @triton.jit
@@ -151,7 +188,8 @@ def _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accep
 
 @triton.jit
 def _bounds_may_hold_valley(bounds_ptr, bounds_source, b, ty, tx, accept, reject, SOURCES: tl.constexpr,
-                            T: tl.constexpr, BOUNDS: tl.constexpr, KEYS: tl.constexpr = False):
+                            T: tl.constexpr, BOUNDS: tl.constexpr, KEYS: tl.constexpr = False,
+                            QSCALE: tl.constexpr = 0.0):
     # _apron_may_hold_valley on the 8 x 8 block bounds of hdao_sources. The tile's centre is
     # C x C whole blocks; E = ceil(R / 8) blocks around them hold its apron and a little more.
     # So the lows and highs bound the centre's values exactly (the partial tiles' centres hold
@@ -182,8 +220,27 @@ def _bounds_may_hold_valley(bounds_ptr, bounds_source, b, ty, tx, accept, reject
         c_lo = _loaded(tl.min(tl.where(centre, lo, least)).to(tl.float32, bitcast=True), KEYS)
         a_lo = _loaded(tl.min(tl.where(apron, lo, least)).to(tl.float32, bitcast=True), KEYS)
         a_hi = _loaded(tl.max(tl.where(apron, hi, greatest)).to(tl.float32, bitcast=True), KEYS)
-        hit = hit | ((c_hi - a_lo > accept) & (c_lo - a_hi < reject))
+        if QSCALE != 0.0:
+            hit = hit | _steps_may_hold_valley(c_lo, c_hi, a_lo, a_hi, accept, reject, QSCALE)
+        else:
+            hit = hit | ((c_hi - a_lo > accept) & (c_lo - a_hi < reject))
     return hit
+
+
+@triton.jit
+def _steps_may_hold_valley(c_lo, c_hi, a_lo, a_hi, accept, reject, QSCALE: tl.constexpr):
+    # The reduced test's tile test, on bounds of the centres' values and of the quantised
+    # texels' (_quantised). A pixel's steps lo .. hi satisfy lo >= L0 and hi <= H1 below
+    # (fl(c - rho) < reject puts rho above c - reject (1 + 2**-23), fl(c - alpha) > accept
+    # puts alpha below c - accept (1 - 2**-23); one step of margin each for float64's
+    # rounding), a texel's key q lies in [A0, A1], and a pair passes only where
+    # q - lo = m 2**16 + j with 0 <= j <= hi - lo: some multiple of 2**16 lies in
+    # [A0 - H1, A1 - L0]. Bounds that hold no value (+-inf sentinels) pass nothing.
+    h1 = tl.floor((tl.cast(c_hi, tl.float64) - tl.cast(accept, tl.float64) * (1.0 - 2.0**-23)) * QSCALE) + 1.0
+    l0 = tl.floor((tl.cast(c_lo, tl.float64) - tl.cast(reject, tl.float64) * (1.0 + 2.0**-23)) * QSCALE) - 1.0
+    a0 = tl.floor(tl.cast(a_lo, tl.float64) * QSCALE)
+    a1 = tl.floor(tl.cast(a_hi, tl.float64) * QSCALE)
+    return (a1 - l0 >= a0 - h1) & (tl.floor((a1 - l0) / 65536.0) * 65536.0 >= a0 - h1)
 
 
 @triton.jit
@@ -339,6 +396,54 @@ def _valley_keys(units, a, b, nkr, count, one, weight: tl.constexpr, ASM: tl.con
 
 
 @triton.jit
+def _packed_interval(alpha0, rho0, alpha1, rho1, QSCALE: tl.constexpr):
+    # Two pixel rows' intervals of steps for the reduced test (torch_hdao.reduced.intervals), as
+    # 16-bit lanes: (-lo mod 2**16, count), row 0 in the low lane. count is 0 where no texel
+    # can pass, and at most 0x7BFF: below it the float16 patterns are ordered as integers.
+    n0, c0 = _steps_interval(alpha0, rho0, QSCALE)
+    n1, c1 = _steps_interval(alpha1, rho1, QSCALE)
+    return n0 | (n1 << 16), c0 | (c1 << 16)
+
+
+@triton.jit
+def _steps_interval(alpha, rho, QSCALE: tl.constexpr):
+    sa = alpha * QSCALE
+    sr = rho * QSCALE
+    ok = (alpha == alpha) & (rho == rho) & (alpha >= rho) & (tl.abs(sa) < 2147483648.0) \
+        & (tl.abs(sr) < 2147483648.0)
+    hi = tl.floor(tl.where(ok, sa, 0.0)).to(tl.int32)
+    lo = tl.floor(tl.where(ok, sr, 0.0)).to(tl.int32)
+    count = tl.minimum(hi.to(tl.int64) - lo.to(tl.int64) + 1, 0x7BFF).to(tl.int32)
+    return (0 - lo) & 0xFFFF, tl.where(ok, count, 0)
+
+
+@triton.jit
+def _valley_packed(u_lo, u_hi, a, b, nlo, count, weight: tl.constexpr, ASM: tl.constexpr):
+    # The reduced test of one pair at two pixel rows (torch_hdao.reduced): a and b hold both
+    # rows' keys of the main texel and the twin, nlo and count both rows' intervals, as 16-bit
+    # lanes. Both twins pass where max((a - lo) mod 2**16, (b - lo) mod 2**16) < count; ASM:
+    # VIADD.16x2 and VIADDMNMX.U16x2 (add, max), VIMNMX.U16x2 (the clamp to 0x7C00, float16's
+    # infinity), HSETP2 (the compare as float16 patterns, a predicate per lane) and two
+    # predicated adds: six instructions for two pixels, against five for one exactly.
+    if ASM:
+        w = tl.full(a.shape, weight, tl.float32)
+        u_lo, u_hi = tl.inline_asm_elementwise(
+            "{ .reg .pred p, q; .reg .b32 d, e, m, inf; add.u16x2 d, $4, $6; add.u16x2 e, $5, $6; "
+            "max.u16x2 m, d, e; mov.b32 inf, 0x7C007C00; min.u16x2 m, m, inf; setp.lt.f16x2 p|q, m, $7; "
+            "mov.b32 $0, $2; mov.b32 $1, $3; @p add.f32 $0, $2, $8; @q add.f32 $1, $3, $8; }",
+            "=r,=r,r,r,r,r,r,r,r", [u_lo, u_hi, a, b, nlo, count, w], dtype=(tl.float32, tl.float32),
+            is_pure=True, pack=1)
+    else:
+        lo_a = (a + nlo) & 0xFFFF
+        lo_b = (b + nlo) & 0xFFFF
+        hi_a = ((a >> 16) + (nlo >> 16)) & 0xFFFF
+        hi_b = ((b >> 16) + (nlo >> 16)) & 0xFFFF
+        u_lo = u_lo + tl.where(tl.maximum(lo_a, lo_b) < (count & 0xFFFF), weight, 0.0)
+        u_hi = u_hi + tl.where(tl.maximum(hi_a, hi_b) < ((count >> 16) & 0xFFFF), weight, 0.0)
+    return u_lo, u_hi
+
+
+@triton.jit
 def _fence(x):
     # The arithmetic is pure, so the compiler would sink all of it below the last load and
     # keep every loaded value alive (spilling): an opaque move of the running sums pins it.
@@ -392,16 +497,18 @@ def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, int
 def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
               tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
               accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity, skip_tiles,
-              one, bounds_offset, bounds_source, factor_offset, WP: tl.constexpr, R: tl.constexpr,
+              one, bounds_offset, bounds_source, factor_offset, packed_offset, WP: tl.constexpr, R: tl.constexpr,
               GROUPS: tl.constexpr, CENTRE: tl.constexpr, SOURCES: tl.constexpr, REJECT: tl.constexpr,
               REJECT_PAIRS: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr,
               ASM: tl.constexpr, KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None,
-              FACTORS: tl.constexpr = False):
+              FACTORS: tl.constexpr = False, QSCALE: tl.constexpr = 0.0):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
     # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
     # or, with KEYS (the scratch holds order keys), as integers (_valley_keys). FACTORS: the
     # early-rejection factors come from hdao_sources (at factor_offset, padded positions).
+    # QSCALE (2**k, 0 for the exact test): the reduced test (torch_hdao.reduced) on the packed
+    # keys at packed_offset, rows 0 and 1, then 2 and 3, of a quad column in one register.
     tile = tl.program_id(0)
     b = tile // tiles_per_image
     t = tile % tiles_per_image
@@ -424,12 +531,13 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                                           WP, R, FACTORS) > 0.5))
             go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
-        if BOUNDS is None:  # the exact apron
-            go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP, R,
-                                             SOURCES, APRON_BLOCKS, T, KEYS)
+        if BOUNDS is None:  # the exact apron (the reduced test has only the block bounds' tile test)
+            if QSCALE == 0.0:
+                go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP,
+                                                 R, SOURCES, APRON_BLOCKS, T, KEYS)
         else:  # hdao_sources' block bounds
             go = go & _bounds_may_hold_valley(src_ptr + bounds_offset, bounds_source, b, t // tiles_x, t % tiles_x,
-                                              accept, reject, SOURCES, T, BOUNDS, KEYS)
+                                              accept, reject, SOURCES, T, BOUNDS, KEYS, QSCALE)
     u0 = tl.zeros((T // 4, T), dtype=tl.float32)
     u1, u2, u3 = u0, u0, u0
     if go:
@@ -453,41 +561,67 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                 al1, rh1 = _search(_loaded(tl.load(centre + WP), KEYS), al1, rh1, ok1, accept, reject, steps)
                 al2, rh2 = _search(_loaded(tl.load(centre + 2 * WP), KEYS), al2, rh2, ok2, accept, reject, steps)
                 al3, rh3 = _search(_loaded(tl.load(centre + 3 * WP), KEYS), al3, rh3, ok3, accept, reject, steps)
-            if KEYS:  # the thresholds as key intervals; al* now hold -kr, rh* the counts
-                al0, rh0 = _key_interval(al0, rh0)
-                al1, rh1 = _key_interval(al1, rh1)
-                al2, rh2 = _key_interval(al2, rh2)
-                al3, rh3 = _key_interval(al3, rh3)
-            for q in tl.static_range(len(GROUPS)):
-                # GROUPS[q]: main texel (offset, copy), twin texel (offset, copy), weight units
-                # of the pair (main row 0, twin row 1) and of (main row 1, twin row 0).
-                mp = base + GROUPS[q][1] * copy_stride + row + GROUPS[q][0]
-                tp = base + GROUPS[q][3] * copy_stride + row + GROUPS[q][2]
-                m0, m1, m2, m3, m4 = tl.load(mp), tl.load(mp + WP), tl.load(mp + 2 * WP), tl.load(mp + 3 * WP), \
-                    tl.load(mp + 4 * WP)
-                t0, t1, t2, t3, t4 = tl.load(tp), tl.load(tp + WP), tl.load(tp + 2 * WP), tl.load(tp + 3 * WP), \
-                    tl.load(tp + 4 * WP)
-                if KEYS:
-                    m0, m1, m2, m3, m4 = m0.to(tl.int32, bitcast=True), m1.to(tl.int32, bitcast=True), \
-                        m2.to(tl.int32, bitcast=True), m3.to(tl.int32, bitcast=True), m4.to(tl.int32, bitcast=True)
-                    t0, t1, t2, t3, t4 = t0.to(tl.int32, bitcast=True), t1.to(tl.int32, bitcast=True), \
-                        t2.to(tl.int32, bitcast=True), t3.to(tl.int32, bitcast=True), t4.to(tl.int32, bitcast=True)
-                    w4, w5 = GROUPS[q][4], GROUPS[q][5]
-                    u0 = _valley_keys(_valley_keys(u0, m0, t1, al0, rh0, one, w4, ASM), m1, t0, al0, rh0, one, w5, ASM)
-                    u1 = _valley_keys(_valley_keys(u1, m1, t2, al1, rh1, one, w4, ASM), m2, t1, al1, rh1, one, w5, ASM)
-                    u2 = _valley_keys(_valley_keys(u2, m2, t3, al2, rh2, one, w4, ASM), m3, t2, al2, rh2, one, w5, ASM)
-                    u3 = _valley_keys(_valley_keys(u3, m3, t4, al3, rh3, one, w4, ASM), m4, t3, al3, rh3, one, w5, ASM)
-                else:
-                    u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5],
-                                 ASM)
-                    u1 = _valley(_valley(u1, m1, t2, al1, rh1, GROUPS[q][4], ASM), m2, t1, al1, rh1, GROUPS[q][5],
-                                 ASM)
-                    u2 = _valley(_valley(u2, m2, t3, al2, rh2, GROUPS[q][4], ASM), m3, t2, al2, rh2, GROUPS[q][5],
-                                 ASM)
-                    u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5],
-                                 ASM)
-                if FENCE > 0 and q % FENCE == FENCE - 1:
-                    u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
+            if QSCALE != 0.0:
+                n01, c01 = _packed_interval(al0, rh0, al1, rh1, QSCALE)
+                n23, c23 = _packed_interval(al2, rh2, al3, rh3, QSCALE)
+                packed = src_ptr + packed_offset + source * copy_stride + b * plane + row
+                for q in tl.static_range(len(GROUPS)):
+                    # Word k of a column holds rows k and k + 1: the pair (main row 0, twin row 1)
+                    # at pixel rows 0 and 1 is main word 0 with twin word 1, and so on.
+                    mp = packed + GROUPS[q][0]
+                    tp = packed + GROUPS[q][2]
+                    m0, m1, m2, m3 = tl.load(mp).to(tl.int32, bitcast=True), \
+                        tl.load(mp + WP).to(tl.int32, bitcast=True), tl.load(mp + 2 * WP).to(tl.int32, bitcast=True), \
+                        tl.load(mp + 3 * WP).to(tl.int32, bitcast=True)
+                    t0, t1, t2, t3 = tl.load(tp).to(tl.int32, bitcast=True), \
+                        tl.load(tp + WP).to(tl.int32, bitcast=True), tl.load(tp + 2 * WP).to(tl.int32, bitcast=True), \
+                        tl.load(tp + 3 * WP).to(tl.int32, bitcast=True)
+                    u0, u1 = _valley_packed(u0, u1, m0, t1, n01, c01, GROUPS[q][4], ASM)
+                    u0, u1 = _valley_packed(u0, u1, m1, t0, n01, c01, GROUPS[q][5], ASM)
+                    u2, u3 = _valley_packed(u2, u3, m2, t3, n23, c23, GROUPS[q][4], ASM)
+                    u2, u3 = _valley_packed(u2, u3, m3, t2, n23, c23, GROUPS[q][5], ASM)
+                    if FENCE > 0 and q % FENCE == FENCE - 1:
+                        u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
+            else:
+                if KEYS:  # the thresholds as key intervals; al* now hold -kr, rh* the counts
+                    al0, rh0 = _key_interval(al0, rh0)
+                    al1, rh1 = _key_interval(al1, rh1)
+                    al2, rh2 = _key_interval(al2, rh2)
+                    al3, rh3 = _key_interval(al3, rh3)
+                for q in tl.static_range(len(GROUPS)):
+                    # GROUPS[q]: main texel (offset, copy), twin texel (offset, copy), weight units
+                    # of the pair (main row 0, twin row 1) and of (main row 1, twin row 0).
+                    mp = base + GROUPS[q][1] * copy_stride + row + GROUPS[q][0]
+                    tp = base + GROUPS[q][3] * copy_stride + row + GROUPS[q][2]
+                    m0, m1, m2, m3, m4 = tl.load(mp), tl.load(mp + WP), tl.load(mp + 2 * WP), tl.load(mp + 3 * WP), \
+                        tl.load(mp + 4 * WP)
+                    t0, t1, t2, t3, t4 = tl.load(tp), tl.load(tp + WP), tl.load(tp + 2 * WP), tl.load(tp + 3 * WP), \
+                        tl.load(tp + 4 * WP)
+                    if KEYS:
+                        m0, m1, m2, m3, m4 = m0.to(tl.int32, bitcast=True), m1.to(tl.int32, bitcast=True), \
+                            m2.to(tl.int32, bitcast=True), m3.to(tl.int32, bitcast=True), m4.to(tl.int32, bitcast=True)
+                        t0, t1, t2, t3, t4 = t0.to(tl.int32, bitcast=True), t1.to(tl.int32, bitcast=True), \
+                            t2.to(tl.int32, bitcast=True), t3.to(tl.int32, bitcast=True), t4.to(tl.int32, bitcast=True)
+                        w4, w5 = GROUPS[q][4], GROUPS[q][5]
+                        u0 = _valley_keys(_valley_keys(u0, m0, t1, al0, rh0, one, w4, ASM), m1, t0, al0, rh0,
+                                          one, w5, ASM)
+                        u1 = _valley_keys(_valley_keys(u1, m1, t2, al1, rh1, one, w4, ASM), m2, t1, al1, rh1,
+                                          one, w5, ASM)
+                        u2 = _valley_keys(_valley_keys(u2, m2, t3, al2, rh2, one, w4, ASM), m3, t2, al2, rh2,
+                                          one, w5, ASM)
+                        u3 = _valley_keys(_valley_keys(u3, m3, t4, al3, rh3, one, w4, ASM), m4, t3, al3, rh3,
+                                          one, w5, ASM)
+                    else:
+                        u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5],
+                                     ASM)
+                        u1 = _valley(_valley(u1, m1, t2, al1, rh1, GROUPS[q][4], ASM), m2, t1, al1, rh1, GROUPS[q][5],
+                                     ASM)
+                        u2 = _valley(_valley(u2, m2, t3, al2, rh2, GROUPS[q][4], ASM), m3, t2, al2, rh2, GROUPS[q][5],
+                                     ASM)
+                        u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5],
+                                     ASM)
+                    if FENCE > 0 and q % FENCE == FENCE - 1:
+                        u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
     f0 = tl.zeros((T // 4, T), dtype=tl.float32)
     f1, f2, f3 = f0, f0, f0
     if REJECT:

@@ -179,7 +179,8 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
         tuple(depth.shape), depth.stride(), depth.dtype, tuple(nrm.shape), nrm.stride(), nrm.dtype, per_batch,
         None if per_batch else tuple(planes), rings, kernel_scale, options["convention"], options["use_normals"],
         options["normal_rejection"], options["accept"], options["reject"], options["accept_angle"],
-        options["normal_scale"], options["intensity"], options["skip"], options["tile"], build, interpreting())
+        options["normal_scale"], options["intensity"], options["skip"], options["tile"], build, interpreting(),
+        options.get("qscale", 0.0))
     b = depth.shape[0]
     shape, dtype, device = depth.shape, depth.dtype, depth.device
     tiles, scratch_size = recipe["tiles"], recipe["scratch"]
@@ -250,17 +251,20 @@ def build_settings() -> tuple:
 @functools.lru_cache(maxsize=64)
 def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch, planes, rings, kernel_scale,
                  convention, use_normals, normal_rejection, accept, reject, accept_angle, normal_scale, intensity,
-                 skip, tile, build, interpret) -> dict:
+                 skip, tile, build, interpret, qscale=0.0) -> dict:
     """Everything about ``hdao_triton``'s launches that the shapes and options decide: the plan,
     the scalar arguments, the compile-time constants, the batch chunks with their two launches
     prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
-    factors)."""
+    factors); ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
     layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors = build
+    if qscale and (layout != "rows" or vector != 1):
+        raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
+                         f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
     sources_k, tile_k, _, _, rows_k = _kernels()
     ao_k = rows_k if layout == "rows" else tile_k
     key = (shape, d_dtype, n_dtype, rings, kernel_scale, use_normals, normal_rejection, skip, tile, build, convention,
-           per_batch)
+           per_batch, qscale)
     b, _, h, w = shape
     sources = 2 if use_normals else 1
     keys = keys is True or (keys == "depth-only" and sources == 1)
@@ -277,18 +281,20 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     factors = factors and normal_rejection  # then a plane of factors follows the bounds
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
-    scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0)
+    # The reduced test's packed keys (one plane per source) come last.
+    scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0) + (sources * plane if qscale else 0)
     chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
-                        REJECT_PAIRS=plan["reject_pairs"], num_warps=4, enable_fp_fusion=False)
+                        REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, num_warps=4, enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
     if layout == "rows":
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
-                       BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, num_warps=rows_warps)
+                       BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
+                       num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
@@ -299,14 +305,15 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         copy_stride, source_stride = nb * plane, vector * nb * plane
         bounds_offset, bounds_source = sources * vector * nb * plane, nb * bounds_image
         factor_offset = bounds_offset + sources * nb * bounds_image
+        packed_offset = factor_offset + (nb * plane if factors else 0)
         sources_args = (h, w, hp, plane, copy_stride, source_stride, d_stride[0], d_stride[2], d_stride[3],
                         n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars, bounds_offset,
-                        bounds_source, int(bounds and skip), factor_offset, accept_angle)
+                        bounds_source, int(bounds and skip), factor_offset, accept_angle, packed_offset)
         ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
                    n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
         if layout == "rows":  # skipping is a run-time flag there: one compile serves both
             ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip), 1, bounds_offset,
-                        bounds_source, factor_offset)
+                        bounds_source, factor_offset, packed_offset)
         else:
             ao_args += (accept_angle, norm, intensity)
         sources_grid, ao_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb), (nb * tiles,)
