@@ -1,7 +1,7 @@
 """Issue 7's targets on CUDA, with the baselines in the same run (median of CUDA-event timings,
 ``torch_hdao.bench.measure``).
 
-    python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip] [--exact-apron]
+    python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip,reduced] [--exact-apron]
         [--pcf-layouts 128:0:4,128:8:4]
 
 ``--sweep`` first times the Triton engine's build variants (tile or row-strip kernel, inline-asm
@@ -95,7 +95,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sweep", action="store_true")
     ap.add_argument("--json")
-    ap.add_argument("--parts", default="hdao,baselines,pcf,skip", help="comma-separated subset to run")
+    ap.add_argument("--parts", default="hdao,baselines,pcf,skip,reduced", help="comma-separated subset to run")
     ap.add_argument("--exact-apron", action="store_true",
                     help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
     ap.add_argument("--pcf-layouts", default="",
@@ -161,6 +161,8 @@ def main():
         pcf_part(add, s, dev, rows)
     if "skip" in parts:
         skip_part(dev, rows)
+    if "reduced" in parts:
+        reduced_part(add, d1, n1, d8, kw, rows)
     result = {"device": torch.cuda.get_device_name(), "torch": torch.__version__, "triton": __import__("triton").__version__,
               "date": time.strftime("%Y-%m-%d"), "rows": rows}
     print(json.dumps(result))
@@ -190,6 +192,25 @@ def hdao_part(add, d1, n1, d8, kw, rows):
     rows.append({"case": "kernels ring4 depth b1 skip=False", "kernels_us": kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))})
     rows.append({"case": "kernels ring4 normals b1 skip=True", "kernels_us": kernel_times(lambda: hdao(d1, normals=n1, engine="triton", **kw))})
     print(rows[-2], rows[-1], flush=True)
+
+
+def reduced_part(add, d1, n1, d8, kw, rows):
+    """precision="reduced" against the exact Triton engine in the same run: call, CUDA graph and
+    kernels, depth only, with normals and at batch 8; and how far its AO lies from the exact one."""
+    for name, d, n, reps in [("depth b1", d1, None, 50), ("normals b1", d1, n1, 50), ("depth b8", d8, None, 20)]:
+        for precision in ("exact", "reduced"):
+            fn = lambda d=d, n=n, p=precision: hdao(d, normals=n, engine="triton", precision=p, **kw)  # noqa: E731
+            add(f"hdao ring4 {name} triton precision={precision}", fn, reps)
+            us = graph_time(fn)
+            rows.append({"case": f"hdao ring4 {name} precision={precision} as a CUDA graph",
+                         "us": None if us is None else round(us, 1), "kernels_us": kernel_times(fn)})
+            print(rows[-1], flush=True)
+        exact = hdao(d, normals=n, engine="triton", **kw)
+        red = hdao(d, normals=n, engine="triton", precision="reduced", **kw)
+        rows.append({"case": f"reduced vs exact AO, {name}", "max_abs": float((red - exact).abs().max()),
+                     "differing_fraction": float(((red - exact).abs() > 1e-5).float().mean()),
+                     "only_darker": bool((red <= exact).all())})
+        print(rows[-1], flush=True)
 
 
 def baselines_part(add, d1, kw):

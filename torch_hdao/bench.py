@@ -60,6 +60,8 @@ class Config:
     kernel: str | None = None
     gt: torch.Tensor | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    # precision="reduced": the valley flips against the exact test (torch_hdao.reduced.valley_flips)
+    flips: Callable[[], dict[str, int]] | None = None
 
 
 class _RssSampler:
@@ -154,7 +156,7 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
         shapes = [(1, 480, 640), (1, 1080, 1920), (8, 480, 640)]
         rings_list, pcf_sizes = [1, 2, 3, 4], [2, 4, 8, 16]
         dtypes = [torch.float32, torch.float16, torch.bfloat16]
-    hdao_engines = ["shift", "index", "unfold"] + (["triton"] if device.type == "cuda" else [])
+    hdao_engines = ["shift", "index", "unfold"] + (["triton", "triton-reduced"] if device.type == "cuda" else [])
 
     def compiled_modes(rings: int | None = None, size: int | None = None, normals: bool = False,
                        method: str = "", kernel: str = "", first_shape: bool = True,
@@ -189,6 +191,10 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
         for normals in (False, True):
             for rings in rings_list:
                 exact_cache: dict[Any, torch.Tensor] = {}
+                flips = functools.partial(reduced_flips, scene, rings, normals)
+                if device.type != "cuda":  # the reduced test runs on CUDA only; its flip rate anywhere
+                    configs.append(Config("hdao", "reduced-flips", None, None, (b, h, w), torch.float32, False,
+                                          rings=rings, normals=normals, flips=flips))
 
                 def exact(dtype, rings=rings, normals=normals, exact_cache=exact_cache, depth64=depth64,
                           normals64=normals64, near=near, far=far):
@@ -201,10 +207,12 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
 
                 for engine in hdao_engines:
                     for dtype in dtypes:
+                        if engine == "triton-reduced" and dtype != torch.float32:
+                            continue
                         for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first, dtype=dtype):
                             if compiled and args.quick and (engine != "shift" or dtype != torch.float32):
                                 continue  # --quick compiles one engine: under a minute from cold caches
-                            if compiled and engine == "triton":  # hdao refuses it under torch.compile
+                            if compiled and engine.startswith("triton"):  # hdao refuses it under torch.compile
                                 configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled,
                                                       rings=rings, normals=normals,
                                                       extra={"skipped": "engine='triton' is a compiled kernel: "
@@ -219,12 +227,17 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                             if compiled:
                                 base = torch.compile(hdao, fullgraph=True, dynamic=False)
 
-                            def fn(base=base, d=d, n=n, rings=rings, normals=normals, engine=engine, near=near, far=far):
-                                return base(d, normals=n if normals else None, rings=rings, near=near, far=far, engine=engine)
+                            reduced = engine == "triton-reduced"
+
+                            def fn(base=base, d=d, n=n, rings=rings, normals=normals, near=near, far=far,
+                                   engine="triton" if reduced else engine, precision="reduced" if reduced else "exact"):
+                                return base(d, normals=n if normals else None, rings=rings, near=near, far=far, engine=engine,
+                                            precision=precision)
 
                             configs.append(Config("hdao", engine, fn, lambda dtype=dtype, exact=exact: exact(dtype),
                                                   (b, h, w), dtype, compiled, rings=rings,
-                                                  normals=normals, gt=gt_b, extra={"gt_own_rmse": gt_rmse}))
+                                                  normals=normals, gt=gt_b, extra={"gt_own_rmse": gt_rmse},
+                                                  flips=flips if reduced else None))
         for samples in (8, 16, 32):
             def fn(samples=samples, z32=z64.float(), k32=k64.float()):
                 return ssao(z32, k32, samples=samples, radius=GT_DISTANCE)
@@ -271,6 +284,27 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                         configs.append(Config("pcf", method, fn, exact, (b, h, w), torch.float32, compiled, size=size,
                                               kernel=kernel))
     return configs
+
+
+def reduced_flips(scene: scenes.Scene, rings: int, normals: bool) -> dict[str, int]:
+    """The reduced valley test's disagreements with the exact one on a scene's first view, over
+    every pixel, source and pair (:func:`torch_hdao.reduced.valley_flips`), with the radii and
+    the camera Z of ``hdao``'s defaults in float32."""
+    from . import reduced
+    from .depth import camera_z
+    from .hdao_engines import pad_edge
+    from .pattern import default_kernel_scale, valley_pairs
+
+    depth = scene.depth[:1].float()
+    _, _, h, w = depth.shape
+    z = camera_z(depth, scene.near, scene.far, dtype=torch.float32)[:, 0]
+    sources = [z] + ([z + scene.normals[:1, 2].float() * torch.tensor(0.3)] if normals else [])
+    pairs = valley_pairs(rings, default_kernel_scale(h, w))
+    r = pairs.reach
+    acc, rej = (float(torch.tensor(v, dtype=torch.float32)) for v in (0.00312, 0.43))
+    k = reduced.step_log2(acc, rej)
+    out = reduced.valley_flips([pad_edge(s, r, r, r, r) for s in sources], pairs, r, acc, rej, k)
+    return dict(out, step_log2=k)
 
 
 def augment_configs(device: torch.device, batch: int = 8, h: int = 480, w: int = 640) -> list[Config]:
@@ -405,6 +439,10 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
                                    kernel=c.kernel, dtype=str(c.dtype).replace("torch.", ""), shape=list(c.shape),
                                    device=dname, compiled=c.compiled, time_ms=None, peak_mem_mb=None,
                                    err_vs_exact=None, rmse_vs_gt=None, mae_vs_gt=None, ssim_vs_gt=None, **c.extra)
+        if c.flips is not None and c.fn is None:  # a flip count only (no reduced kernel on this device)
+            rec["valley_flips"] = c.flips()
+            records.append(rec)
+            continue
         if c.fn is None:
             records.append(rec)
             continue
@@ -425,6 +463,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
                 flip = max(1e-5, torch.finfo(out.dtype).eps)
                 rec["differing_fraction"] = float(((out.double() - c.exact()).abs() > flip).double().mean())
                 rec["differing_above"] = flip
+        if c.flips is not None:
+            rec["valley_flips"] = c.flips()
         if c.gt is not None:
             o = out[:1].double()
             g = c.gt[:1]
@@ -438,7 +478,7 @@ def _compile_cost(c: Config, cuda: bool) -> float:
     """Rough seconds a configuration's first call spends compiling (0: it compiles nothing)."""
     if c.compiled:
         return 120.0  # Inductor on a whole engine
-    if c.variant == "triton" or (c.variant == "auto" and c.op == "hdao" and cuda):  # auto is Triton on CUDA
+    if c.variant.startswith("triton") or (c.variant == "auto" and c.op == "hdao" and cuda):  # auto is Triton on CUDA
         return 40.0 if c.normals else 20.0
     return 0.0
 
@@ -609,7 +649,8 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         for normals in (False, True):
             for rings in (1, 2, 3, 4):
                 sel = [r for r in records if r["op"] == "hdao" and tuple(r["shape"]) == shape and r["rings"] == rings
-                       and r["normals"] == normals and r["dtype"] == "float32" and not r.get("sweep")]
+                       and r["normals"] == normals and r["dtype"] == "float32" and not r.get("sweep")
+                       and r["variant"] not in ("triton-reduced", "reduced-flips")]
                 if not sel:
                     continue
                 cells = time_cells(sel, ("shift", "index", "unfold", "triton"))
@@ -617,6 +658,26 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                 out.append(f"| {rings} | {'yes' if normals else 'no'} | " + " | ".join(cells) +
                            f" | {f(max((r['err_vs_exact'] or 0) for r in sel))} | {f(max((r.get('differing_fraction') or 0) for r in sel))}"
                            f" | {f(ref and ref['rmse_vs_gt'])} | {f(ref and ref['ssim_vs_gt'])} |")
+        out.append("")
+    red = [r for r in records if r["op"] == "hdao" and r["variant"] in ("triton-reduced", "reduced-flips")
+           and r.get("valley_flips")]
+    if red:
+        out += ["**HDAO, precision='reduced'** (the Triton engine only; ms against the exact Triton engine in the "
+                "same run; valley flips of the reduced test against the exact one on the first view, over every "
+                "pixel, source and pair: added / exact valleys, lost, and per pair; err and differing as above, "
+                "against the float64 spec)", "",
+                "| shape | rings | normals | exact ms | reduced ms | ratio | valleys | added | lost | added per pair "
+                "| err | differing |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in sorted(red, key=lambda r: (r["shape"], r["normals"], r["rings"])):
+            exact = next((e for e in records if e["op"] == "hdao" and e["variant"] == "triton" and e["shape"] == r["shape"]
+                          and e["rings"] == r["rings"] and e["normals"] == r["normals"] and e["dtype"] == "float32"
+                          and not e["compiled"] and e["time_ms"]), None)
+            v = r["valley_flips"]
+            ratio = f"{r['time_ms'] / exact['time_ms']:.2f}" if exact and r["time_ms"] else ""
+            out.append(f"| {r['shape']} | {r['rings']} | {'yes' if r['normals'] else 'no'} | {f(exact and exact['time_ms'])} "
+                       f"| {f(r['time_ms'])} | {ratio} | {v['valleys']} | {v['added']} ({v['added'] / max(v['valleys'], 1):.2%}) "
+                       f"| {v['lost']} | {v['added'] / max(v['pairs'], 1):.2e} | {f(r['err_vs_exact'])} "
+                       f"| {f(r.get('differing_fraction'))} |")
         out.append("")
     half = [r for r in records if r["op"] == "hdao" and r["dtype"] != "float32" and r["rings"] == 4 and not r.get("sweep")]
     if half:
