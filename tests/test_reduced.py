@@ -115,6 +115,12 @@ def test_wrapped_keys_add_pairs_a_whole_wrap_away():
         assert bool(((q - lo) % 65536 < count).all()) == expect
 
 
+def test_flip_report(capsys):
+    assert R.main(["--size", "96x128", "--normals"]) == 0
+    out = capsys.readouterr().out
+    assert "96x128, rings 4, normals, step 2**-11" in out and " 0 lost" in out
+
+
 def test_reduced_needs_the_triton_engine():
     depth = torch.rand(1, 1, 16, 16)
     with pytest.raises(ValueError, match="precision"):

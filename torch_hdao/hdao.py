@@ -10,7 +10,6 @@ import torch
 from torch import nn
 
 from . import hdao_engines as E
-from . import reduced as R
 from . import triton_kernels as TK  # imports no Triton itself: that waits for a kernel's first launch
 from .check import (
     check_bool,
@@ -318,7 +317,11 @@ def hdao(
         # Thresholds as the float32 values the 0-d tensors of the other engines hold.
         accept, reject, angle, n_scale, gain = TK.f32s(accept_radius, reject_radius, accept_angle, normal_scale, intensity)
         sources_need_normals = use_normals or normal_rejection
-        qscale = 2.0 ** R.step_log2(accept, reject) if precision == "reduced" else 0.0
+        qscale = 0.0
+        if precision == "reduced":
+            from .reduced import step_log2  # (imported here: python -m torch_hdao.reduced runs it as __main__)
+
+            qscale = 2.0 ** step_log2(accept, reject)
         kernel_options = dict(convention=convention, use_normals=use_normals, normal_rejection=normal_rejection,
                               accept=accept, reject=reject, accept_angle=angle, normal_scale=n_scale, intensity=gain,
                               skip=skip, tile=tile, qscale=qscale)

@@ -161,3 +161,37 @@ def valley_flips(sources, pairs, reach: int, accept: float, reject: float, k: in
         out["added"] += int((reduced & ~exact).sum())
         out["lost"] += int((exact & ~reduced).sum())
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m torch_hdao.reduced [--size 1080x1920] [--rings 4] [--normals]``: the reduced
+    test's valley flips on the built-in scene (seed 0), as the benchmark's records hold them."""
+    import argparse
+
+    from . import scenes
+    from .depth import camera_z
+    from .hdao_engines import pad_edge
+    from .pattern import default_kernel_scale, valley_pairs
+
+    p = argparse.ArgumentParser(prog="python -m torch_hdao.reduced", description=main.__doc__.splitlines()[0])
+    p.add_argument("--size", default="1080x1920", help="HxW of the built-in scene")
+    p.add_argument("--rings", type=int, default=4)
+    p.add_argument("--normals", action="store_true", help="the normal-offset source too")
+    args = p.parse_args(argv)
+    h, w = (int(v) for v in args.size.lower().split("x"))
+    scene = scenes.render(h, w, seed=0)
+    z = camera_z(scene.depth.float(), scene.near, scene.far, dtype=torch.float32)[:, 0]
+    sources = [z] + ([z + scene.normals[:, 2].float() * torch.tensor(0.3)] if args.normals else [])
+    pairs = valley_pairs(args.rings, default_kernel_scale(h, w))
+    r = pairs.reach
+    acc, rej = (float(torch.tensor(v, dtype=torch.float32)) for v in (0.00312, 0.43))
+    k = step_log2(acc, rej)
+    flips = valley_flips([pad_edge(s, r, r, r, r) for s in sources], pairs, r, acc, rej, k)
+    print(f"{h}x{w}, rings {args.rings}, {'normals' if args.normals else 'depth only'}, step 2**-{k}: "
+          f"{flips['valleys']} exact valleys, {flips['added']} added ({flips['added'] / max(flips['valleys'], 1):.2%}), "
+          f"{flips['lost']} lost, over {flips['pairs']} pair tests ({flips['added'] / flips['pairs']:.2e} a pair)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
