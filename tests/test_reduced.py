@@ -73,8 +73,10 @@ def test_intervals_hold_exactly_the_steps_of_passing_texels():
             exact = ((c[i] - probe) > ACC) & ((c[i] - probe) < REJ)
             steps = R.quantize(probe, k)
             assert bool(((steps >= lo[i]) & (steps < lo[i] + count[i]))[exact].all())
-    # centres beyond 2**31 steps get no interval
-    assert int(R.intervals(torch.tensor([3e6]), ACC, REJ, k)[1][0]) == 0
+    # centres beyond 2**31 steps get no interval, even where their thresholds lie below (2**20
+    # at k = 11: its alpha, one float32 step down, is 2**20 - 0.125)
+    assert R.intervals(torch.tensor([3e6, 2.0**20, 2.0**20 - 0.125]), ACC, REJ, k)[1].tolist()[:2] == [0, 0]
+    assert int(R.intervals(torch.tensor([2.0**20 - 0.125]), ACC, REJ, k)[1][0]) > 0
 
 
 def test_every_exact_valley_stays_and_few_are_added():
@@ -153,6 +155,8 @@ SCRIPT = textwrap.dedent('''
     # interval, keys 0).
     wide = torch.rand(1, 1, 40, 70, generator=g) * 100 + 0.5
     wide[..., 30:, 60:] = 3e6
+    wide[..., 2:12, 2:12] = 2.0**20 - 0.25  # centres at 2**20 (no interval) beside texels below it
+    wide[..., 5:8, 5:8] = 2.0**20
     cases = [
         dict(depth=noisy, rings=1),
         dict(depth=holes, normals=s.normals, rings=4),
@@ -167,8 +171,12 @@ SCRIPT = textwrap.dedent('''
         opts = dict(near=s.near, far=s.far) | case
         want = reference(**opts)
         exact = hdao(**opts, engine="shift", skip=False)
-        assert (want < 1).any() and (want <= exact).all()  # valleys are only ever added
-        assert case["depth"] is not wide or not torch.equal(want, exact)  # wrapped pairs were added
+        # Valleys are only ever added (but at centres beyond 2**31 steps: wide's top-left block)
+        kept = (want <= exact) if case["depth"] is not wide else (want <= exact)[..., 16:, 16:]
+        assert (want < 1).any() and kept.all()
+        if case["depth"] is wide:
+            assert not torch.equal(want[..., 16:, 16:], exact[..., 16:, 16:])  # wrapped pairs were added
+            assert (want[..., 5:8, 5:8] == 1).all() and (exact[..., 5:8, 5:8] < 1).any()
         for skip in (True, False):
             got, stats = hdao(**opts, engine="triton", skip=skip, precision="reduced", return_stats=True)
             assert got.dtype == want.dtype and torch.equal(got, want), (case.get("rings"), skip)

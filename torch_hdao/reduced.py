@@ -16,7 +16,8 @@ adds), against five for one pixel exactly, and 8 loads for 16 pair-pixels instea
 changes, all measured by :func:`valley_flips`:
 
 - every exact valley stays a valley (``q`` is monotonic, so ``rho <= a <= alpha`` puts ``q(a)``
-  in ``[lo, hi]``), except at pixels whose thresholds lie beyond ``2**31`` steps, which get none;
+  in ``[lo, hi]``), except at pixels whose camera Z or thresholds lie beyond ``2**31`` steps
+  (a million units at the default radii), which get none;
 - texels within one step outside a pixel's thresholds pass too (the step is at most a quarter
   of the accept radius, :func:`step_log2`);
 - keys wrap every ``2**16`` steps (32 units of camera Z at the default radii): a pair both of
@@ -105,11 +106,14 @@ def quantize(z: torch.Tensor, k: int) -> torch.Tensor:
 
 def intervals(c: torch.Tensor, accept: float, reject: float, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Each centre's ``(lo, count)`` (int64): the steps ``lo .. lo + count - 1`` pass; count 0 where
-    no texel can (NaN or reversed thresholds, or thresholds beyond ``2**31`` steps)."""
+    no texel can (NaN or reversed thresholds) and where the centre or its thresholds lie beyond
+    ``2**31`` steps."""
+    c = c.to(torch.float32)
     alpha, rho = thresholds(c, accept, reject)
     scale = torch.tensor(2.0**k, dtype=torch.float32)
     sa, sr = alpha * scale, rho * scale
-    ok = (alpha == alpha) & (rho == rho) & (alpha >= rho) & (sa.abs() < _Q_LIMIT) & (sr.abs() < _Q_LIMIT)
+    ok = (alpha == alpha) & (rho == rho) & (alpha >= rho) & (sa.abs() < _Q_LIMIT) & (sr.abs() < _Q_LIMIT) \
+        & ((c * scale).abs() < _Q_LIMIT)
     hi = torch.floor(torch.where(ok, sa, 0.0)).to(torch.int64)
     lo = torch.floor(torch.where(ok, sr, 0.0)).to(torch.int64)
     count = torch.where(ok, (hi - lo + 1).clamp(max=COUNT_LIMIT), 0)

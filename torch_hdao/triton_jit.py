@@ -396,21 +396,22 @@ def _valley_keys(units, a, b, nkr, count, one, weight: tl.constexpr, ASM: tl.con
 
 
 @triton.jit
-def _packed_interval(alpha0, rho0, alpha1, rho1, QSCALE: tl.constexpr):
+def _packed_interval(alpha0, rho0, c0, alpha1, rho1, c1, QSCALE: tl.constexpr):
     # Two pixel rows' intervals of steps for the reduced test (torch_hdao.reduced.intervals), as
     # 16-bit lanes: (-lo mod 2**16, count), row 0 in the low lane. count is 0 where no texel
     # can pass, and at most 0x7BFF: below it the float16 patterns are ordered as integers.
-    n0, c0 = _steps_interval(alpha0, rho0, QSCALE)
-    n1, c1 = _steps_interval(alpha1, rho1, QSCALE)
-    return n0 | (n1 << 16), c0 | (c1 << 16)
+    n0, k0 = _steps_interval(alpha0, rho0, c0, QSCALE)
+    n1, k1 = _steps_interval(alpha1, rho1, c1, QSCALE)
+    return n0 | (n1 << 16), k0 | (k1 << 16)
 
 
 @triton.jit
-def _steps_interval(alpha, rho, QSCALE: tl.constexpr):
+def _steps_interval(alpha, rho, c, QSCALE: tl.constexpr):
+    # (The centre itself must quantise too: then the block bounds, of quantised values, hold it.)
     sa = alpha * QSCALE
     sr = rho * QSCALE
     ok = (alpha == alpha) & (rho == rho) & (alpha >= rho) & (tl.abs(sa) < 2147483648.0) \
-        & (tl.abs(sr) < 2147483648.0)
+        & (tl.abs(sr) < 2147483648.0) & (tl.abs(c * QSCALE) < 2147483648.0)
     hi = tl.floor(tl.where(ok, sa, 0.0)).to(tl.int32)
     lo = tl.floor(tl.where(ok, sr, 0.0)).to(tl.int32)
     count = tl.minimum(hi.to(tl.int64) - lo.to(tl.int64) + 1, 0x7BFF).to(tl.int32)
@@ -562,8 +563,10 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                 al2, rh2 = _search(_loaded(tl.load(centre + 2 * WP), KEYS), al2, rh2, ok2, accept, reject, steps)
                 al3, rh3 = _search(_loaded(tl.load(centre + 3 * WP), KEYS), al3, rh3, ok3, accept, reject, steps)
             if QSCALE != 0.0:
-                n01, c01 = _packed_interval(al0, rh0, al1, rh1, QSCALE)
-                n23, c23 = _packed_interval(al2, rh2, al3, rh3, QSCALE)
+                n01, c01 = _packed_interval(al0, rh0, _loaded(tl.load(centre), KEYS), al1, rh1,
+                                            _loaded(tl.load(centre + WP), KEYS), QSCALE)
+                n23, c23 = _packed_interval(al2, rh2, _loaded(tl.load(centre + 2 * WP), KEYS), al3, rh3,
+                                            _loaded(tl.load(centre + 3 * WP), KEYS), QSCALE)
                 packed = src_ptr + packed_offset + source * copy_stride + b * plane + row
                 for q in tl.static_range(len(GROUPS)):
                     # Word k of a column holds rows k and k + 1: the pair (main row 0, twin row 1)
