@@ -1,7 +1,7 @@
 """Compile the HDAO row kernel for the H100 (sm_90) on a machine without a GPU, with Triton's own
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
-    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--opcodes]
+    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes]
     python scripts/compile_report.py --pcf [--opcodes]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
@@ -40,6 +40,7 @@ def main():
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--keys", action="store_true", help="the valley test on order keys (HDAO_KEYS)")
     ap.add_argument("--reduced", action="store_true", help="precision='reduced': the packed 16-bit valley test")
+    ap.add_argument("--no-addmax", action="store_true", help="the key test without the fused add-max (HDAO_ADDMAX)")
     ap.add_argument("--opcodes", action="store_true", help="also count the SASS opcodes (the pair loop's mix)")
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
     ap.add_argument("--pcf", action="store_true",
@@ -86,7 +87,8 @@ def rows_kernel(args):
                       GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=args.keys,
                       BOUNDS=TK._bounds_layout(plan, 32) if TK.HDAO_BOUNDS else None,
                       FACTORS=TK.HDAO_FACTORS and args.normals,
-                      QSCALE=2.0 ** reduced.step_log2(0.00312, 0.43) if args.reduced else 0.0)
+                      QSCALE=2.0 ** reduced.step_log2(0.00312, 0.43) if args.reduced else 0.0,
+                      ADDMAX=TK.HDAO_ADDMAX and not args.no_addmax)
     pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
     options = {"num_warps": args.warps, "enable_fp_fusion": False}
     if args.maxnreg:

@@ -2,7 +2,7 @@
 shift engine, per-kernel GPU time (profiler), the call (CUDA events, synchronised per call, as
 the benchmark times it) and the host's time per call without synchronising.
 
-    python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals] [--no-factors] [--skip]
+    python scripts/gpu_probe.py --rings 4 --variants rows:8,rows:4,tile:8 [--normals] [--no-factors] [--no-addmax] [--skip]
 
 Each variant is LAYOUT:WARPS[:MAXNREG[:VECTOR[:keys]]] (``triton_kernels.HDAO_LAYOUT``, the row
 kernel's warps, its register cap, the number of shifted camera-Z copies, ``keys`` or ``floats`` for
@@ -36,10 +36,13 @@ def main():
     ap.add_argument("--skip", action="store_true", help="skip=True (the default of hdao); without it skip=False")
     ap.add_argument("--no-factors", action="store_true",
                     help="hdao_rows computes the early-rejection factors itself (HDAO_FACTORS = False)")
+    ap.add_argument("--no-addmax", action="store_true",
+                    help="the key test's twin subtraction as IMAD, not fused with the max (HDAO_ADDMAX = False)")
     ap.add_argument("--profile-host", action="store_true",
                     help="also print cProfile's top functions of 500 calls of the first variant")
     args = ap.parse_args()
     TK.HDAO_FACTORS = not args.no_factors
+    TK.HDAO_ADDMAX = not args.no_addmax
     s = scenes.render(1080, 1920, seed=0)
     d = s.depth.cuda()
     kw = dict(near=s.near, far=s.far, rings=args.rings, skip=args.skip,
@@ -61,7 +64,7 @@ def main():
         call = timed(lambda: hdao(d, engine="triton", **kw))
         host = host_time(lambda: hdao(d, engine="triton", **kw))
         launchers = sorted({getattr(f, "__name__", "?") for d in TK._LAUNCHES.values() for f in d.values()})
-        print(dict(variant=variant, rings=args.rings, normals=args.normals, factors=TK.HDAO_FACTORS,
+        print(dict(variant=variant, rings=args.rings, normals=args.normals, factors=TK.HDAO_FACTORS, addmax=TK.HDAO_ADDMAX,
                    exact=torch.equal(got, want),
                    compile_s=round(compile_s, 1), kernels=kernels, call_us=round(call, 1), host_us=round(host, 1),
                    launchers=launchers), flush=True)

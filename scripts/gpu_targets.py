@@ -60,11 +60,13 @@ def graph_time(fn, repeats=50):
 
 def set_variant(variant):
     """Set triton_kernels' build settings: (layout, camera-Z copies of that layout, tile-kernel
-    warps, fence, asm, row-kernel warps, register cap[, order keys[, block bounds[, factors from hdao_sources]]])."""
+    warps, fence, asm, row-kernel warps, register cap[, order keys[, block bounds[, factors from hdao_sources[,
+    fused add-max]]]])."""
     layout, vector, TK.HDAO_WARPS, TK.HDAO_FENCE, TK.HDAO_ASM, TK.HDAO_ROWS_WARPS, TK.HDAO_MAXNREG = variant[:7]
     TK.HDAO_KEYS = variant[7] if len(variant) > 7 else TK.HDAO_KEYS
     TK.HDAO_BOUNDS = variant[8] if len(variant) > 8 else TK.HDAO_BOUNDS
     TK.HDAO_FACTORS = variant[9] if len(variant) > 9 else TK.HDAO_FACTORS
+    TK.HDAO_ADDMAX = variant[10] if len(variant) > 10 else TK.HDAO_ADDMAX
     TK.HDAO_LAYOUT = layout
     if layout == "rows":
         TK.HDAO_ROWS_VECTOR = vector

@@ -75,7 +75,7 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)
         kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=keys,
                                                  BOUNDS=TK._bounds_layout(plan, 32) if bounds else None,
-                                                 FACTORS=factors, QSCALE=qscale), \
+                                                 FACTORS=factors, QSCALE=qscale, ADDMAX=TK.HDAO_ADDMAX), \
             TK.HDAO_ROWS_WARPS
         maxnreg = TK.HDAO_MAXNREG  # the row kernel's register cap, as _hdao_recipe passes it
     else:

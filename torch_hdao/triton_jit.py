@@ -376,18 +376,27 @@ def _key_interval(alpha, rho):
 
 
 @triton.jit
-def _valley_keys(units, a, b, nkr, count, one, weight: tl.constexpr, ASM: tl.constexpr):
+def _valley_keys(units, a, b, nkr, count, one, weight: tl.constexpr, ASM: tl.constexpr,
+                 ADDMAX: tl.constexpr = False):
     # _valley on order keys: both texels in [kr, ka] <=> max.u32(a - kr, b - kr) < count. The
     # float test's 4 ALU-pipe instructions (FMNMX x2, FSETP, FSET) become 2 (IMNMX, ISETP) and
     # two subtractions written as multiply-adds by a run-time 1 (`one`), which ptxas cannot fold
     # into IADD3 (ALU pipe) and so issues as IMAD, on the FMA pipe; the add is predicated.
+    # ADDMAX: the twin's subtraction a plain add, which ptxas fuses with the max into one
+    # VIADDMNMX.U32 (sm_90): IMAD, VIADDMNMX, ISETP and the add, four instructions instead of five.
     # units + w is fma(1.0, w, units) rounded once: the float test's sums, bit for bit.
     if ASM:
         w = tl.full(a.shape, weight, tl.float32)
-        units = tl.inline_asm_elementwise(
-            "{ .reg .pred p; .reg .u32 da, db; mad.lo.u32 da, $2, $6, $4; mad.lo.u32 db, $3, $6, $4; "
-            "max.u32 da, da, db; setp.lt.u32 p, da, $5; mov.b32 $0, $1; @p add.f32 $0, $1, $7; }",
-            "=r,r,r,r,r,r,r,r", [units, a, b, nkr, count, one, w], dtype=tl.float32, is_pure=True, pack=1)
+        if ADDMAX:
+            units = tl.inline_asm_elementwise(
+                "{ .reg .pred p; .reg .u32 da, db; mad.lo.u32 da, $2, $6, $4; add.u32 db, $3, $4; "
+                "max.u32 da, da, db; setp.lt.u32 p, da, $5; mov.b32 $0, $1; @p add.f32 $0, $1, $7; }",
+                "=r,r,r,r,r,r,r,r", [units, a, b, nkr, count, one, w], dtype=tl.float32, is_pure=True, pack=1)
+        else:
+            units = tl.inline_asm_elementwise(
+                "{ .reg .pred p; .reg .u32 da, db; mad.lo.u32 da, $2, $6, $4; mad.lo.u32 db, $3, $6, $4; "
+                "max.u32 da, da, db; setp.lt.u32 p, da, $5; mov.b32 $0, $1; @p add.f32 $0, $1, $7; }",
+                "=r,r,r,r,r,r,r,r", [units, a, b, nkr, count, one, w], dtype=tl.float32, is_pure=True, pack=1)
     else:
         da = (a * one + nkr).to(tl.uint32, bitcast=True)
         db = (b * one + nkr).to(tl.uint32, bitcast=True)
@@ -502,7 +511,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
               GROUPS: tl.constexpr, CENTRE: tl.constexpr, SOURCES: tl.constexpr, REJECT: tl.constexpr,
               REJECT_PAIRS: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr,
               ASM: tl.constexpr, KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None,
-              FACTORS: tl.constexpr = False, QSCALE: tl.constexpr = 0.0):
+              FACTORS: tl.constexpr = False, QSCALE: tl.constexpr = 0.0, ADDMAX: tl.constexpr = False):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
     # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
@@ -606,14 +615,14 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                         t0, t1, t2, t3, t4 = t0.to(tl.int32, bitcast=True), t1.to(tl.int32, bitcast=True), \
                             t2.to(tl.int32, bitcast=True), t3.to(tl.int32, bitcast=True), t4.to(tl.int32, bitcast=True)
                         w4, w5 = GROUPS[q][4], GROUPS[q][5]
-                        u0 = _valley_keys(_valley_keys(u0, m0, t1, al0, rh0, one, w4, ASM), m1, t0, al0, rh0,
-                                          one, w5, ASM)
-                        u1 = _valley_keys(_valley_keys(u1, m1, t2, al1, rh1, one, w4, ASM), m2, t1, al1, rh1,
-                                          one, w5, ASM)
-                        u2 = _valley_keys(_valley_keys(u2, m2, t3, al2, rh2, one, w4, ASM), m3, t2, al2, rh2,
-                                          one, w5, ASM)
-                        u3 = _valley_keys(_valley_keys(u3, m3, t4, al3, rh3, one, w4, ASM), m4, t3, al3, rh3,
-                                          one, w5, ASM)
+                        u0 = _valley_keys(_valley_keys(u0, m0, t1, al0, rh0, one, w4, ASM, ADDMAX), m1, t0,
+                                          al0, rh0, one, w5, ASM, ADDMAX)
+                        u1 = _valley_keys(_valley_keys(u1, m1, t2, al1, rh1, one, w4, ASM, ADDMAX), m2, t1,
+                                          al1, rh1, one, w5, ASM, ADDMAX)
+                        u2 = _valley_keys(_valley_keys(u2, m2, t3, al2, rh2, one, w4, ASM, ADDMAX), m3, t2,
+                                          al2, rh2, one, w5, ASM, ADDMAX)
+                        u3 = _valley_keys(_valley_keys(u3, m3, t4, al3, rh3, one, w4, ASM, ADDMAX), m4, t3,
+                                          al3, rh3, one, w5, ASM, ADDMAX)
                     else:
                         u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5],
                                      ASM)

@@ -235,17 +235,20 @@ HDAO_BOUNDS = True
 # tile test and for the epilogue (False; kept alive across the pair loop they slowed its compile).
 # The same operations in the same order either way.
 HDAO_FACTORS = True
+# The key test's twin subtraction and max as one VIADDMNMX.U32 (sm_90): four instructions a pair
+# and pixel instead of five, the same integer arithmetic (session 8; SASS checked here, untimed).
+HDAO_ADDMAX = True
 
 
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
-    block bounds, rejection factors from hdao_sources)."""
+    block bounds, rejection factors from hdao_sources, the fused add-max of the key test)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
-        HDAO_BOUNDS and rows, HDAO_FACTORS and rows
+        HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows
 
 
 @functools.lru_cache(maxsize=64)
@@ -256,8 +259,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     the scalar arguments, the compile-time constants, the batch chunks with their two launches
     prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
-    factors); ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors = build
+    factors, add-max); ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax = build
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -294,7 +297,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     if layout == "rows":
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
                        BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
-                       num_warps=rows_warps)
+                       ADDMAX=addmax, num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
