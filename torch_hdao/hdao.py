@@ -255,7 +255,8 @@ def hdao(
             ``engine="triton"`` only (``"auto"`` resolving to it; elsewhere a ``ValueError``): the
             valley test on camera Z quantised to ``2**-k`` units (:func:`torch_hdao.reduced.step_log2`:
             a quarter of the accept radius or finer; 2**-11 at the defaults), two pixels a
-            register, about half the pair loop's instructions. Every exact valley stays one; pairs
+            register: the pair loop in about 60% of the exact one's instructions (untimed on a
+            GPU so far: ``TRITON_NOTES.md``, v7). Every exact valley stays one; pairs
             within a step outside the radii, or a whole number of key wraps (``2**16`` steps, 32
             units at the defaults) beyond them, are added (:mod:`torch_hdao.reduced` defines the
             test; ``python -m torch_hdao.bench`` measures the flip rate). ``skip`` keeps the
