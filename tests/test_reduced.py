@@ -13,20 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from torch_hdao import camera_z, hdao, scenes
+from torch_hdao import hdao, scenes
 from torch_hdao import reduced as R
 from torch_hdao.hdao_engines import pad_edge
-from torch_hdao.pattern import default_kernel_scale, valley_pairs
+from torch_hdao.pattern import valley_pairs
 
 ACC, REJ = float(np.float32(0.00312)), float(np.float32(0.43))
-
-
-def _padded_sources(depth, near, far, rings, scale=None):
-    z = camera_z(depth, near, far, dtype=torch.float32)[:, 0]
-    h, w = z.shape[-2:]
-    pairs = valley_pairs(rings, default_kernel_scale(h, w) if scale is None else scale)
-    r = pairs.reach
-    return [pad_edge(z, r, r, r, r)], pairs, r
 
 
 def test_step_is_a_quarter_of_the_accept_radius_or_finer():
@@ -82,9 +74,7 @@ def test_intervals_hold_exactly_the_steps_of_passing_texels():
 def test_every_exact_valley_stays_and_few_are_added():
     """On the built-in scene: no exact valley lost, and the added ones are rare (the flip rate
     the benchmark reports)."""
-    s = scenes.render(96, 160, seed=1)
-    sources, pairs, r = _padded_sources(s.depth, s.near, s.far, 4)
-    flips = R.valley_flips(sources, pairs, r, ACC, REJ, R.step_log2(ACC, REJ))
+    flips = R.scene_flips(scenes.render(96, 160, seed=1), 4, False)
     assert flips["valleys"] > 1000 and flips["lost"] == 0
     assert flips["added"] <= 0.02 * flips["valleys"]
 
@@ -139,17 +129,11 @@ SCRIPT = textwrap.dedent('''
     import sys
     sys.path.insert(0, "tests")
     import torch
-    from torch_hdao import hdao, scenes
+    from torch_hdao import hdao
     from reduced_reference import hdao_reduced_reference as reference
+    from interpret_cases import interpret_cases
 
-    s = scenes.render(40, 70, seed=2)
-    g = torch.Generator().manual_seed(1)
-    noisy = (s.depth + 1e-4 * torch.rand(s.depth.shape, generator=g)).clamp(0, 1)
-    flat_top = noisy.clone()
-    flat_top[..., :32, :] = 0.5  # a tile row with no valley, so skipping has something to skip
-    holes = noisy.clone()
-    holes[..., 5:12, 9:20] = float("nan")
-    holes[..., 20:26, 40:47] = float("inf")
+    s, g, noisy, flat_top, holes, cases = interpret_cases()
     # Linear camera Z, uniform noise over 0.5 .. 100.5: pairs whose twins lie whole key wraps
     # (32 units) beyond the radii, which the reduced test adds; a patch beyond 2**31 steps (no
     # interval, keys 0).
@@ -157,13 +141,7 @@ SCRIPT = textwrap.dedent('''
     wide[..., 30:, 60:] = 3e6
     wide[..., 2:12, 2:12] = 2.0**20 - 0.25  # centres at 2**20 (no interval) beside texels below it
     wide[..., 5:8, 5:8] = 2.0**20
-    cases = [
-        dict(depth=noisy, rings=1),
-        dict(depth=holes, normals=s.normals, rings=4),
-        dict(depth=flat_top, normals=s.normals, rings=4),
-        dict(depth=noisy, rings=4, kernel_scale=(1.7, 0.6)),
-        dict(depth=noisy, normals=s.normals, rings=2, use_normals=False),
-        dict(depth=(1 - noisy).half(), rings=3, convention="reversed"),
+    cases = cases + [
         dict(depth=wide, rings=4, convention="linear", kernel_scale=(1.0, 1.0)),
         dict(depth=torch.cat([noisy, flat_top]), normals=torch.cat([s.normals] * 2), rings=4),
     ]

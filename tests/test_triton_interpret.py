@@ -24,22 +24,10 @@ SCRIPT = textwrap.dedent('''
     from torch_hdao.pcf import tap_weights
     hdao_module = sys.modules["torch_hdao.hdao"]
     from reference import pcf_reference
+    from interpret_cases import interpret_cases
 
-    s = scenes.render(40, 70, seed=2)
-    g = torch.Generator().manual_seed(1)
-    noisy = (s.depth + 1e-4 * torch.rand(s.depth.shape, generator=g)).clamp(0, 1)
-    flat_top = noisy.clone()
-    flat_top[..., :32, :] = 0.5  # a tile row with no valley, so skipping has something to skip
-    holes = noisy.clone()
-    holes[..., 5:12, 9:20] = float("nan")  # NaN next to valid texels: a NaN twin forms no valley
-    holes[..., 20:26, 40:47] = float("inf")
-    cases = [
-        dict(depth=noisy, rings=1),
-        dict(depth=holes, normals=s.normals, rings=4),
-        dict(depth=flat_top, normals=s.normals, rings=4),
-        dict(depth=noisy, rings=4, kernel_scale=(1.7, 0.6)),
-        dict(depth=noisy, normals=s.normals, rings=2, use_normals=False),
-        dict(depth=(1 - noisy).half(), rings=3, convention="reversed"),
+    s, g, noisy, flat_top, holes, cases = interpret_cases()
+    cases = cases + [
         dict(depth=torch.cat([noisy, flat_top]), normals=torch.cat([s.normals] * 2), rings=4,
              near=torch.tensor([0.1, 0.5]), far=torch.tensor([100.0, 80.0]), convention="opengl"),
     ]

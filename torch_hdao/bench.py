@@ -39,6 +39,7 @@ from . import __version__, lights, metrics, scenes
 from .groundtruth import scene_ground_truth
 from .hdao import hdao
 from .pcf import pcf
+from .reduced import scene_flips
 from .ssao import ssao
 
 GT_RAYS = 1600
@@ -191,7 +192,7 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
         for normals in (False, True):
             for rings in rings_list:
                 exact_cache: dict[Any, torch.Tensor] = {}
-                flips = functools.partial(reduced_flips, scene, rings, normals)
+                flips = functools.partial(scene_flips, scene, rings, normals)
                 if device.type != "cuda":  # the reduced test runs on CUDA only; its flip rate anywhere
                     configs.append(Config("hdao", "reduced-flips", None, None, (b, h, w), torch.float32, False,
                                           rings=rings, normals=normals, flips=flips))
@@ -284,27 +285,6 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                         configs.append(Config("pcf", method, fn, exact, (b, h, w), torch.float32, compiled, size=size,
                                               kernel=kernel))
     return configs
-
-
-def reduced_flips(scene: scenes.Scene, rings: int, normals: bool) -> dict[str, int]:
-    """The reduced valley test's disagreements with the exact one on a scene's first view, over
-    every pixel, source and pair (:func:`torch_hdao.reduced.valley_flips`), with the radii and
-    the camera Z of ``hdao``'s defaults in float32."""
-    from . import reduced
-    from .depth import camera_z
-    from .hdao_engines import pad_edge
-    from .pattern import default_kernel_scale, valley_pairs
-
-    depth = scene.depth[:1].float()
-    _, _, h, w = depth.shape
-    z = camera_z(depth, scene.near, scene.far, dtype=torch.float32)[:, 0]
-    sources = [z] + ([z + scene.normals[:1, 2].float() * torch.tensor(0.3)] if normals else [])
-    pairs = valley_pairs(rings, default_kernel_scale(h, w))
-    r = pairs.reach
-    acc, rej = (float(torch.tensor(v, dtype=torch.float32)) for v in (0.00312, 0.43))
-    k = reduced.step_log2(acc, rej)
-    out = reduced.valley_flips([pad_edge(s, r, r, r, r) for s in sources], pairs, r, acc, rej, k)
-    return dict(out, step_log2=k)
 
 
 def augment_configs(device: torch.device, batch: int = 8, h: int = 480, w: int = 640) -> list[Config]:

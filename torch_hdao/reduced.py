@@ -32,7 +32,7 @@ import math
 import torch
 
 __all__ = ["step_log2", "thresholds", "quantize", "intervals", "valley_units_reduced", "valley_flips",
-           "COUNT_LIMIT"]
+           "scene_flips", "COUNT_LIMIT"]
 
 # The largest interval a pixel keeps, in steps: 0x7BFF, the greatest finite float16 bit pattern,
 # because the kernel compares the 16-bit lanes as float16 (HSETP2), which orders the patterns
@@ -120,26 +120,22 @@ def intervals(c: torch.Tensor, accept: float, reject: float, k: int) -> tuple[to
     return lo, count
 
 
-def _pair_indicators(sources, pairs, reach: int, accept: float, reject: float, k: int | None):
+def _pair_indicators(sources, pairs, reach: int, accept: float, reject: float, k: int):
     """Per source and pair, the (exact, reduced) valley indicators of every pixel (bool)."""
+    acc = torch.tensor(accept, dtype=torch.float32)
+    rej = torch.tensor(reject, dtype=torch.float32)
     for src in sources:
         src = src.to(torch.float32)
         h, w = src.shape[-2] - 2 * reach, src.shape[-1] - 2 * reach
-        window = lambda dx, dy: src[..., reach + dy:reach + dy + h, reach + dx:reach + dx + w]  # noqa: E731
-        centre = window(0, 0)
-        q = quantize(src, k) if k is not None else None
-        lo, count = intervals(centre, accept, reject, k) if k is not None else (None, None)
-        acc = torch.tensor(accept, dtype=torch.float32)
-        rej = torch.tensor(reject, dtype=torch.float32)
+        q = quantize(src, k)
+        window = lambda x, dx, dy: x[..., reach + dy:reach + dy + h, reach + dx:reach + dx + w]  # noqa: E731
+        centre = window(src, 0, 0)
+        lo, count = intervals(centre, accept, reject, k)
         for (mdx, mdy), (tdx, tdy) in zip(pairs.main, pairs.twin):
-            to_main, to_twin = centre - window(mdx, mdy), centre - window(tdx, tdy)
+            to_main, to_twin = centre - window(src, mdx, mdy), centre - window(src, tdx, tdy)
             exact = (torch.minimum(to_main, to_twin) > acc) & (torch.maximum(to_main, to_twin) < rej)
-            reduced = None
-            if k is not None:
-                qs = lambda dx, dy: q[..., reach + dy:reach + dy + h, reach + dx:reach + dx + w]  # noqa: E731
-                worst = torch.maximum((qs(mdx, mdy) - lo) % 65536, (qs(tdx, tdy) - lo) % 65536)
-                reduced = worst < count
-            yield exact, reduced
+            worst = torch.maximum((window(q, mdx, mdy) - lo) % 65536, (window(q, tdx, tdy) - lo) % 65536)
+            yield exact, worst < count
 
 
 def valley_units_reduced(sources, pairs, reach: int, accept: float, reject: float, k: int) -> torch.Tensor:
@@ -167,31 +163,42 @@ def valley_flips(sources, pairs, reach: int, accept: float, reject: float, k: in
     return out
 
 
+def scene_flips(scene, rings: int, normals: bool, k: int | None = None) -> dict[str, int]:
+    """:func:`valley_flips` on a scene's first view (:class:`torch_hdao.scenes.Scene`) with
+    ``hdao``'s defaults: its float32 camera Z (and normal-offset Z), the default kernel scale,
+    radii and normal scale, and step ``2**-k`` (None: :func:`step_log2`'s, what ``hdao`` uses);
+    ``step_log2`` is added to the counts."""
+    from .depth import camera_z
+    from .hdao_engines import pad_edge
+    from .pattern import default_kernel_scale, valley_pairs
+
+    depth = scene.depth[:1].float()
+    h, w = depth.shape[-2:]
+    z = camera_z(depth, scene.near, scene.far, dtype=torch.float32)[:, 0]
+    sources = [z] + ([z + scene.normals[:1, 2].float() * torch.tensor(0.3)] if normals else [])
+    pairs = valley_pairs(rings, default_kernel_scale(h, w))
+    r = pairs.reach
+    acc, rej = (float(torch.tensor(v, dtype=torch.float32)) for v in (0.00312, 0.43))
+    k = step_log2(acc, rej) if k is None else k
+    return dict(valley_flips([pad_edge(s, r, r, r, r) for s in sources], pairs, r, acc, rej, k), step_log2=k)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m torch_hdao.reduced [--size 1080x1920] [--rings 4] [--normals]``: the reduced
+    """``python -m torch_hdao.reduced [--size 1080x1920] [--rings 4] [--normals] [--step-log2 K]``: the reduced
     test's valley flips on the built-in scene (seed 0), as the benchmark's records hold them."""
     import argparse
 
     from . import scenes
-    from .depth import camera_z
-    from .hdao_engines import pad_edge
-    from .pattern import default_kernel_scale, valley_pairs
 
     p = argparse.ArgumentParser(prog="python -m torch_hdao.reduced", description=main.__doc__.splitlines()[0])
     p.add_argument("--size", default="1080x1920", help="HxW of the built-in scene")
     p.add_argument("--rings", type=int, default=4)
     p.add_argument("--normals", action="store_true", help="the normal-offset source too")
+    p.add_argument("--step-log2", type=int, default=None, help="another step than hdao's, 2**-K (to compare steps)")
     args = p.parse_args(argv)
     h, w = (int(v) for v in args.size.lower().split("x"))
-    scene = scenes.render(h, w, seed=0)
-    z = camera_z(scene.depth.float(), scene.near, scene.far, dtype=torch.float32)[:, 0]
-    sources = [z] + ([z + scene.normals[:, 2].float() * torch.tensor(0.3)] if args.normals else [])
-    pairs = valley_pairs(args.rings, default_kernel_scale(h, w))
-    r = pairs.reach
-    acc, rej = (float(torch.tensor(v, dtype=torch.float32)) for v in (0.00312, 0.43))
-    k = step_log2(acc, rej)
-    flips = valley_flips([pad_edge(s, r, r, r, r) for s in sources], pairs, r, acc, rej, k)
-    print(f"{h}x{w}, rings {args.rings}, {'normals' if args.normals else 'depth only'}, step 2**-{k}: "
+    flips = scene_flips(scenes.render(h, w, seed=0), args.rings, args.normals, args.step_log2)
+    print(f"{h}x{w}, rings {args.rings}, {'normals' if args.normals else 'depth only'}, step 2**-{flips['step_log2']}: "
           f"{flips['valleys']} exact valleys, {flips['added']} added ({flips['added'] / max(flips['valleys'], 1):.2%}), "
           f"{flips['lost']} lost, over {flips['pairs']} pair tests ({flips['added'] / flips['pairs']:.2e} a pair)")
     return 0
