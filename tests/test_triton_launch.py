@@ -83,3 +83,33 @@ def test_hooks_and_other_launchers_use_tritons_path(kernel, monkeypatch):
     for _ in range(2):
         TK._launch(kernel, (1,), (x, x), (4, 1.0), meta, "config")
     assert len(kernel.slow) == 4 and kernel.compiled.runs == []
+
+
+class OnDevice:
+    """Stands for a CUDA tensor on device ``index``: what the launch path reads of a tensor."""
+
+    dtype = torch.float32
+
+    def __init__(self, index, address):
+        self.index, self.address = index, address
+
+    def get_device(self):
+        return self.index
+
+    def data_ptr(self):
+        return self.address
+
+
+def test_each_device_gets_its_own_launcher_and_stream(kernel, monkeypatch):
+    monkeypatch.setattr(torch._C, "_cuda_getCurrentRawStream", lambda device: 1000 + device, raising=False)
+    meta = dict(BLOCK=128, FLAG=True)
+    on0, on1 = (OnDevice(0, 4096), OnDevice(0, 8192)), (OnDevice(1, 4096), OnDevice(1, 8192))
+    for _ in range(2):
+        TK._launch(kernel, (1,), on0, (4, 1.0), meta, "config")
+    # Triton compiles and loads a kernel per device: device 1's first launch is its own specialisation
+    TK._launch(kernel, (1,), on1, (4, 1.0), meta, "config")
+    assert len(kernel.slow) == 2 and len(kernel.compiled.runs) == 1
+    TK._launch(kernel, (1,), on1, (4, 1.0), meta, "config")
+    assert len(kernel.slow) == 2
+    # each direct launch goes to its tensors' device's current stream
+    assert [run[3] for run in kernel.compiled.runs] == [1000, 1001]

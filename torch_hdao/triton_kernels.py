@@ -188,16 +188,28 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
     def launch(depth: torch.Tensor, normals: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         if build_settings() != build:
             return hdao_launcher(depth, normals, planes, rings, kernel_scale, **options)(depth, normals)
+        if device.index is not None and torch.cuda.current_device() != device.index:
+            # Triton launches on the current device: make it the tensors' one, as torch's own ops do.
+            with torch.cuda.device(device):
+                return launch(depth, normals)
         nrm = normals if normals is not None else depth
-        out = torch.empty(shape, dtype=dtype, device=device)
-        flags = torch.empty(b * tiles, dtype=torch.int8, device=device)
+        out = flags = None
         for b0, nb, sources_launch, ao_launch in recipe["chunks"]:
-            d, n, o = (depth, nrm, out) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb], out[b0:b0 + nb])
+            d, n = (depth, nrm) if nb == b else (depth[b0:b0 + nb], nrm[b0:b0 + nb])
             consts = planes[b0:b0 + nb] if per_batch else depth
             scratch = torch.empty(scratch_size * nb, dtype=torch.float32, device=device)
-            f = flags if b0 == 0 else flags[b0 * tiles:]
             _launch_prepared(sources_launch, (d, n, consts, scratch))
+            if out is None:
+                # Allocated after the first launch, so that the host's allocations overlap the
+                # GPU's first kernel rather than delay it.
+                out = torch.empty(shape, dtype=dtype, device=device)
+                flags = torch.empty(b * tiles, dtype=torch.int8, device=device)
+            o = out if nb == b else out[b0:b0 + nb]
+            f = flags if b0 == 0 else flags[b0 * tiles:]
             _launch_prepared(ao_launch, (scratch, n, o, f))
+        if out is None:  # an empty batch: no chunks
+            out = torch.empty(shape, dtype=dtype, device=device)
+            flags = torch.empty(0, dtype=torch.int8, device=device)
         return out, flags
 
     return launch
@@ -407,7 +419,8 @@ def _launch_prepared(prepared: tuple, tensors: tuple) -> None:
     """:func:`_launch` of a :func:`_prepared` launch with these tensors."""
     kernel, grid, scalars, meta, launchers = prepared
     pointers = [t.data_ptr() for t in tensors]
-    key = tuple([(t.dtype, p & 15 == 0) for t, p in zip(tensors, pointers)])
+    # The device too: Triton compiles and loads a kernel per device, and its stream is the device's.
+    key = (tensors[0].get_device(), *[(t.dtype, p & 15 == 0) for t, p in zip(tensors, pointers)])
     fast = launchers.get(key)
     if fast is not None and not _launch_hooks():
         fast(tensors, pointers, scalars)
@@ -446,10 +459,10 @@ def _direct_launcher(compiled, kernel, grid, args, meta):
     raw_stream = getattr(torch._C, "_cuda_getCurrentRawStream", None)
     if raw_stream is None:
         return slow
+    device = args[0].get_device()  # the launch key's device, current at this launch (the launchers see to it)
 
     def launch(tensors, pointers, scalars):
-        run(g[0], g[1], g[2], raw_stream(torch.cuda.current_device()), function, packed, None, None, None, *pointers,
-            *scalars, *tail)
+        run(g[0], g[1], g[2], raw_stream(device), function, packed, None, None, None, *pointers, *scalars, *tail)
 
     return launch
 
@@ -559,20 +572,27 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
         programs_total += programs
 
     def launch(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = torch.empty((b, 1, h, w), dtype=dtype, device=device)
-        counts = torch.empty(max(programs_total, 1), dtype=torch.int32, device=device)
+        if device.index is not None and torch.cuda.current_device() != device.index:
+            with torch.cuda.device(device):  # Triton launches on the current device (hdao_launcher)
+                return launch(shadow_map, uvz)
+        out = counts = None
         for b0, nb, first, bounds_size, bounds_launch, fused_launch in chunks:
             whole = nb == b
-            sm, rv, o = (shadow_map, uvz, out) if whole else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb], out[b0:b0 + nb])
-            c = counts if first == 0 else counts[first:]
+            sm, rv = (shadow_map, uvz) if whole else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb])
             if skip:
                 bounds = torch.empty(bounds_size, dtype=torch.float32, device=device)
                 _launch_prepared(bounds_launch, (sm, bounds))
-            else:
+            if out is None:  # after the bounds launch, which the allocations then overlap (hdao_launcher)
+                out = torch.empty((b, 1, h, w), dtype=dtype, device=device)
+                counts = torch.empty(max(programs_total, 1), dtype=torch.int32, device=device)
+            o = out if whole else out[b0:b0 + nb]
+            c = counts if first == 0 else counts[first:]
+            if not skip:
                 bounds = c  # not read
             _launch_prepared(fused_launch, (sm, rv, o, c, bounds, c if bias64 is None else bias64))
-        if not chunks:
-            counts.zero_()
+        if out is None:
+            out = torch.empty((b, 1, h, w), dtype=dtype, device=device)
+            counts = torch.zeros(1, dtype=torch.int32, device=device)
         return out, counts
 
     return launch
