@@ -2,7 +2,7 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes]
-    python scripts/compile_report.py --pcf [--opcodes]
+    python scripts/compile_report.py --pcf [--pcf-vector 4|2|0] [--opcodes]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
 """
@@ -45,7 +45,13 @@ def main():
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
     ap.add_argument("--pcf", action="store_true",
                     help="pcf_fused instead: the 8x8 Gaussian with skipping and a depth bias, the module's layout")
+    ap.add_argument("--pcf-vector", type=int, default=TK.PCF_VECTOR,
+                    help="with --pcf: the footprint rows' vector loads (PCF_VECTOR: 4, 2, or 0 for one load a texel)")
+    ap.add_argument("--pcf-row-fence", type=int, default=TK.PCF_ROW_FENCE, help="with --pcf: PCF_ROW_FENCE")
     args = ap.parse_args()
+    TK.PCF_VECTOR, TK.PCF_ROW_FENCE = args.pcf_vector, args.pcf_row_fence
+    if args.pcf and args.maxnreg != TK.HDAO_MAXNREG:
+        TK.PCF_MAXNREG = args.maxnreg or None
     if args.pcf:
         kernel, constexprs, pointers, attrs, options = pcf_kernel()
     else:
@@ -65,7 +71,7 @@ def main():
         sass = subprocess.run([tool, "-sass", f.name], capture_output=True, text=True, check=True).stdout
     regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
-    what = "pcf_fused 8x8 Gaussian" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+    what = f"pcf_fused 8x8 Gaussian, vector {args.pcf_vector}" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
     print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")
@@ -100,9 +106,12 @@ def rows_kernel(args):
 def pcf_kernel():
     """pcf_fused as _pcf_recipe builds it for pcf(size=8, kernel="gaussian", depth_bias=2e-4) on a GPU."""
     W, _, _, factors = pcf_module._standard_filter(8, "gaussian", None)
-    recipe = TK._pcf_recipe(W, factors, 2e-4, True, (TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS), False)
+    recipe = TK._pcf_recipe(W, factors, 2e-4, True, (TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS, TK.PCF_VECTOR, TK.PCF_MAXNREG,
+                                                   TK.PCF_ROW_FENCE), False)
     constexprs = dict(recipe["fused_meta"])
     options = {"num_warps": constexprs.pop("num_warps")}
+    if "maxnreg" in constexprs:
+        options["maxnreg"] = constexprs.pop("maxnreg")
     pointers = {"map_ptr": "*fp32", "uvz_ptr": "*fp32", "out_ptr": "*fp32", "count_ptr": "*i32", "bounds_ptr": "*fp32",
                 "bias64_ptr": "*fp64"}
     return TK._kernels()[3], constexprs, pointers, tuple(pointers), options

@@ -101,7 +101,8 @@ def main():
     ap.add_argument("--exact-apron", action="store_true",
                     help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
     ap.add_argument("--pcf-layouts", default="",
-                    help="comma-separated pcf_fused layouts to time first, BLOCK:TILE_X:WARPS (TILE_X 0: raster order)")
+                    help="comma-separated pcf_fused layouts to time first, BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE]]] "
+                         "(TILE_X 0: raster order; VECTOR 0/2/4, PCF_VECTOR; MAXNREG 0: none; FENCE, PCF_ROW_FENCE)")
     args = ap.parse_args()
     if args.exact_apron:
         TK.HDAO_BOUNDS = False
@@ -242,17 +243,32 @@ def pcf_part(add, s, dev, rows):
     print(rows[-1], flush=True)
 
 
+def set_pcf_layout(layout):
+    """BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE]]] into PCF_BLOCK, PCF_TILE_X, PCF_WARPS,
+    PCF_VECTOR, PCF_MAXNREG (0: none) and PCF_ROW_FENCE; the fields left out keep the module's values."""
+    fields = [int(f) for f in layout.split(":")]
+    TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = fields[:3]
+    if len(fields) > 3:
+        TK.PCF_VECTOR = fields[3]
+    if len(fields) > 4:
+        TK.PCF_MAXNREG = fields[4] or None
+    if len(fields) > 5:
+        TK.PCF_ROW_FENCE = fields[5]
+
+
 def pcf_layouts(layouts, s, dev, rows):
-    """pcf_fused's receivers a program, tile width and warps (PCF_BLOCK, PCF_TILE_X, PCF_WARPS):
-    each layout's kernel times and call; the fastest exact one is kept for the rest of the run."""
+    """pcf_fused's layouts (set_pcf_layout): each one's kernel times and call; the fastest exact
+    one is kept for the rest of the run."""
     light = scenes.default_light_view_proj()
     sm = scenes.render_shadow_map(s, light, size=2048).to(dev)
     uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
     pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
     want = pcf(sm, uvz, method="gather", skip=False, **pk)
     best = None
+    defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE
     for layout in layouts.split(","):
-        TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = map(int, layout.split(":"))
+        TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE = defaults
+        set_pcf_layout(layout)
         err = float((pcf(sm, uvz, method="triton", **pk) - want).abs().max())
         kern = kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))
         fused = sum(t for k, t in kern.items() if k.startswith("pcf_fused"))
@@ -264,7 +280,8 @@ def pcf_layouts(layouts, s, dev, rows):
             best = (fused, layout)
     if best is None:
         raise SystemExit("no PCF layout matched the gather method within 1e-6")
-    TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = map(int, best[1].split(":"))
+    TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE = defaults
+    set_pcf_layout(best[1])
     rows.append({"case": "pcf best layout", "layout": best[1]})
     print(rows[-1], flush=True)
 

@@ -128,14 +128,24 @@ SCRIPT = textwrap.dedent('''
         want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
         torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
-        filtered, default_tile_x = {}, TK.PCF_TILE_X
-        for skip, tile_x in [(True, 0), (False, 0), (True, 8), (False, 4)]:  # raster order, and tiles (PCF_TILE_X)
-            TK.PCF_TILE_X = tile_x
-            got, stats = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True, **opts)
-            assert got.shape == want.shape and float((got.double() - want)[defined].abs().max()) < 1e-6, (size, kernel, skip)
+        filtered, default_layout = {}, (TK.PCF_TILE_X, TK.PCF_VECTOR)
+        # Raster order and tiles (PCF_TILE_X), one load a texel and vector loads (PCF_VECTOR); the
+        # map is 24 texels wide, so some receivers' footprints take the vector loads, and those at
+        # the edges the clamped path. The last map is a view 25 wide from its second column:
+        # misaligned rows, every receiver on the clamped path.
+        odd = torch.rand(2, 1, 20, 25, generator=g)
+        odd[..., 1:] = sm
+        for skip, tile_x, vector, shadow in [(True, 0, 0, sm), (False, 0, 0, sm), (True, 8, 0, sm), (False, 4, 0, sm),
+                                             (True, 0, 4, sm), (False, 0, 2, sm), (True, 8, 4, sm),
+                                             (True, 0, 4, odd[..., 1:])]:
+            TK.PCF_TILE_X, TK.PCF_VECTOR = tile_x, vector
+            got, stats = pcf(shadow, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True,
+                             **opts)
+            assert got.shape == want.shape and float((got.double() - want)[defined].abs().max()) < 1e-6, \
+                (size, kernel, skip, tile_x, vector)
             assert float((got - torch_path).abs().max()) < 1e-6
             assert filtered.setdefault(skip, stats.filtered) == stats.filtered  # the layout filters the same receivers
-        TK.PCF_TILE_X = default_tile_x
+        TK.PCF_TILE_X, TK.PCF_VECTOR = default_layout
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         if size == 2:  # PCF split by batch too
             TK._chunk_limit = lambda per_image: 1

@@ -504,6 +504,16 @@ PCF_WARPS = 4
 # pcf_fused's receivers a program: PCF_BLOCK in raster order (0) or tiles of PCF_BLOCK / PCF_TILE_X
 # rows of PCF_TILE_X (TRITON_NOTES.md).
 PCF_TILE_X = 0
+# Separable filters on float32 maps: a footprint row as aligned loads of PCF_VECTOR texels (4 or 2),
+# or one load a texel (0). At 8 x 8, 3 loads of 4 a row (or 5 of 2) instead of 8, but 120-160
+# registers instead of 48 (scripts/compile_report.py --pcf --pcf-vector 4): fewer L1 requests
+# against fewer warps an SM. Untimed (TRITON_NOTES.md v9), hence off.
+PCF_VECTOR = 0
+# A register cap for pcf_fused (None: ptxas decides).
+PCF_MAXNREG: int | None = None
+# With PCF_VECTOR: every PCF_ROW_FENCE footprint rows (0: never), the loads wait for the sum so
+# far, so that ptxas cannot hoist every row's loads to the top and hold them all in registers.
+PCF_ROW_FENCE = 1
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
 
@@ -528,7 +538,7 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
     fkey = None if separable_factors is None else (tuple(map(float, separable_factors[0])),
                                                    tuple(map(float, separable_factors[1])))
     key = (shadow_map.shape, shadow_map.stride(), uvz.shape, uvz.stride(), uvz.dtype, uvz.device, wkey, fkey,
-           float(depth_bias), bool(skip), (PCF_BLOCK, PCF_TILE_X, PCF_WARPS), interpreting())
+           float(depth_bias), bool(skip), (PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE), interpreting())
     launch = _PCF_LAUNCHERS.get(key)
     if launch is None:
         if len(_PCF_LAUNCHERS) >= 64:
@@ -605,8 +615,9 @@ PCF_BOUNDS_ROW = 32
 @functools.lru_cache(maxsize=64)
 def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, layout: tuple, interpret: bool) -> dict:
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
-    is (receivers a program, tile width or 0, warps)."""
-    block, tile_x, warps = layout
+    is (receivers a program, tile width or 0, warps, vector loads' width or 0, register cap or None,
+    row fence or 0)."""
+    block, tile_x, warps, vector, maxnreg, row_fence = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -619,7 +630,10 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
-                      TX=tile_x, ASM=not interpret, num_warps=warps)
+                      TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence,
+                      num_warps=warps)
+    if maxnreg:
+        fused_meta["maxnreg"] = maxnreg
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4)
     return dict(kernels=(bounds_k, fused_k), fused_meta=fused_meta, bounds_meta=bounds_meta, bias32=f32(depth_bias),
                 key=(W, factors, has_bias, skip, layout))
