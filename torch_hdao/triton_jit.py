@@ -675,11 +675,11 @@ def _vector_load(ptr, mask, VEC: tl.constexpr, ASM: tl.constexpr):
             t0, t1, t2, t3 = tl.inline_asm_elementwise(
                 "{ .reg .pred p; setp.ne.b32 p, $5, 0; @p ld.global.v4.f32 {$0, $1, $2, $3}, [$4]; }",
                 "=r,=r,=r,=r,l,r", [address, flag], dtype=(tl.float32, tl.float32, tl.float32, tl.float32),
-                is_pure=False, pack=1)
+                is_pure=True, pack=1)
         else:
             t0, t1 = tl.inline_asm_elementwise(
                 "{ .reg .pred p; setp.ne.b32 p, $3, 0; @p ld.global.v2.f32 {$0, $1}, [$2]; }",
-                "=r,=r,l,r", [address, flag], dtype=(tl.float32, tl.float32), is_pure=False, pack=1)
+                "=r,=r,l,r", [address, flag], dtype=(tl.float32, tl.float32), is_pure=True, pack=1)
             t2, t3 = t0, t1
     else:
         t0 = tl.load(ptr, mask=mask)
@@ -713,11 +713,12 @@ def _footprint_rows(plane_ptr, by, vx, shift, HS, sm_y, zc, fx, fy, inner, SIZE:
                     ROW_FENCE: tl.constexpr = 0):
     # pcf_fused's separable filter for the receivers `inner`, whose footprint columns and their
     # vector-aligned start vx lie inside the map: each footprint row as cdiv(SIZE + VEC - 1, VEC)
-    # aligned vector loads (not SIZE scalar ones; the footprint starts up to VEC - 1 texels in), the texels before and after the footprint with
-    # weight 0. A row's lit weights are added in column order as on the clamped path; the zeros
-    # add nothing. ROW_FENCE > 0: every ROW_FENCE rows, the loads wait for the sum so far (their
-    # mask reads it; it is never NaN where `inner`), else ptxas hoists all SIZE rows' loads and
-    # holds them in registers (160 for 8 x 8 at VEC 4: three programs an SM).
+    # aligned vector loads, not SIZE scalar ones (the footprint starts up to VEC - 1 texels
+    # after vx), the texels before and after the footprint with weight 0. A row's lit weights
+    # are added in column order as on the clamped path; the zeros add nothing. ROW_FENCE > 0:
+    # every ROW_FENCE rows, the loads wait for the sum so far (their mask reads it; it is never
+    # NaN where `inner`); without it ptxas issues every row's loads at the top. (At 8 x 8 and
+    # VEC 4 the kernel takes 153 registers with ROW_FENCE 1, 160 without.)
     gx0 = 1.0 - fx
     gy0 = 1.0 - fy
     acc = tl.zeros((BLOCK,), dtype=tl.float32)

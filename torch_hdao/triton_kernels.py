@@ -538,7 +538,8 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
     fkey = None if separable_factors is None else (tuple(map(float, separable_factors[0])),
                                                    tuple(map(float, separable_factors[1])))
     key = (shadow_map.shape, shadow_map.stride(), uvz.shape, uvz.stride(), uvz.dtype, uvz.device, wkey, fkey,
-           float(depth_bias), bool(skip), (PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE), interpreting())
+           float(depth_bias), bool(skip), (PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE),
+           interpreting())
     launch = _PCF_LAUNCHERS.get(key)
     if launch is None:
         if len(_PCF_LAUNCHERS) >= 64:
