@@ -2,7 +2,7 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes]
-    python scripts/compile_report.py --pcf [--pcf-vector 4|2|0] [--opcodes]
+    python scripts/compile_report.py --pcf [--pcf-vector 4|2|0] [--pcf-row-fence F] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
 """
@@ -43,6 +43,7 @@ def main():
     ap.add_argument("--no-addmax", action="store_true", help="the key test without the fused add-max (HDAO_ADDMAX)")
     ap.add_argument("--opcodes", action="store_true", help="also count the SASS opcodes (the pair loop's mix)")
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
+    ap.add_argument("--ttgir", type=Path, default=None, help="write Triton's GPU IR (the layouts) to this file")
     ap.add_argument("--pcf", action="store_true",
                     help="pcf_fused instead: the 8x8 Gaussian with skipping and a depth bias, the module's layout")
     ap.add_argument("--pcf-vector", type=int, default=TK.PCF_VECTOR,
@@ -77,6 +78,8 @@ def main():
           f"{count} SASS instructions")
     if args.sass:
         args.sass.write_text(sass)
+    if args.ttgir:
+        args.ttgir.write_text(compiled.asm["ttgir"])
     if args.opcodes:
         ops = re.findall(r"^\s+/\*[0-9a-f]+\*/\s+(?:@!?U?P\w+\s+)?([A-Z][A-Z0-9_]*(?:\.[A-Z0-9_]+)*)", sass, flags=re.M)
         hist = Counter(op.split(".")[0] for op in ops)
