@@ -505,14 +505,15 @@ PCF_WARPS = 4
 # rows of PCF_TILE_X (TRITON_NOTES.md).
 PCF_TILE_X = 0
 # Separable filters on float32 maps: a footprint row as aligned loads of PCF_VECTOR texels (4 or 2),
-# or one load a texel (0). At 8 x 8, 3 loads of 4 a row (or 5 of 2) instead of 8, but 120-160
+# or one load a texel (0). At 8 x 8, 3 loads of 4 a row (or 5 of 2) instead of 8, but 125-160
 # registers instead of 48 (scripts/compile_report.py --pcf --pcf-vector 4): fewer L1 requests
 # against fewer warps an SM. Untimed (TRITON_NOTES.md v9), hence off.
 PCF_VECTOR = 0
 # A register cap for pcf_fused (None: ptxas decides).
 PCF_MAXNREG: int | None = None
 # With PCF_VECTOR: every PCF_ROW_FENCE footprint rows (0: never), the loads wait for the sum so
-# far, so that ptxas cannot hoist every row's loads to the top and hold them all in registers.
+# far, so that ptxas does not issue every row's loads at the top (the registers stay ~150 either
+# way at 8 x 8: it bounds the loads in flight, not the kernel's registers).
 PCF_ROW_FENCE = 1
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
