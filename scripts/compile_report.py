@@ -36,7 +36,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--normals", action="store_true", help="two sources and the early-rejection test")
     ap.add_argument("--warps", type=int, default=TK.HDAO_ROWS_WARPS)
-    ap.add_argument("--maxnreg", type=int, default=TK.HDAO_MAXNREG, help="register cap (default: the module's, HDAO_MAXNREG; 0: none)")
+    ap.add_argument("--maxnreg", type=int, default=None,
+                    help="register cap (default: the module's, HDAO_MAXNREG or with --pcf PCF_MAXNREG; 0: none)")
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--keys", action="store_true", help="the valley test on order keys (HDAO_KEYS)")
     ap.add_argument("--reduced", action="store_true", help="precision='reduced': the packed 16-bit valley test")
@@ -51,8 +52,8 @@ def main():
     ap.add_argument("--pcf-row-fence", type=int, default=TK.PCF_ROW_FENCE, help="with --pcf: PCF_ROW_FENCE")
     args = ap.parse_args()
     TK.PCF_VECTOR, TK.PCF_ROW_FENCE = args.pcf_vector, args.pcf_row_fence
-    if args.pcf and args.maxnreg != TK.HDAO_MAXNREG:
-        TK.PCF_MAXNREG = args.maxnreg or None
+    if args.maxnreg is not None:
+        TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
     if args.pcf:
         kernel, constexprs, pointers, attrs, options = pcf_kernel()
     else:
@@ -100,8 +101,8 @@ def rows_kernel(args):
                       ADDMAX=TK.HDAO_ADDMAX and not args.no_addmax)
     pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
     options = {"num_warps": args.warps, "enable_fp_fusion": False}
-    if args.maxnreg:
-        options["maxnreg"] = args.maxnreg
+    if TK.HDAO_MAXNREG:
+        options["maxnreg"] = TK.HDAO_MAXNREG
     # As a launch specialises them: aligned pointers, the scratch strides multiples of 16.
     return TK._kernels()[4], constexprs, pointers, (*pointers, "plane", "copy_stride", "source_stride"), options
 
