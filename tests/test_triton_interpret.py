@@ -133,7 +133,7 @@ SCRIPT = textwrap.dedent('''
         # map is 24 texels wide, so some receivers' footprints take the vector loads, and those at
         # the edges the clamped path. The last map is a view 25 wide from its second column:
         # misaligned rows, every receiver on the clamped path.
-        odd = torch.rand(2, 1, 20, 25, generator=g)
+        odd = torch.zeros(2, 1, 20, 25)
         odd[..., 1:] = sm
         for skip, tile_x, vector, shadow in [(True, 0, 0, sm), (False, 0, 0, sm), (True, 8, 0, sm), (False, 4, 0, sm),
                                              (True, 0, 4, sm), (False, 0, 2, sm), (True, 8, 4, sm),

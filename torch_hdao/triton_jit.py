@@ -692,24 +692,31 @@ def _vector_load(ptr, mask, VEC: tl.constexpr, ASM: tl.constexpr):
 
 
 @triton.jit
+def _tap_weight(g0, f, G: tl.constexpr, t: tl.constexpr):
+    # A separable filter's weight of footprint column (or row) t at bilinear fraction f (g0 = 1 - f):
+    # G holds the factors padded by a zero at each end.
+    return g0 * G[t + 1] + f * G[t]
+
+
+@triton.jit
 def _shifted_weight(gx0, fx, shift, j: tl.constexpr, SIZE: tl.constexpr, GX: tl.constexpr, VEC: tl.constexpr):
     # The column weight of the j-th texel of a footprint row read from its vector-aligned start,
     # `shift` (0 .. VEC - 1) texels before the footprint: the weight of footprint column
-    # j - shift, as the clamped path forms it, and 0 outside the footprint.
+    # j - shift, and 0 outside the footprint.
     w = tl.zeros_like(gx0)
     if j < SIZE:
-        w = gx0 * GX[j + 1] + fx * GX[j]
+        w = _tap_weight(gx0, fx, GX, j)
     for k in tl.static_range(1, VEC):
         if j - k >= 0 and j - k < SIZE:
-            w = tl.where(shift == k, gx0 * GX[j - k + 1] + fx * GX[j - k], w)
+            w = tl.where(shift == k, _tap_weight(gx0, fx, GX, j - k), w)
         else:
             w = tl.where(shift == k, 0.0, w)
     return w
 
 
 @triton.jit
-def _footprint_rows(plane_ptr, by, vx, shift, HS, sm_y, zc, fx, fy, inner, SIZE: tl.constexpr, GX: tl.constexpr,
-                    GY: tl.constexpr, BLOCK: tl.constexpr, VEC: tl.constexpr, ASM: tl.constexpr,
+def _footprint_rows(plane_ptr, by, vx, shift, HS, sm_y, zc, fx, fy, gx0, gy0, inner, SIZE: tl.constexpr,
+                    GX: tl.constexpr, GY: tl.constexpr, BLOCK: tl.constexpr, VEC: tl.constexpr, ASM: tl.constexpr,
                     ROW_FENCE: tl.constexpr = 0):
     # pcf_fused's separable filter for the receivers `inner`, whose footprint columns and their
     # vector-aligned start vx lie inside the map: each footprint row as cdiv(SIZE + VEC - 1, VEC)
@@ -718,9 +725,7 @@ def _footprint_rows(plane_ptr, by, vx, shift, HS, sm_y, zc, fx, fy, inner, SIZE:
     # are added in column order as on the clamped path; the zeros add nothing. ROW_FENCE > 0:
     # every ROW_FENCE rows, the loads wait for the sum so far (their mask reads it; it is never
     # NaN where `inner`); without it ptxas issues every row's loads at the top. (At 8 x 8 and
-    # VEC 4 the kernel takes 153 registers with ROW_FENCE 1, 160 without.)
-    gx0 = 1.0 - fx
-    gy0 = 1.0 - fy
+    # VEC 4 the kernel takes 141 registers with ROW_FENCE 1, 162 without: compile_report.py.)
     acc = tl.zeros((BLOCK,), dtype=tl.float32)
     live = inner
     for ty in tl.static_range(SIZE):
@@ -737,7 +742,7 @@ def _footprint_rows(plane_ptr, by, vx, shift, HS, sm_y, zc, fx, fy, inner, SIZE:
                                       ASM)
                 row_sum = _add_if_lit(row_sum, zc, t3, _shifted_weight(gx0, fx, shift, k * VEC + 3, SIZE, GX, VEC),
                                       ASM)
-        acc += (gy0 * GY[ty + 1] + fy * GY[ty]) * row_sum
+        acc += _tap_weight(gy0, fy, GY, ty) * row_sum
     return acc
 
 
@@ -854,10 +859,14 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
                 & (map_ptr.to(tl.int64) % (4 * VEC) == 0)
             inner = tl.where(aligned, todo & (bx >= 0) & (vx + VEC * ((SIZE + 2 * VEC - 2) // VEC) <= WS), False)
             clamped = todo & ~inner
-            if tl.sum(inner.to(tl.int32)) > 0:
-                inner_acc = _footprint_rows(map_ptr + plane, by, vx, bx - vx, HS, sm_y, zc, fx, fy, inner, SIZE, GX,
-                                            GY, BLOCK, VEC, ASM, ROW_FENCE)
-        if tl.sum(clamped.to(tl.int32)) > 0:
+            inner_count = tl.sum(inner.to(tl.int32))
+            if inner_count > 0:
+                inner_acc = _footprint_rows(map_ptr + plane, by, vx, bx - vx, HS, sm_y, zc, fx, fy, gx0, gy0, inner,
+                                            SIZE, GX, GY, BLOCK, VEC, ASM, ROW_FENCE)
+            filtered_clamped = filtered - inner_count  # (clamped is todo less inner: no second reduction)
+        else:
+            filtered_clamped = filtered
+        if filtered_clamped > 0:
             live = clamped
             for ty in tl.static_range(SIZE):
                 if VEC > 0 and ROW_FENCE > 0 and ty > 0 and ty % ROW_FENCE == 0:  # as in _footprint_rows
@@ -870,13 +879,13 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
                     tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x,
                                   mask=live).to(tl.float32)
                     if SEPARABLE:  # t(x, y) = Ty(y) Tx(x); the compiler keeps the 2N factors
-                        weight = gx0 * GX[tx + 1] + fx * GX[tx]
+                        weight = _tap_weight(gx0, fx, GX, tx)
                     else:  # TAPS holds w padded by a zero row and column on each side
                         weight = gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
                             + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
                     row_sum = _add_if_lit(row_sum, zc, tex, weight, ASM)
                 if SEPARABLE:
-                    acc += (gy0 * GY[ty + 1] + fy * GY[ty]) * row_sum
+                    acc += _tap_weight(gy0, fy, GY, ty) * row_sum
                 else:
                     acc += row_sum
         vis = tl.where(todo, tl.where(inner, inner_acc, acc) * INV_TOTAL, vis)

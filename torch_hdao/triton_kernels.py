@@ -185,6 +185,9 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
     shape, dtype, device = depth.shape, depth.dtype, depth.device
     tiles, scratch_size = recipe["tiles"], recipe["scratch"]
 
+    def outputs() -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.empty(shape, dtype=dtype, device=device), torch.empty(b * tiles, dtype=torch.int8, device=device)
+
     def launch(depth: torch.Tensor, normals: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         if build_settings() != build:
             return hdao_launcher(depth, normals, planes, rings, kernel_scale, **options)(depth, normals)
@@ -202,14 +205,12 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
             if out is None:
                 # Allocated after the first launch, so that the host's allocations overlap the
                 # GPU's first kernel rather than delay it.
-                out = torch.empty(shape, dtype=dtype, device=device)
-                flags = torch.empty(b * tiles, dtype=torch.int8, device=device)
+                out, flags = outputs()
             o = out if nb == b else out[b0:b0 + nb]
             f = flags if b0 == 0 else flags[b0 * tiles:]
             _launch_prepared(ao_launch, (scratch, n, o, f))
         if out is None:  # an empty batch: no chunks
-            out = torch.empty(shape, dtype=dtype, device=device)
-            flags = torch.empty(0, dtype=torch.int8, device=device)
+            out, flags = outputs()
         return out, flags
 
     return launch
@@ -512,8 +513,8 @@ PCF_VECTOR = 0
 # A register cap for pcf_fused (None: ptxas decides).
 PCF_MAXNREG: int | None = None
 # With PCF_VECTOR: every PCF_ROW_FENCE footprint rows (0: never), the loads wait for the sum so
-# far, so that ptxas does not issue every row's loads at the top (the registers stay ~150 either
-# way at 8 x 8: it bounds the loads in flight, not the kernel's registers).
+# far, so that ptxas does not issue every row's loads at the top (at 8 x 8, 141 registers with
+# it and 162 without: it bounds the loads in flight more than the kernel's registers).
 PCF_ROW_FENCE = 1
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
@@ -583,6 +584,10 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                        _prepared(fused_k, (programs,), fused_args, recipe["fused_meta"], recipe["key"])))
         programs_total += programs
 
+    def outputs() -> tuple[torch.Tensor, torch.Tensor]:
+        return (torch.empty((b, 1, h, w), dtype=dtype, device=device),
+                torch.empty(max(programs_total, 1), dtype=torch.int32, device=device))
+
     def launch(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if device.index is not None and torch.cuda.current_device() != device.index:
             with torch.cuda.device(device):  # Triton launches on the current device (hdao_launcher)
@@ -595,16 +600,15 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                 bounds = torch.empty(bounds_size, dtype=torch.float32, device=device)
                 _launch_prepared(bounds_launch, (sm, bounds))
             if out is None:  # after the bounds launch, which the allocations then overlap (hdao_launcher)
-                out = torch.empty((b, 1, h, w), dtype=dtype, device=device)
-                counts = torch.empty(max(programs_total, 1), dtype=torch.int32, device=device)
+                out, counts = outputs()
             o = out if whole else out[b0:b0 + nb]
             c = counts if first == 0 else counts[first:]
             if not skip:
                 bounds = c  # not read
             _launch_prepared(fused_launch, (sm, rv, o, c, bounds, c if bias64 is None else bias64))
-        if out is None:
-            out = torch.empty((b, 1, h, w), dtype=dtype, device=device)
-            counts = torch.zeros(1, dtype=torch.int32, device=device)
+        if out is None:  # nothing to filter: no chunks, and no program counted
+            out, counts = outputs()
+            counts.zero_()
         return out, counts
 
     return launch
