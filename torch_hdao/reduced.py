@@ -168,17 +168,22 @@ def scene_flips(scene, rings: int, normals: bool, k: int | None = None) -> dict[
     ``hdao``'s defaults: its float32 camera Z (and normal-offset Z), the default kernel scale,
     radii and normal scale, and step ``2**-k`` (None: :func:`step_log2`'s, what ``hdao`` uses);
     ``step_log2`` is added to the counts."""
+    import inspect
+
     from .depth import camera_z
+    from .hdao import hdao
     from .hdao_engines import pad_edge
     from .pattern import default_kernel_scale, valley_pairs
 
+    # hdao's own defaults, read from its signature so the counts follow them if they change.
+    defaults = {n: p.default for n, p in inspect.signature(hdao).parameters.items()}
     depth = scene.depth[:1].float()
     h, w = depth.shape[-2:]
     z = camera_z(depth, scene.near, scene.far, dtype=torch.float32)[:, 0]
-    sources = [z] + ([z + scene.normals[:1, 2].float() * torch.tensor(0.3)] if normals else [])
+    sources = [z] + ([z + scene.normals[:1, 2].float() * torch.tensor(defaults["normal_scale"])] if normals else [])
     pairs = valley_pairs(rings, default_kernel_scale(h, w))
     r = pairs.reach
-    acc, rej = (float(torch.tensor(v, dtype=torch.float32)) for v in (0.00312, 0.43))
+    acc, rej = (float(torch.tensor(v, dtype=torch.float32)) for v in (defaults["accept_radius"], defaults["reject_radius"]))
     k = step_log2(acc, rej) if k is None else k
     return dict(valley_flips([pad_edge(s, r, r, r, r) for s in sources], pairs, r, acc, rej, k), step_log2=k)
 
