@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv bench stress clean
+.PHONY: demo test venv bench stress compile-check clean
 
 $(STAMP): pyproject.toml requirements-cpu.txt
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,11 @@ bench: $(STAMP)
 
 stress: $(STAMP)
 	$(PY) -m torch_hdao.stress --out out/stress
+
+# The kernels' compile checks (sm_90, no GPU) under another Triton, by default the device's.
+TRITON ?= 3.6.0
+compile-check: $(STAMP)
+	PYTHON=$(PY) bash scripts/compile_with_triton.sh $(TRITON)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
