@@ -134,5 +134,24 @@ def test_pcf_triton_matches_reference(size, kind):
             torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-6)
     finally:
         TK.PCF_TILE_X, TK.PCF_VECTOR = default_layout
+    # Every receiver's footprint inside the map (u, v in [0.3, 0.7]), so the programs take the
+    # unclamped footprint (PCF_INSIDE): bit for bit the clamped path's sums, and the reference's.
+    # Not at N = 16, which PCF_INSIDE leaves clamped (two unrolled footprints compile ~3x longer).
+    if size <= 8:
+        inner = uvz32.clone()
+        inner[:, :2] = 0.3 + 0.4 * torch.rand(2, 2, 33, 47, generator=g)
+        want_inner = pcf_reference(sm32.double(), inner.double(), size, w, 0.003)
+        default_inside = TK.PCF_INSIDE
+        try:
+            for skip in (True, False):
+                TK.PCF_INSIDE = size
+                got = pcf(sm32.cuda(), inner.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip, **opts)
+                TK.PCF_INSIDE = 0
+                clamped = pcf(sm32.cuda(), inner.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip,
+                              **opts)
+                assert torch.equal(got, clamped)
+                torch.testing.assert_close(got.cpu().double(), want_inner, rtol=0, atol=1e-6)
+        finally:
+            TK.PCF_INSIDE = default_inside
     _, stats = pcf(sm32.cuda(), uvz32.cuda(), size=size, return_stats=True, **opts)
     assert stats.method == "triton"

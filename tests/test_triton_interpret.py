@@ -128,7 +128,7 @@ SCRIPT = textwrap.dedent('''
         want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
         torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
-        filtered, default_layout = {}, (TK.PCF_TILE_X, TK.PCF_VECTOR)
+        filtered, default_layout, default_inside = {}, (TK.PCF_TILE_X, TK.PCF_VECTOR), TK.PCF_INSIDE
         # Raster order and tiles (PCF_TILE_X), one load a texel and vector loads (PCF_VECTOR); the
         # map is 24 texels wide, so some receivers' footprints take the vector loads, and those at
         # the edges the clamped path. The last map is a view 25 wide from its second column:
@@ -147,6 +147,24 @@ SCRIPT = textwrap.dedent('''
             assert filtered.setdefault(skip, stats.filtered) == stats.filtered  # the layout filters the same receivers
         TK.PCF_TILE_X, TK.PCF_VECTOR = default_layout
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
+        # Receivers whose footprints all lie inside the map (checked here as pcf_fused places them):
+        # the program reads them unclamped (PCF_INSIDE), with the clamped path's sums bit for bit.
+        # Above, every program has receivers at the map's edges, so only the clamped path ran.
+        inner = uvz.clone()
+        inner[:, :2] = 0.3 + 0.4 * torch.rand(2, 2, 7, 9, generator=torch.Generator().manual_seed(size))
+        for coord, extent in ((inner[:, 0], sm.shape[-1]), (inner[:, 1], sm.shape[-2])):
+            start = torch.floor(coord.double() * extent - 0.5 - (size - 2) * 0.5)
+            assert bool(((start >= 0) & (start + size - 1 <= extent - 1)).all())
+        want_inner = pcf_reference(sm.double(), inner.double(), size, torch.tensor(W, dtype=torch.float64), bias)
+        defined_inner = ~torch.isnan(inner).any(1, keepdim=True)  # (the NaN receiver keeps its NaN depth)
+        for skip, tile_x in [(True, 0), (False, 0), (False, 8)]:
+            TK.PCF_TILE_X = tile_x
+            TK.PCF_INSIDE = size
+            got = pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts)
+            TK.PCF_INSIDE = 0
+            assert torch.equal(got, pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts))
+            assert float((got.double() - want_inner)[defined_inner].abs().max()) < 1e-6, (size, kernel, skip)
+        TK.PCF_TILE_X, TK.PCF_INSIDE = default_layout[0], default_inside
         if size == 2:  # PCF split by batch too
             TK._chunk_limit = lambda per_image: 1
             one = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts)

@@ -747,6 +747,45 @@ def _footprint_rows(plane_ptr, by, vx, shift, HS, sm_y, zc, fx, fy, gx0, gy0, in
 
 
 @triton.jit
+def _footprint(plane_ptr, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, live, SIZE: tl.constexpr,
+               TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr, SEPARABLE: tl.constexpr,
+               BLOCK: tl.constexpr, ASM: tl.constexpr, CLAMPED: tl.constexpr, FENCE: tl.constexpr = 0):
+    # pcf_fused's N x N footprint at (bx, by), each texel read once with its summed bilinear tap
+    # weight, lit weights added in column order, rows in row order. CLAMPED: clamp-to-edge
+    # addresses, loads only where `live`. Not CLAMPED: the caller guarantees every lane's footprint
+    # inside the map, so a texel's address is its row's plus a constant (an immediate offset when
+    # sm_x is 1) and no lane needs a mask; the texels and sums are the clamped path's wherever no
+    # clamping was needed. FENCE > 0 (with vector loads): every FENCE rows the loads wait for the
+    # sum so far, as in _footprint_rows.
+    acc = tl.zeros((BLOCK,), dtype=tl.float32)
+    for ty in tl.static_range(SIZE):
+        if FENCE > 0 and ty > 0 and ty % FENCE == 0:
+            live = live & (acc == acc)
+        if CLAMPED:  # the N column offsets are shared by every row
+            row_ptr = plane_ptr + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y
+        else:
+            row_ptr = plane_ptr + (by + ty) * sm_y + bx * sm_x
+        row_sum = tl.zeros((BLOCK,), dtype=tl.float32)
+        for tx in tl.static_range(SIZE):
+            if CLAMPED:
+                # (Lanes not filtering load nothing and leave `tex` undefined: their sums are dropped.)
+                tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x, mask=live).to(tl.float32)
+            else:
+                tex = tl.load(row_ptr + tx * sm_x).to(tl.float32)
+            if SEPARABLE:  # t(x, y) = Ty(y) Tx(x); the compiler keeps the 2N factors
+                weight = _tap_weight(gx0, fx, GX, tx)
+            else:  # TAPS holds w padded by a zero row and column on each side
+                weight = gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
+                    + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
+            row_sum = _add_if_lit(row_sum, zc, tex, weight, ASM)
+        if SEPARABLE:
+            acc += _tap_weight(gy0, fy, GY, ty) * row_sum
+        else:
+            acc += row_sum
+    return acc
+
+
+@triton.jit
 def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, hi_offset,
                BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
     # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
@@ -773,14 +812,17 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0,
-              ASM: tl.constexpr = False, VEC: tl.constexpr = 0, ROW_FENCE: tl.constexpr = 0):
+              ASM: tl.constexpr = False, VEC: tl.constexpr = 0, ROW_FENCE: tl.constexpr = 0,
+              INSIDE: tl.constexpr = False):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
     # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
     # BLOCK receivers in raster order (TX = 0) or a tile of BLOCK / TX rows of TX receivers: a
     # warp's 32 lanes then cover 32 / TX rows, whose footprints overlap in fewer shadow-map rows
     # (cache lines) than those of 32 receivers in one row. VEC (2 or 4, separable filters on a
-    # float32 map): a footprint row as aligned vector loads (_footprint_rows).
+    # float32 map): a footprint row as aligned vector loads (_footprint_rows). INSIDE (without
+    # VEC): a program none of whose filtering receivers' footprints crosses the map's edge reads
+    # them without clamps or masks (_footprint), the others clamp as before.
     if TX == 0:
         i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
         m = i < n
@@ -842,7 +884,16 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         dark = zc > hi
         vis = tl.where(todo & lit, 1.0, vis)
         todo = todo & ~lit & ~dark
-    filtered = tl.sum(todo.to(tl.int32))
+    if INSIDE and VEC == 0:
+        # Both counts in one block reduction (BLOCK < 2**16): receivers to filter, and those of
+        # them whose footprint crosses the map's edge.
+        crossing = todo & ((bx < 0) | (bx > WS - SIZE) | (by < 0) | (by > HS - SIZE))
+        counts = tl.sum(todo.to(tl.int32) + (crossing.to(tl.int32) << 16))
+        filtered = counts & 0xFFFF
+        crossings = counts >> 16
+    else:
+        filtered = tl.sum(todo.to(tl.int32))
+        crossings = filtered
     if filtered > 0:
         gx0 = 1.0 - fx
         gy0 = 1.0 - fy
@@ -866,28 +917,18 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
             filtered_clamped = filtered - inner_count  # (clamped is todo less inner: no second reduction)
         else:
             filtered_clamped = filtered
+        if INSIDE and VEC == 0:
+            if crossings == 0:
+                # Every filtering lane's footprint lies inside the map (so the map is at least
+                # N x N); the other lanes, whose sums are dropped, read the footprint at (0, 0)
+                # of their image (or of image 0 past the last receiver).
+                acc = _footprint(map_ptr + tl.where(todo, plane, 0), tl.where(todo, bx, 0), tl.where(todo, by, 0),
+                                 HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, todo, SIZE, TAPS, GX, GY, SEPARABLE,
+                                 BLOCK, ASM, False)
+                filtered_clamped = 0
         if filtered_clamped > 0:
-            live = clamped
-            for ty in tl.static_range(SIZE):
-                if VEC > 0 and ROW_FENCE > 0 and ty > 0 and ty % ROW_FENCE == 0:  # as in _footprint_rows
-                    live = clamped & (acc == acc)
-                # Clamp-to-edge addressing; the N column offsets are shared by every row.
-                row_ptr = map_ptr + plane + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y
-                row_sum = tl.zeros((BLOCK,), dtype=tl.float32)
-                for tx in tl.static_range(SIZE):
-                    # (Lanes not filtering load nothing and leave `tex` undefined: their sums are dropped.)
-                    tex = tl.load(row_ptr + tl.minimum(tl.maximum(bx + tx, 0), WS - 1) * sm_x,
-                                  mask=live).to(tl.float32)
-                    if SEPARABLE:  # t(x, y) = Ty(y) Tx(x); the compiler keeps the 2N factors
-                        weight = _tap_weight(gx0, fx, GX, tx)
-                    else:  # TAPS holds w padded by a zero row and column on each side
-                        weight = gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
-                            + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
-                    row_sum = _add_if_lit(row_sum, zc, tex, weight, ASM)
-                if SEPARABLE:
-                    acc += _tap_weight(gy0, fy, GY, ty) * row_sum
-                else:
-                    acc += row_sum
+            acc = _footprint(map_ptr + plane, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, clamped, SIZE, TAPS,
+                             GX, GY, SEPARABLE, BLOCK, ASM, True, ROW_FENCE if VEC > 0 else 0)
         vis = tl.where(todo, tl.where(inner, inner_acc, acc) * INV_TOTAL, vis)
     tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
     tl.store(count_ptr + tl.program_id(0), filtered)  # per program: no atomics on one address
