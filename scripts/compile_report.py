@@ -50,8 +50,10 @@ def main():
     ap.add_argument("--pcf-vector", type=int, default=TK.PCF_VECTOR,
                     help="with --pcf: the footprint rows' vector loads (PCF_VECTOR: 4, 2, or 0 for one load a texel)")
     ap.add_argument("--pcf-row-fence", type=int, default=TK.PCF_ROW_FENCE, help="with --pcf: PCF_ROW_FENCE")
+    ap.add_argument("--pcf-no-inside", action="store_true", help="with --pcf: every footprint clamped (PCF_INSIDE off)")
     args = ap.parse_args()
-    TK.PCF_VECTOR, TK.PCF_ROW_FENCE = args.pcf_vector, args.pcf_row_fence
+    TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
+        0 if args.pcf_no_inside else TK.PCF_INSIDE
     if args.maxnreg is not None:
         TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
     if args.pcf:
@@ -108,11 +110,14 @@ def rows_kernel(args):
 
 
 def pcf_kernel():
-    """pcf_fused as _pcf_recipe builds it for pcf(size=8, kernel="gaussian", depth_bias=2e-4) on a GPU."""
+    """pcf_fused as _pcf_recipe builds it for pcf(size=8, kernel="gaussian", depth_bias=2e-4) on a GPU,
+    for a contiguous map, receivers and output."""
     W, _, _, factors = pcf_module._standard_filter(8, "gaussian", None)
     recipe = TK._pcf_recipe(W, factors, 2e-4, True, (TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS, TK.PCF_VECTOR, TK.PCF_MAXNREG,
-                                                   TK.PCF_ROW_FENCE), False)
-    constexprs = dict(recipe["fused_meta"])
+                                                   TK.PCF_ROW_FENCE, TK.PCF_INSIDE), False)
+    # A launch on contiguous tensors: Triton specialises integer arguments equal to 1, so the
+    # innermost strides are constants (a footprint texel an immediate offset from its row).
+    constexprs = dict(recipe["fused_meta"], sm_x=1, su_x=1, so_x=1)
     options = {"num_warps": constexprs.pop("num_warps")}
     if "maxnreg" in constexprs:
         options["maxnreg"] = constexprs.pop("maxnreg")
