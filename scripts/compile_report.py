@@ -2,7 +2,7 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes]
-    python scripts/compile_report.py --pcf [--pcf-vector 4|2|0] [--pcf-row-fence F] [--opcodes] [--sass F] [--ttgir F]
+    python scripts/compile_report.py --pcf [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
 """
