@@ -820,8 +820,8 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
     # BLOCK receivers in raster order (TX = 0) or a tile of BLOCK / TX rows of TX receivers: a
     # warp's 32 lanes then cover 32 / TX rows, whose footprints overlap in fewer shadow-map rows
     # (cache lines) than those of 32 receivers in one row. VEC (2 or 4, separable filters on a
-    # float32 map): a footprint row as aligned vector loads (_footprint_rows). INSIDE (without
-    # VEC): a program none of whose filtering receivers' footprints crosses the map's edge reads
+    # float32 map): a footprint row as aligned vector loads (_footprint_rows). INSIDE (the recipe
+    # sets it only without VEC): a program none of whose filtering receivers' footprints crosses the map's edge reads
     # them without clamps or masks (_footprint), the others clamp as before.
     if TX == 0:
         i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
@@ -884,7 +884,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         dark = zc > hi
         vis = tl.where(todo & lit, 1.0, vis)
         todo = todo & ~lit & ~dark
-    if INSIDE and VEC == 0:
+    if INSIDE:
         # Both counts in one block reduction (BLOCK < 2**16): receivers to filter, and those of
         # them whose footprint crosses the map's edge.
         crossing = todo & ((bx < 0) | (bx > WS - SIZE) | (by < 0) | (by > HS - SIZE))
@@ -893,7 +893,6 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         crossings = counts >> 16
     else:
         filtered = tl.sum(todo.to(tl.int32))
-        crossings = filtered
     if filtered > 0:
         gx0 = 1.0 - fx
         gy0 = 1.0 - fy
@@ -917,7 +916,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
             filtered_clamped = filtered - inner_count  # (clamped is todo less inner: no second reduction)
         else:
             filtered_clamped = filtered
-        if INSIDE and VEC == 0:
+        if INSIDE:
             if crossings == 0:
                 # Every filtering lane's footprint lies inside the map (so the map is at least
                 # N x N); the other lanes, whose sums are dropped, read the footprint at (0, 0)

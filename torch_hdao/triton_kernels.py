@@ -520,11 +520,17 @@ PCF_ROW_FENCE = 1
 # filtering receivers' footprints crosses the map's edge (nearly all) reads the footprint without
 # clamps or masks, a texel at its row's address plus a constant; the others clamp every texel. The
 # same texels and sums either way. At 8 x 8 the unclamped footprint is ~290 SASS instructions
-# against ~420 (TRITON_NOTES.md v10); both are compiled in, which at 8 x 8 takes 2.9 s instead of
-# 1.6 here but at 16 x 16 36 s instead of 10, hence the limit.
+# against ~420 (TRITON_NOTES.md v10); both are compiled in, which at 8 x 8 takes ~3 s instead of
+# 1.6 on the dev machine but at 16 x 16 36 s instead of 10 (`scripts/compile_report.py --pcf
+# --pcf-size N [--pcf-inside N | --pcf-no-inside]`, empty cache; BENCHMARKS.md), hence the limit.
 PCF_INSIDE = 8
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
+
+
+def pcf_layout() -> tuple:
+    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE)."""
+    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE
 
 
 def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
@@ -547,9 +553,7 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
     fkey = None if separable_factors is None else (tuple(map(float, separable_factors[0])),
                                                    tuple(map(float, separable_factors[1])))
     key = (shadow_map.shape, shadow_map.stride(), uvz.shape, uvz.stride(), uvz.dtype, uvz.device, wkey, fkey,
-           float(depth_bias), bool(skip), (PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE,
-                                             PCF_INSIDE),
-           interpreting())
+           float(depth_bias), bool(skip), pcf_layout(), interpreting())
     launch = _PCF_LAUNCHERS.get(key)
     if launch is None:
         if len(_PCF_LAUNCHERS) >= 64:
@@ -630,7 +634,8 @@ PCF_BOUNDS_ROW = 32
 def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, layout: tuple, interpret: bool) -> dict:
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
     is (receivers a program, tile width or 0, warps, vector loads' width or 0, register cap or None,
-    row fence or 0, the largest N with unclamped footprints inside the map or 0)."""
+    row fence or 0, the largest N with unclamped footprints inside the map or 0, used without vector
+    loads only)."""
     block, tile_x, warps, vector, maxnreg, row_fence, inside = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
@@ -644,7 +649,7 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
-                      TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside,
+                      TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside and not vector,
                       num_warps=warps)
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
