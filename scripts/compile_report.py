@@ -2,7 +2,7 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes]
-    python scripts/compile_report.py --pcf [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
+    python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
 """
@@ -46,18 +46,21 @@ def main():
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
     ap.add_argument("--ttgir", type=Path, default=None, help="write Triton's GPU IR (the layouts) to this file")
     ap.add_argument("--pcf", action="store_true",
-                    help="pcf_fused instead: the 8x8 Gaussian with skipping and a depth bias, the module's layout")
+                    help="pcf_fused instead: the Gaussian (--pcf-size) with skipping and a depth bias, the module's layout")
     ap.add_argument("--pcf-vector", type=int, default=TK.PCF_VECTOR,
                     help="with --pcf: the footprint rows' vector loads (PCF_VECTOR: 4, 2, or 0 for one load a texel)")
     ap.add_argument("--pcf-row-fence", type=int, default=TK.PCF_ROW_FENCE, help="with --pcf: PCF_ROW_FENCE")
+    ap.add_argument("--pcf-size", type=int, default=8, help="with --pcf: the Gaussian's N")
+    ap.add_argument("--pcf-inside", type=int, default=TK.PCF_INSIDE,
+                    help="with --pcf: PCF_INSIDE, the largest N whose interior footprints are read unclamped")
     ap.add_argument("--pcf-no-inside", action="store_true", help="with --pcf: every footprint clamped (PCF_INSIDE off)")
     args = ap.parse_args()
     TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
-        0 if args.pcf_no_inside else TK.PCF_INSIDE
+        0 if args.pcf_no_inside else args.pcf_inside
     if args.maxnreg is not None:
         TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
     if args.pcf:
-        kernel, constexprs, pointers, attrs, options = pcf_kernel()
+        kernel, constexprs, pointers, attrs, options = pcf_kernel(args.pcf_size)
     else:
         kernel, constexprs, pointers, attrs, options = rows_kernel(args)
     names = kernel.arg_names
@@ -75,7 +78,7 @@ def main():
         sass = subprocess.run([tool, "-sass", f.name], capture_output=True, text=True, check=True).stdout
     regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
-    what = f"pcf_fused 8x8 Gaussian, vector {args.pcf_vector}" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+    what = f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, vector {args.pcf_vector}" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
     print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")
@@ -109,12 +112,11 @@ def rows_kernel(args):
     return TK._kernels()[4], constexprs, pointers, (*pointers, "plane", "copy_stride", "source_stride"), options
 
 
-def pcf_kernel():
-    """pcf_fused as _pcf_recipe builds it for pcf(size=8, kernel="gaussian", depth_bias=2e-4) on a GPU,
+def pcf_kernel(size: int = 8):
+    """pcf_fused as _pcf_recipe builds it for pcf(size=size, kernel="gaussian", depth_bias=2e-4) on a GPU,
     for a contiguous map, receivers and output."""
-    W, _, _, factors = pcf_module._standard_filter(8, "gaussian", None)
-    recipe = TK._pcf_recipe(W, factors, 2e-4, True, (TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS, TK.PCF_VECTOR, TK.PCF_MAXNREG,
-                                                   TK.PCF_ROW_FENCE, TK.PCF_INSIDE), False)
+    W, _, _, factors = pcf_module._standard_filter(size, "gaussian", None)
+    recipe = TK._pcf_recipe(W, factors, 2e-4, True, TK.pcf_layout(), False)
     # A launch on contiguous tensors: Triton specialises integer arguments equal to 1, so the
     # innermost strides are constants (a footprint texel an immediate offset from its row).
     constexprs = dict(recipe["fused_meta"], sm_x=1, su_x=1, so_x=1)
