@@ -4,7 +4,9 @@ compiler and ptxas, and report compile time, registers, spill stack and SASS ins
     python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes]
     python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
-1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag).
+1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag). The launch is
+the one ``hdao`` or ``pcf`` makes on contiguous tensors, captured on the CPU, and is compiled as
+Triton specialises it (integers equal to 1 as constants, multiples of 16 marked so).
 """
 
 import argparse
@@ -23,14 +25,13 @@ from triton.backends.compiler import GPUTarget
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from torch_hdao import reduced  # noqa: E402
+import torch  # noqa: E402
+
 from torch_hdao import triton_kernels as TK  # noqa: E402
-from torch_hdao.pattern import default_kernel_scale  # noqa: E402
 
-pcf_module = importlib.import_module("torch_hdao.pcf")  # the module, not the function torch_hdao exports
-
-FLOATS = {"bias32", "accept", "reject", "accept_hi", "accept_lo", "reject_hi", "reject_lo", "accept_angle", "norm", "intensity"}
-
+# The modules, not the functions torch_hdao exports under their names.
+hdao_module = importlib.import_module("torch_hdao.hdao")
+pcf_module = importlib.import_module("torch_hdao.pcf")
 
 def main():
     ap = argparse.ArgumentParser()
@@ -60,12 +61,12 @@ def main():
     if args.maxnreg is not None:
         TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
     if args.pcf:
-        kernel, constexprs, pointers, attrs, options = pcf_kernel(args.pcf_size)
+        kernel, constexprs, types, divisible, options = pcf_kernel(args.pcf_size)
     else:
-        kernel, constexprs, pointers, attrs, options = rows_kernel(args)
+        kernel, constexprs, types, divisible, options = rows_kernel(args)
     names = kernel.arg_names
-    signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
-    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in attrs}
+    signature = {n: "constexpr" if n in constexprs else types[n] for n in names}
+    attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in divisible}
     t0 = time.time()
     compiled = triton.compile(triton.compiler.ASTSource(fn=kernel, signature=signature, constexprs=constexprs,
                                                         attrs=attrs), target=GPUTarget("cuda", 90, 32), options=options)
@@ -92,40 +93,64 @@ def main():
         print(" ".join(f"{k}:{v}" for k, v in hist.most_common()))
 
 
+def _captured(call, kernel_name: str):
+    """The launch of ``kernel_name`` that ``call()`` makes, captured instead of run: hdao and pcf
+    on CPU tensors, with the Triton path forced and every launch recorded as (prepared, tensors)."""
+    seen = []
+    saved = TK.usable, TK._launch_prepared, pcf_module._resolve_method
+    TK.usable = lambda device: True
+    TK._launch_prepared = lambda prepared, tensors: seen.append((prepared, tensors))
+    pcf_module._resolve_method = lambda *a, **k: "triton"
+    try:
+        call()
+    finally:
+        TK.usable, TK._launch_prepared, pcf_module._resolve_method = saved
+        hdao_module._TRITON_CALLS.clear()
+        TK._PCF_LAUNCHERS.clear()
+    found = [(p, t) for p, t in seen if p[0].__name__ == kernel_name]
+    return as_launched(*found[0])
+
+
+def as_launched(prepared: tuple, tensors: tuple):
+    """(kernel, constexprs, argument types, arguments divisible by 16, options) as Triton
+    specialises this launch: 16-byte aligned pointers; integer arguments equal to 1 become
+    constants and multiples of 16 are marked so, except those the kernel keeps at run time
+    (``do_not_specialize``)."""
+    kernel, _, scalars, meta, _ = prepared
+    names = [p.name for p in kernel.params]
+    run_time = [p for p in kernel.params if not p.is_constexpr]
+    constexprs = {k: v for k, v in meta.items() if k in names}
+    options = {k: v for k, v in meta.items() if k not in names}
+    types = {torch.float32: "*fp32", torch.float64: "*fp64", torch.int32: "*i32", torch.int8: "*i8",
+             torch.float16: "*fp16", torch.bfloat16: "*bf16"}
+    signature = {p.name: types[t.dtype] for p, t in zip(run_time, tensors)}
+    divisible = list(signature)
+    for p, value in zip(run_time[len(tensors):], scalars):
+        signature[p.name] = "fp32" if type(value) is float else "i32"
+        if type(value) is int and not p.do_not_specialize:
+            if value == 1:
+                constexprs[p.name] = 1
+            elif value % 16 == 0:
+                divisible.append(p.name)
+    return kernel, constexprs, signature, tuple(divisible), options
+
+
 def rows_kernel(args):
-    """hdao_rows at 1920x1080 as _hdao_recipe builds it: (kernel, constexprs, pointer types, the
-    arguments divisible by 16, options)."""
-    sources = 2 if args.normals else 1
-    plan = TK._hdao_plan(1080, 1920, args.rings, default_kernel_scale(1080, 1920), sources, 32, TK.HDAO_ROWS_VECTOR)
-    constexprs = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=args.normals,
-                      REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,
-                      GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=args.keys,
-                      BOUNDS=TK._bounds_layout(plan, 32) if TK.HDAO_BOUNDS else None,
-                      FACTORS=TK.HDAO_FACTORS and args.normals,
-                      QSCALE=2.0 ** reduced.step_log2(0.00312, 0.43) if args.reduced else 0.0,
-                      ADDMAX=TK.HDAO_ADDMAX and not args.no_addmax)
-    pointers = {"src_ptr": "*fp32", "normal_ptr": "*fp32", "out_ptr": "*fp32", "flag_ptr": "*i8"}
-    options = {"num_warps": args.warps, "enable_fp_fusion": False}
-    if TK.HDAO_MAXNREG:
-        options["maxnreg"] = TK.HDAO_MAXNREG
-    # As a launch specialises them: aligned pointers, the scratch strides multiples of 16.
-    return TK._kernels()[4], constexprs, pointers, (*pointers, "plane", "copy_stride", "source_stride"), options
+    """hdao_rows as ``hdao`` launches it at 1920x1080 with skipping, on contiguous float32 depth
+    (and normals), with the module's settings as the flags set them."""
+    TK.HDAO_ROWS_WARPS, TK.HDAO_KEYS, TK.HDAO_ADDMAX = args.warps, args.keys, TK.HDAO_ADDMAX and not args.no_addmax
+    depth = torch.rand(1, 1, 1080, 1920)
+    normals = torch.randn(1, 3, 1080, 1920) if args.normals else None
+    return _captured(lambda: hdao_module.hdao(depth, normals=normals, near=0.1, far=100.0, rings=args.rings,
+                                              engine="triton", skip=True,
+                                              precision="reduced" if args.reduced else "exact"), "hdao_rows")
 
 
 def pcf_kernel(size: int = 8):
-    """pcf_fused as _pcf_recipe builds it for pcf(size=size, kernel="gaussian", depth_bias=2e-4) on a GPU,
-    for a contiguous map, receivers and output."""
-    W, _, _, factors = pcf_module._standard_filter(size, "gaussian", None)
-    recipe = TK._pcf_recipe(W, factors, 2e-4, True, TK.pcf_layout(), False)
-    # A launch on contiguous tensors: Triton specialises integer arguments equal to 1, so the
-    # innermost strides are constants (a footprint texel an immediate offset from its row).
-    constexprs = dict(recipe["fused_meta"], sm_x=1, su_x=1, so_x=1)
-    options = {"num_warps": constexprs.pop("num_warps")}
-    if "maxnreg" in constexprs:
-        options["maxnreg"] = constexprs.pop("maxnreg")
-    pointers = {"map_ptr": "*fp32", "uvz_ptr": "*fp32", "out_ptr": "*fp32", "count_ptr": "*i32", "bounds_ptr": "*fp32",
-                "bias64_ptr": "*fp64"}
-    return TK._kernels()[3], constexprs, pointers, tuple(pointers), options
+    """pcf_fused as ``pcf(size=size, kernel="gaussian", depth_bias=2e-4)`` launches it on a
+    contiguous 1024 x 1024 map and 1920 x 1080 receivers."""
+    shadow_map, uvz = torch.rand(1, 1, 1024, 1024), torch.rand(1, 3, 1080, 1920)
+    return _captured(lambda: pcf_module.pcf(shadow_map, uvz, size=size, kernel="gaussian", depth_bias=2e-4), "pcf_fused")
 
 
 if __name__ == "__main__":
