@@ -39,6 +39,33 @@ def host_time(fn, calls=200):
     return host
 
 
+def pipelined_time(fn, calls=50):
+    """Microseconds a call over ``calls`` back-to-back calls between two CUDA events, with no
+    synchronisation between them: where the host keeps ahead of the GPU, the GPU's time a call
+    (as a loop of calls, or a harness that does not wait for each, sees it)."""
+    fn()
+    torch.cuda.synchronize()
+    a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+    a.record()
+    for _ in range(calls):
+        fn()
+    b.record()
+    torch.cuda.synchronize()
+    return a.elapsed_time(b) / calls * 1e3
+
+
+def do_bench_time(fn):
+    """Triton's ``do_bench`` (an L2 flush before each call, CUDA events, the median) in
+    microseconds: how a Triton user would time it. None where this Triton lacks it."""
+    try:
+        from triton.testing import do_bench
+
+        return do_bench(fn, return_mode="median") * 1e3
+    except Exception as exc:  # a measurement aid only
+        print(f"do_bench failed: {type(exc).__name__}: {exc}", flush=True)
+        return None
+
+
 def graph_time(fn, repeats=50):
     """Median time of ``fn`` replayed as a CUDA graph: the call without its host cost (what the
     GPU needs), or None when it cannot be captured."""
@@ -116,9 +143,18 @@ def main():
     kw = dict(near=s.near, far=s.far)
 
     def add(name, fn, repeats=50, **extra):
+        # "us": each call timed alone (synchronised, as bench.measure does); "pipelined_us":
+        # back-to-back calls; "do_bench_us": triton.testing.do_bench. Only the Triton rows get
+        # the last two (the baselines take milliseconds a call).
         us = timed(fn, repeats)
-        rows.append({"case": name, "us": round(us, 1), **extra})
-        print(f"{name:72s} {us:10.1f} us", flush=True)
+        row = {"case": name, "us": round(us, 1), **extra}
+        if "triton" in name:
+            row["pipelined_us"] = round(pipelined_time(fn), 1)
+            bench = do_bench_time(fn)
+            row["do_bench_us"] = None if bench is None else round(bench, 1)
+        rows.append(row)
+        print(f"{name:72s} {us:10.1f} us  pipelined {row.get('pipelined_us')}  do_bench {row.get('do_bench_us')}",
+              flush=True)
         return us
 
     parts = set(args.parts.split(","))
