@@ -33,6 +33,7 @@ from torch_hdao import triton_kernels as TK  # noqa: E402
 hdao_module = importlib.import_module("torch_hdao.hdao")
 pcf_module = importlib.import_module("torch_hdao.pcf")
 
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--normals", action="store_true", help="two sources and the early-rejection test")
