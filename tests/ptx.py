@@ -145,8 +145,9 @@ def run(asm: str, constraints: str, inputs: list, memory: tuple[int, np.ndarray]
         name = parts[0]
 
         def write(dest: str, value) -> None:
-            value = np.asarray(value).astype(np.uint32)
-            regs[dest] = np.where(guard, value, regs[dest]) if dest in regs else value
+            if dest not in regs:
+                raise KeyError(f"destination {dest!r} was not declared")
+            regs[dest] = np.where(guard, np.asarray(value).astype(np.uint32), regs[dest])
 
         def write_pred(dest: str, value) -> None:
             preds[dest] = np.where(guard, value, preds[dest])

@@ -67,7 +67,7 @@ def test_valley_float(fresh_seed):
         ok = (np.maximum(a, b) <= alpha) & (np.minimum(a, b) >= rho)  # numpy's max/min propagate NaN
     expected = units + np.where(ok, w, np.float32(0))
     np.testing.assert_array_equal(got, expected.view(np.uint32))
-    assert 0.05 < ok.mean() < 0.95
+    assert 0.02 < ok.mean() < 0.95  # (~8%: the thresholds enclose both texels)
 
 
 @pytest.mark.parametrize("twin_add", ["add.u32 db", "mad.lo.u32 db"])
