@@ -38,10 +38,9 @@ def main():
     u, v, z = uvz[:, 0].double(), uvz[:, 1].double(), uvz[:, 2]
     valid = ~(u.isnan() | v.isnan() | z.isnan())
 
-    def base(t, extent):  # the footprint's first texel, as pcf() and the kernel compute it
-        return torch.floor(torch.nan_to_num(t * extent, nan=0.0).clamp(-2.0**24, extent + 2.0**24) - 0.5 - (n - 2) / 2)
-
-    bx, by = base(u, ws).long(), base(v, hs).long()
+    # The footprints' first texels, as pcf() and the kernel form them.
+    (bx, _), (by, _) = (pcf_module._footprint_base(t, torch.tensor(float(e), dtype=torch.float64), n, torch.float32)
+                        for t, e in ((u, ws), (v, hs)))
     crossing = valid & ((bx < 0) | (bx > ws - n) | (by < 0) | (by > hs - n))
     zc = pcf_module._compare_depth(z, 2e-4)
     lit, dark = pcf_module._footprint_bounds(shadow_map, bx, by, zc, zc, n)

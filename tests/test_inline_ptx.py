@@ -8,8 +8,10 @@ a snippet added without a case below fails ``test_every_inline_asm_has_a_case``.
 
 import numpy as np
 import pytest
+import torch
 
 import ptx
+from torch_hdao import reduced
 
 CALLS = ptx.inline_asm_calls()
 
@@ -85,11 +87,11 @@ def test_valley_keys(fresh_seed, twin_add):
     np.testing.assert_array_equal(got, (units + np.where(ok, w, np.float32(0))).view(np.uint32))
     assert 0.05 < ok.mean() < 0.95
 
-    # On floats: the keys of _key and the interval of _key_interval, written again here from
-    # their comments (order-preserving int32 keys; count = key(alpha) - key(rho) + 1, 0 if none).
+    # On floats: order-preserving keys (torch_hdao.reduced's, the kernel's _key) and the interval
+    # of _key_interval, written again here from its comment (count = key(alpha) - key(rho) + 1,
+    # 0 if none). The expected sums come from the float compares alone.
     def key(x):
-        bits = x.view(np.int32)
-        return np.where(bits < 0, bits ^ 0x7FFFFFFF, bits).astype(np.int32)
+        return reduced._key(torch.from_numpy(x)).numpy().astype(np.int32)
 
     fa, fb = _special_floats(rng, n), _special_floats(rng, n)
     # Thresholds as _thresholds makes them: a zero alpha is +0, a zero rho is -0 (the extreme
@@ -114,8 +116,6 @@ def test_valley_packed(fresh_seed):
     """_valley_packed: per 16-bit lane (low lane: the first sum), + weight where
     max((a - lo) mod 2**16, (b - lo) mod 2**16) < count, counts up to COUNT_LIMIT (the
     definition in torch_hdao.reduced); the asm compares the clamped lanes as float16."""
-    from torch_hdao.reduced import COUNT_LIMIT
-
     rng = np.random.default_rng(fresh_seed)
     n = 40000
     call = _call("_valley_packed")
@@ -127,9 +127,9 @@ def test_valley_packed(fresh_seed):
         return x
 
     a, b, nlo = lanes(), lanes(), lanes()
-    count = rng.integers(0, COUNT_LIMIT + 1, (2, n))
+    count = rng.integers(0, reduced.COUNT_LIMIT + 1, (2, n))
     edge = rng.random((2, n)) < 0.3
-    count[edge] = rng.choice([0, 1, 2, 1023, 1024, COUNT_LIMIT], edge.sum())
+    count[edge] = rng.choice([0, 1, 2, 1023, 1024, reduced.COUNT_LIMIT], edge.sum())
     word = lambda x: (x[0] | (x[1] << 16)).astype(np.uint32)  # noqa: E731
     u_lo, u_hi, w = _units(rng, n), _units(rng, n), np.full(n, 0.5, np.float32)
     inputs = [u_lo, u_hi, word(a), word(b), word(nlo), word(count), w]

@@ -446,23 +446,12 @@ def pcf(
     texels = shadow_map.to(work).reshape(-1)
     u, v, z = uvz[:, 0].to(work), uvz[:, 1].to(work), uvz[:, 2].to(work)
     nan_receiver = torch.isnan(u) | torch.isnan(v) | torch.isnan(z)
-    # Texel coordinates in float64. Positions are clamped to 2**24 texels past the edge, which tames
-    # infinities and leaves every result unchanged: there every texel is the edge texel, and the
-    # receiver-plane offsets (texel slot minus position) keep their exact fractions.
     half_span = (size - 2) / 2
-    limit = float(2**24)
 
     # Sizes as float64 tensors: a traced graph would otherwise carry them as float32 scalars.
     ws_t, hs_t = (torch.full((), e, dtype=torch.float64, device=uvz.device) for e in (ws, hs))
-
-    def base_and_fraction(t: torch.Tensor, extent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        p = torch.minimum(torch.nan_to_num(t.double() * extent, nan=0.0).clamp(min=-limit), extent + limit)
-        start = p - 0.5 - half_span
-        base = torch.floor(start)
-        return base.long(), (start - base).to(work)
-
-    bx, fx = base_and_fraction(u, ws_t)
-    by, fy = base_and_fraction(v, hs_t)
+    bx, fx = _footprint_base(u, ws_t, size, work)
+    by, fy = _footprint_base(v, hs_t, size, work)
     traced = tracing()
     if traced and work == torch.float32 and float(depth_bias) != 0.0:
         # Exported graphs have no nextafter: compare in float64, which is exact for float32 data.
@@ -522,6 +511,21 @@ def pcf(
     if return_stats:
         return out, PCFStats(total, filtered, method, n_samples)
     return out
+
+
+def _footprint_base(t: torch.Tensor, extent: torch.Tensor, size: int, work: torch.dtype
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first texel (int64) of an N x N footprint along one axis and the bilinear fraction (in
+    ``work``) at normalised coordinate ``t``, for a map ``extent`` texels long (a float64 tensor);
+    the Triton kernel forms the same values."""
+    # Texel coordinates in float64. Positions are clamped to 2**24 texels past the edge, which tames
+    # infinities and leaves every result unchanged: there every texel is the edge texel, and the
+    # receiver-plane offsets (texel slot minus position) keep their exact fractions.
+    limit = float(2**24)
+    p = torch.minimum(torch.nan_to_num(t.double() * extent, nan=0.0).clamp(min=-limit), extent + limit)
+    start = p - 0.5 - (size - 2) / 2
+    base = torch.floor(start)
+    return base.long(), (start - base).to(work)
 
 
 def _plane_offset(i: int, half_span: float, frac: torch.Tensor, slope: torch.Tensor) -> torch.Tensor:
