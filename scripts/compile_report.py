@@ -1,7 +1,7 @@
 """Compile the HDAO row kernel for the H100 (sm_90) on a machine without a GPU, with Triton's own
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
-    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes]
+    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes] [--branches]
     python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag). The launch is
@@ -45,6 +45,8 @@ def main():
     ap.add_argument("--reduced", action="store_true", help="precision='reduced': the packed 16-bit valley test")
     ap.add_argument("--no-addmax", action="store_true", help="the key test without the fused add-max (HDAO_ADDMAX)")
     ap.add_argument("--opcodes", action="store_true", help="also count the SASS opcodes (the pair loop's mix)")
+    ap.add_argument("--branches", action="store_true",
+                    help="also list the forward branches over 50 instructions (index, target, instructions skipped)")
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
     ap.add_argument("--ttgir", type=Path, default=None, help="write Triton's GPU IR (the layouts) to this file")
     ap.add_argument("--pcf", action="store_true",
@@ -88,6 +90,15 @@ def main():
         args.sass.write_text(sass)
     if args.ttgir:
         args.ttgir.write_text(compiled.asm["ttgir"])
+    if args.branches:
+        # Instruction i of the listing, by address; a branch's target is an address.
+        listing = re.findall(r"^\s+/\*([0-9a-f]+)\*/\s+([^;]*);", sass, flags=re.M)
+        index = {int(a, 16): i for i, (a, _) in enumerate(listing)}
+        for i, (_, text) in enumerate(listing):
+            target = re.search(r"\bBRA (?:!?P\d, )?0x([0-9a-f]+)$", text.strip())
+            if target and index.get(int(target.group(1), 16), i) - i > 50:
+                j = index[int(target.group(1), 16)]
+                print(f"branch at {i} ({text.strip()}) to {j}: skips {j - i - 1} of {len(listing)}")
     if args.opcodes:
         ops = re.findall(r"^\s+/\*[0-9a-f]+\*/\s+(?:@!?U?P\w+\s+)?([A-Z][A-Z0-9_]*(?:\.[A-Z0-9_]+)*)", sass, flags=re.M)
         hist = Counter(op.split(".")[0] for op in ops)
