@@ -70,6 +70,10 @@ def test_quick_writes_well_formed_output(tmp_path):
     sweep = [r for r in ran if r.get("sweep") == "active_fraction"]
     assert {r["skip"] for r in sweep} == {True, False} and len({r["active_fraction"] for r in sweep}) >= 3
     assert {r["skip"] for r in ran if r.get("sweep") == "scattered_tiles"} == {True, False}
+    with_normals = [r for r in ran if r.get("sweep") == "normals"]
+    assert {r["skip"] for r in with_normals} == {True, False} and all(r["normals"] for r in with_normals)
+    assert bench.main(["--summary", str(out)]) == 0
+    assert "| with normals |" in (out / "summary.md").read_text()
     ran = [r for r in ran if not r.get("sweep")]
     assert {r["variant"] for r in ran if r["op"] == "hdao"} == {"shift", "index", "unfold"}
     # Every engine in float32 and half precision; quick compiles the shift engine.

@@ -341,30 +341,45 @@ def scattered_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> 
     return torch.where(tiles.repeat_interleave(32, 0).repeat_interleave(32, 1)[:h, :w], depth, wall)
 
 
-@functools.lru_cache(maxsize=4)
 def _scene_depth(h: int, w: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The scene's depth and hit mask, rendered once per size (ray casting a 1080p scene takes
-    seconds; every fraction of the sweep reuses it)."""
-    s = scenes.render(h, w, seed=seed, dtype=torch.float64)
+    """The scene's depth and hit mask (:func:`_scene`)."""
+    s = _scene(h, w, seed)
     return s.depth, s.hit
 
 
+@functools.lru_cache(maxsize=4)
+def _scene(h: int, w: int, seed: int) -> scenes.Scene:
+    """The built-in scene in float64, rendered once per size (ray casting a 1080p scene takes
+    seconds; every scene of the sweep reuses it)."""
+    return scenes.render(h, w, seed=seed, dtype=torch.float64)
+
+
 def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> list[Config]:
-    """HDAO with and without skipping against the active fraction of tiles (same inputs)."""
+    """HDAO with and without skipping against the active fraction of tiles (same inputs): depth
+    only on the columns and scattered-tiles scenes, and the built-in scene with its normals, where
+    the early-rejection test leaves about a quarter of the tiles active."""
     configs = []
     for b, h, w in shapes:
-        scenes_ = [("active_fraction", active_fraction_depth(f, h, w)) for f in (0.1, 0.3, 0.5, 1.0)]
-        scenes_.append(("scattered_tiles", scattered_tiles_depth(0.12, h, w)))
-        for sweep, depth in scenes_:
+        scenes_ = [("active_fraction", active_fraction_depth(f, h, w), None) for f in (0.1, 0.3, 0.5, 1.0)]
+        scenes_.append(("scattered_tiles", scattered_tiles_depth(0.12, h, w), None))
+        scene = _scene(h, w, 0)
+        scenes_.append(("normals", scene.depth, scene.normals))
+        for sweep, depth, normals in scenes_:
             d = depth.to(device).float().expand(b, 1, h, w).contiguous()
-            _, stats = hdao(d, return_stats=True)
+            n = None if normals is None else normals.to(device).float().expand(b, 3, h, w).contiguous()
+            _, stats = hdao(d, normals=n, return_stats=True)
             for skip in (True, False):
-                def fn(d=d, skip=skip):
-                    return hdao(d, skip=skip)
+                def fn(d=d, n=n, skip=skip):
+                    return hdao(d, normals=n, skip=skip)
 
-                configs.append(Config("hdao", "auto", fn, None, (b, h, w), torch.float32, False, rings=4, normals=False,
+                configs.append(Config("hdao", "auto", fn, None, (b, h, w), torch.float32, False, rings=4,
+                                      normals=n is not None,
                                       extra={"skip": skip, "active_fraction": stats.active_fraction, "sweep": sweep}))
     return configs
+
+
+# The skipping sweep's scenes, as the summary names them.
+SKIP_SCENES = {"active_fraction": "columns", "scattered_tiles": "scattered tiles", "normals": "with normals"}
 
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -605,6 +620,8 @@ def _plot(records: list[dict[str, Any]], out: Path, meta: dict[str, Any]) -> Non
 def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     """Condensed markdown of a run: the tables BENCHMARKS.md quotes."""
     def f(v, d=3):
+        if isinstance(v, float) and abs(v) >= 10**d:  # 1003, not 1e+03
+            return str(round(v))
         return "" if v is None else (f"{v:.{d}g}" if isinstance(v, float) else str(v))
 
     def time_cells(sel: list[dict[str, Any]], variants) -> list[str]:
@@ -701,17 +718,18 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                     cells = time_cells(sel, methods)
                     out.append(f"| {list(shape)} | {size} | {kernel} | " + " | ".join(cells) + f" | {f(max(r['err_vs_exact'] or 0 for r in sel))} |")
         out.append("")
-    sw = [r for r in records if r.get("sweep") in ("active_fraction", "scattered_tiles") and r["time_ms"]]
+    sw = [r for r in records if r.get("sweep") in SKIP_SCENES and r["time_ms"]]
     if sw:
-        out += ["**Skipping against the active fraction** (HDAO ring 4, depth only, engine auto; scene: the "
-                "built-in scene in the leftmost columns or in scattered 32x32 tiles, a wall elsewhere)", "",
+        out += ["**Skipping against the active fraction** (HDAO ring 4, engine auto; scene: the built-in scene "
+                "in the leftmost columns or in scattered 32x32 tiles, a wall elsewhere, depth only; or the whole "
+                "built-in scene with its normals)", "",
                 "| shape | scene | active tiles | skip=True ms | skip=False ms | ratio |", "|---|---|---|---|---|---|"]
         for sweep, frac in sorted({(r["sweep"], r["active_fraction"]) for r in sw}):
             pair = [r for r in sw if r["sweep"] == sweep and r["active_fraction"] == frac]
             on = next((r for r in pair if r["skip"]), None)
             off = next((r for r in pair if not r["skip"]), None)
             if on and off:
-                scene = "columns" if sweep == "active_fraction" else "scattered tiles"
+                scene = SKIP_SCENES[sweep]
                 out.append(f"| {on['shape']} | {scene} | {frac:.2f} | {f(on['time_ms'])} | {f(off['time_ms'])} | "
                            f"{on['time_ms'] / off['time_ms']:.2f} |")
         out.append("")
