@@ -620,7 +620,7 @@ def _plot(records: list[dict[str, Any]], out: Path, meta: dict[str, Any]) -> Non
 def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     """Condensed markdown of a run: the tables BENCHMARKS.md quotes."""
     def f(v, d=3):
-        if isinstance(v, float) and abs(v) >= 10**d:  # 1003, not 1e+03
+        if isinstance(v, float) and math.isfinite(v) and abs(v) >= 10**d:  # 1003, not 1e+03
             return str(round(v))
         return "" if v is None else (f"{v:.{d}g}" if isinstance(v, float) else str(v))
 
