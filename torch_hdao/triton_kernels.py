@@ -645,6 +645,9 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
         for i in range(size - 1):
             taps[j + 1][i + 1] = float(W[j][i])
     wx, wy = factors if factors is not None else ([0.0] * (size - 1), [0.0] * (size - 1))
+    # Both kernels' fused multiply-adds stated, not left to Triton's default (which 3.9 warns
+    # about and 3.10 turns off): PCF's sums need only stay within 1e-6 of the reference, and
+    # every timing so far had them.
     fused_meta = dict(SIZE=size, TAPS=tuple(tuple(r) for r in taps), GX=(0.0, *map(float, wx), 0.0),
                       GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
@@ -653,8 +656,6 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       num_warps=warps, enable_fp_fusion=True)
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
-    # Fused multiply-adds stated, not left to this Triton's default (which 3.10 turns off): PCF's
-    # weighted sums need only stay within 1e-6 of the reference, and every timing so far had them.
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True)
     return dict(kernels=(bounds_k, fused_k), fused_meta=fused_meta, bounds_meta=bounds_meta, bias32=f32(depth_bias),
                 key=(W, factors, has_bias, skip, layout))
