@@ -1,9 +1,9 @@
 """How often ``hdao_rows`` takes its threshold search (``_search``, ~3400 SASS instructions): where
 the float32 proof of a pixel's candidate thresholds fails (``_thresholds`` in triton_jit.py, its
 arithmetic written again here in torch). A warp runs the search when one of its 32 threads needs
-it; a thread holds a column of 4 pixels, and a warp 4 rows of 32 columns of a tile. On the CPU,
-for the benchmark's 1080p scene, both sources: camera Z, and ``z + n.z * normal_scale`` (the normal
-test's, which runs the same code a second time).
+it; a thread holds a column of 4 pixels, and a warp (this script assumes Triton's layout) 4 rows
+of 32 columns of a tile. On the CPU, for the benchmark's 1080p scene, both sources: camera Z, and
+``z + n.z * normal_scale`` (the normal test's, which runs the same code a second time).
 
     python scripts/threshold_proof.py [--size 1080x1920]
 """
