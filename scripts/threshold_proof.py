@@ -16,18 +16,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from torch_hdao import scenes  # noqa: E402
+from torch_hdao import reduced, scenes  # noqa: E402
 from torch_hdao import triton_kernels as TK  # noqa: E402
 from torch_hdao.depth import camera_z  # noqa: E402
 
 
-def key(x: torch.Tensor) -> torch.Tensor:  # int32 keys in the floats' order, as the kernel's _key
-    bits = x.view(torch.int32)
-    return torch.where(bits < 0, bits ^ 0x7FFFFFFF, bits)
-
-
-def unkey(k: torch.Tensor) -> torch.Tensor:
-    return torch.where(k < 0, k ^ 0x7FFFFFFF, k).view(torch.float32)
+def key(x: torch.Tensor) -> torch.Tensor:
+    """torch_hdao.reduced's order keys as int32, so that ``key - 1`` wraps as the kernel's does."""
+    return reduced._key(x).to(torch.int32)
 
 
 def proof_holds(c: torch.Tensor, accept: float, reject: float) -> torch.Tensor:
@@ -37,8 +33,8 @@ def proof_holds(c: torch.Tensor, accept: float, reject: float) -> torch.Tensor:
     ka = key((c64 - (accept_hi + accept_lo)).float())
     kr = key((c64 - (reject_hi + reject_lo)).float())
     acc, rej = torch.tensor(accept, dtype=torch.float32), torch.tensor(reject, dtype=torch.float32)
-    ok = ((c - unkey(ka - 1)) > acc) & ~((c - unkey(ka + 1)) > acc) \
-        & ~((c - unkey(kr - 1)) < rej) & ((c - unkey(kr + 1)) < rej)
+    ok = ((c - reduced._unkey(ka - 1)) > acc) & ~((c - reduced._unkey(ka + 1)) > acc) \
+        & ~((c - reduced._unkey(kr - 1)) < rej) & ((c - reduced._unkey(kr + 1)) < rej)
     return ok | (c != c)
 
 
