@@ -105,6 +105,36 @@ def test_non_finite_camera_z_matches_reference(fresh_seed):
             assert torch.equal(out, outs32[0])
 
 
+@pytest.mark.parametrize("loop", ["pairs", "quads"])
+def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop):
+    """The CPU shift engine runs windows below torch's parallel grain a gather location (four
+    pairs) at a time, larger ones a pair at a time. Each loop forced on its own, whole image and
+    tiled, depth only and with normals, at a non-integer scale and with NaN and infinite holes:
+    against the float64 reference, and float32 bit for bit alike across engines and tilings."""
+    import torch_hdao.hdao_engines as E
+
+    monkeypatch.setattr(E, "_CPU_GRAIN", 0 if loop == "pairs" else 1 << 62)
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = 5 + 0.3 * torch.rand(2, 1, 75, 101, generator=g, dtype=torch.float64)
+    holes = torch.rand(z.shape, generator=g)
+    z[holes < 0.02] = float("nan")
+    z[(holes >= 0.02) & (holes < 0.03)] = float("inf")
+    z[:, :, :32, 32:64] = 5.0  # a flat tile, which skipping leaves out
+    n = torch.nn.functional.normalize(torch.randn(2, 3, 75, 101, generator=g, dtype=torch.float64), dim=1)
+    for nrm in [None, n]:
+        kw = dict(convention="linear", kernel_scale=(1.37, 0.81), rings=4)
+        want = hdao_reference(z, nrm, linear=True, rings=4, kernel_scale=(1.37, 0.81))
+        assert (want < 1).any() and (want == 1).any()
+        outs32 = [hdao(z.float(), normals=None if nrm is None else nrm.float(), engine="unfold", skip=False, **kw)]
+        for skip in (True, False):
+            torch.testing.assert_close(hdao(z, normals=nrm, engine="shift", skip=skip, **kw), want, rtol=0,
+                                       atol=1e-12, msg=f"{loop} skip={skip}")
+            outs32.append(hdao(z.float(), normals=None if nrm is None else nrm.float(), engine="shift", skip=skip,
+                               **kw))
+        for out in outs32[1:]:
+            assert torch.equal(out, outs32[0]), loop
+
+
 def _linear(z):
     return z[None, None].double()
 

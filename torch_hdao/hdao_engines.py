@@ -11,6 +11,7 @@ edge replication, which is the spec's clamp-to-edge addressing.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 
@@ -110,14 +111,23 @@ def _window_last(src: torch.Tensor, reach: int, dx: int, dy: int, h: int, w: int
 
 
 def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar,
-                units: torch.Tensor, window: Callable[..., torch.Tensor], h: int, w: int) -> torch.Tensor:
-    """The shift engine's loop, for either layout (``window`` picks the shifted view)."""
+                units: torch.Tensor, window: Callable[..., torch.Tensor], yx_dims: tuple[int, int], h: int,
+                w: int) -> torch.Tensor:
+    """The shift engine's loop, for either layout (``window`` picks the shifted view, ``yx_dims``
+    are the sources' row and column dimensions)."""
     # On the CPU, comparisons that make bool tensors and bool-to-float adds run several times
     # slower than float arithmetic (18-23 us against 3-4 us at 144x192, torch 2.13), so there the
     # test is formed in floats: the same predicate, bit for bit (see _valley_indicator).
     in_floats = units.device.type == "cpu" and not tracing()
+    # A window below torch's parallel grain runs each operation on one core, and its cost is
+    # mostly the operation's fixed overhead: then the four pairs of a gather location go
+    # through every operation together.
+    by_quads = in_floats and units.numel() < _CPU_GRAIN
     for src in sources:
         centre = window(src, reach, 0, 0, h, w)
+        if by_quads:
+            _quad_sums(src, centre, pairs, reach, accept, reject, units, window, yx_dims, h, w)
+            continue
         for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
             to_main = centre - window(src, reach, mdx, mdy, h, w)
             to_twin = centre - window(src, reach, tdx, tdy, h, w)
@@ -131,20 +141,66 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     return units
 
 
+# torch's CPU kernels split an elementwise operation across threads only above this many elements
+# (at::internal::GRAIN_SIZE).
+_CPU_GRAIN = 32768
+
+
+@functools.lru_cache(maxsize=64)
+def _quad_weights(pairs: ValleyPairs, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+    """Per gather location, its four pairs' weights as a (4,) tensor in ``[dy][dx]`` order of the
+    main quad's texels. :func:`~torch_hdao.pattern.valley_pairs` makes the four pairs of a location
+    from its main quad's component ``(dx, dy)`` and its twin quad's ``(1 - dx, 1 - dy)``."""
+    weights = [[0] * 4 for _ in pairs.main_quads]
+    for g, c, units in zip(pairs.gather_index, pairs.component, pairs.weight_units):
+        dx, dy = COMPONENT_OFFSETS[c]
+        weights[g][2 * dy + dx] = units
+    return tuple(torch.tensor(quad, dtype=dtype) for quad in weights)
+
+
+def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
+               reject: Scalar, units: torch.Tensor, window: Callable[..., torch.Tensor], yx_dims: tuple[int, int],
+               h: int, w: int) -> None:
+    """Add one source's valley sums to ``units`` (CPU, contiguous), a gather location at a time.
+
+    A quad's four windows are one strided view of the source, so each operation runs over four
+    windows; the twin quad's differences are point-mirrored (one flip) to line up with the main
+    quad's. Every pair's arithmetic is the one-by-one loop's, and the weighted sum over the four
+    pairs adds integers of ``WEIGHT_UNITS`` (exact in any order), so the sums are the same bits.
+    """
+    row_stride, col_stride = src.stride(yx_dims[0]), src.stride(yx_dims[1])
+
+    def quad(x: int, y: int) -> torch.Tensor:  # (2, 2, *window): [dy, dx] is the window of (x + dx, y + dy)
+        top_left = window(src, reach, x, y, h, w)
+        return top_left.as_strided((2, 2, *top_left.shape), (row_stride, col_stride, *top_left.stride()),
+                                   top_left.storage_offset())
+
+    to_main = units.new_empty((2, 2, *units.shape))
+    to_twin, nearest = torch.empty_like(to_main), torch.empty_like(to_main)
+    flat_units = units.view(-1)
+    for (mx, my), (tx, ty), weights in zip(pairs.main_quads, pairs.twin_quads, _quad_weights(pairs, units.dtype)):
+        torch.sub(centre, quad(mx, my), out=to_main)
+        torch.sub(centre, quad(tx, ty), out=to_twin)
+        twin = to_twin.flip(0, 1)
+        torch.minimum(to_main, twin, out=nearest)
+        farthest = torch.maximum(to_main, twin, out=to_main)
+        valley = _valley_indicator(nearest, farthest, accept, reject)
+        flat_units.addmv_(valley.view(4, -1).t(), weights)
+
+
 def _valley_indicator(nearest: torch.Tensor, farthest: torch.Tensor, accept: Scalar, reject: Scalar) -> torch.Tensor:
-    """``((nearest > accept) & (farthest < reject))`` as 1.0 / 0.0 of their dtype, in float ops.
+    """``((nearest > accept) & (farthest < reject))`` as 1.0 / 0.0 of their dtype, in float ops,
+    written over ``nearest`` (and ``farthest`` used as scratch).
 
     An IEEE subtraction has the sign of the exact difference and is zero only for equal operands
     (gradual underflow), so ``fl(nearest - accept) > 0`` exactly when ``nearest > accept`` and
     ``fl(reject - farthest) > 0`` exactly when ``farthest < reject``, infinities included. The
-    smaller of the two is positive when both hold; ``sign`` maps it to 1 and zero, negatives and
-    NaN to 0 or -1 (torch's CPU sign is ``(0 < x) - (x < 0)``: 0 for NaN, which the NaN-hole tests
-    check against the float64 reference), and the clamp keeps 1 and 0. With denormals flushed
+    smaller of the two is positive when both hold; NaN compares false. With denormals flushed
     (``torch.set_flush_denormal(True)``) a difference under 1.2e-38 would read as 0: the
     comparisons would then differ for operands that close to a radius.
     """
-    margin = torch.minimum(nearest - accept, reject - farthest)
-    return torch.sign(margin).clamp_min_(0)
+    margin = torch.minimum(nearest.sub_(accept), torch.sub(reject, farthest, out=farthest), out=nearest)
+    return margin.gt_(0)
 
 
 def valley_units_shift(
@@ -164,7 +220,7 @@ def valley_units_shift(
     first = sources[0]
     h, w = first.shape[-2] - 2 * reach, first.shape[-1] - 2 * reach
     units = torch.zeros(first.shape[0], h, w, dtype=first.dtype, device=first.device)
-    return _shift_sums(sources, pairs, reach, accept, reject, units, _window, h, w)
+    return _shift_sums(sources, pairs, reach, accept, reject, units, _window, (1, 2), h, w)
 
 
 def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
@@ -174,7 +230,7 @@ def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs
     first = sources[0]
     h, w = first.shape[0] - 2 * reach, first.shape[1] - 2 * reach
     units = torch.zeros(h, w, first.shape[2], dtype=first.dtype, device=first.device)
-    return _shift_sums(sources, pairs, reach, accept, reject, units, _window_last, h, w)
+    return _shift_sums(sources, pairs, reach, accept, reject, units, _window_last, (0, 1), h, w)
 
 
 def valley_units_unfold(
