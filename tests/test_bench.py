@@ -115,6 +115,27 @@ def test_time_limit_leaves_the_rest_for_resume(tmp_path):
     assert not (out / "results.partial.json").exists()
 
 
+def test_skip_shapes_sweep_each_size(tmp_path, capsys):
+    """``--skip-shapes`` runs the skipping sweep at each size given, and the summary pairs each
+    skip=True row with the skip=False row of its own size; a malformed value names the option."""
+    out = tmp_path / "bench"
+    args = ["--skip-only", "--skip-shapes", "1x64x96,2x48x64", "--repeats", "1", "--min-time", "0",
+            "--out", str(out), "--cache", str(tmp_path / "cache")]
+    assert bench.main(args) == 0
+    records = [r for r in json.loads((out / "results.json").read_text()) if r.get("sweep")]
+    assert {tuple(r["shape"]) for r in records} == {(1, 64, 96), (2, 48, 64)}
+    for shape in ((1, 64, 96), (2, 48, 64)):
+        mine = [r for r in records if tuple(r["shape"]) == shape]
+        assert {r["skip"] for r in mine} == {True, False} and {r["sweep"] for r in mine} == set(bench.SKIP_SCENES)
+    assert bench.main(["--summary", str(out)]) == 0
+    rows = [line for line in (out / "summary.md").read_text().splitlines() if line.startswith("| [")]
+    assert {line.split(" | ")[0] for line in rows} == {"| [1, 64, 96]", "| [2, 48, 64]"}
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        bench.main(["--skip-only", "--skip-shapes", "64x96"])
+    assert "--skip-shapes" in capsys.readouterr().err
+
+
 def test_scattered_tiles_scene_skips_exactly():
     """The sweep's scattered-tiles scene: some tiles skipped, output bit-identical to skip=False."""
     d = bench.scattered_tiles_depth(0.12, 192, 320).float()

@@ -382,6 +382,17 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
 SKIP_SCENES = {"active_fraction": "columns", "scattered_tiles": "scattered tiles", "normals": "with normals"}
 
 
+def _shapes(text: str) -> list[tuple[int, int, int]]:
+    """``--skip-shapes``: comma-separated ``BxHxW`` sizes."""
+    try:
+        shapes = [tuple(int(v) for v in item.lower().split("x")) for item in text.split(",")]
+    except ValueError:
+        shapes = []
+    if not shapes or any(len(s) != 3 or min(s) < 1 for s in shapes):
+        raise argparse.ArgumentTypeError(f"expected BxHxW[,BxHxW...] with positive sizes, got {text!r}")
+    return shapes
+
+
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     # Every configuration compiles its own graph of the same functions.
@@ -394,7 +405,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     only = args.augment_only or args.skip_only
     configs = [] if only else build_configs(args, device, cache)
     if not args.augment_only:
-        configs += skip_configs(device, [(1, 144, 192)] if args.quick else [(1, 1080, 1920)])
+        shapes = args.skip_shapes or ([(1, 144, 192)] if args.quick else [(1, 1080, 1920)])
+        configs += skip_configs(device, shapes)
     if not args.quick and not args.skip_only:
         configs += augment_configs(device)
     records = []
@@ -724,8 +736,8 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                 "in the leftmost columns or in scattered 32x32 tiles, a wall elsewhere, depth only; or the whole "
                 "built-in scene with its normals)", "",
                 "| shape | scene | active tiles | skip=True ms | skip=False ms | ratio |", "|---|---|---|---|---|---|"]
-        for sweep, frac in sorted({(r["sweep"], r["active_fraction"]) for r in sw}):
-            pair = [r for r in sw if r["sweep"] == sweep and r["active_fraction"] == frac]
+        for shape, sweep, frac in sorted({(tuple(r["shape"]), r["sweep"], r["active_fraction"]) for r in sw}):
+            pair = [r for r in sw if tuple(r["shape"]) == shape and r["sweep"] == sweep and r["active_fraction"] == frac]
             on = next((r for r in pair if r["skip"]), None)
             off = next((r for r in pair if not r["skip"]), None)
             if on and off:
@@ -755,6 +767,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--augment-only", action="store_true", help="only the augmentation throughput (640x480, batch 8)")
     p.add_argument("--skip-only", action="store_true",
                    help="only the skipping sweep (HDAO with and without skip=True against the active fraction)")
+    p.add_argument("--skip-shapes", type=_shapes, default=None, metavar="BxHxW[,BxHxW...]",
+                   help="the skipping sweep's sizes (default 1x1080x1920; --quick: 1x144x192)")
     p.add_argument("--memory-limit-gb", type=float, default=8.0, help="skip unfold configurations whose stack exceeds this")
     p.add_argument("--cache", default=os.environ.get("TORCH_HDAO_CACHE", str(Path.home() / ".cache" / "torch_hdao")),
                    help="where the ray-traced ground truth is cached")
