@@ -208,6 +208,9 @@ def valley_units_shift(
 ) -> torch.Tensor:
     """Valley sums by shifted slices: one pass over the image per valley pair, no k-fold stack.
 
+    On the CPU, an image below torch's parallel grain (32768 pixels) goes a gather location (four
+    pairs) per pass instead, with temporaries of four images; the sums are the same bits.
+
     Args:
         sources: padded sources, each (N, h + 2 reach, w + 2 reach); their sums are added.
         pairs: the valley pairs (texel offsets and integer weights).
