@@ -138,7 +138,7 @@ def test_skip_shapes_sweep_each_size(tmp_path, capsys):
 
 def test_scattered_tiles_scene_skips_exactly():
     """The sweep's scattered-tiles scene: some tiles skipped, output bit-identical to skip=False."""
-    d = bench.scattered_tiles_depth(0.12, 192, 320).float()
+    d = bench.scattered_tiles_depth(0.3, 192, 320).float()
     ao, stats = hdao(d, return_stats=True)
     assert 0.05 < stats.active_fraction < 0.9
     assert torch.equal(ao, hdao(d, skip=False))

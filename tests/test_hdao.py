@@ -1,5 +1,7 @@
 """HDAO against the independent float64 reference (tests/reference.py) and hand-made scenes."""
 
+import math
+
 import pytest
 import torch
 
@@ -133,6 +135,68 @@ def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop):
                                **kw))
         for out in outs32[1:]:
             assert torch.equal(out, outs32[0]), loop
+
+
+def _ulps(x: float, steps: range) -> list[float]:
+    """float32 values ``steps`` units in the last place from float32 ``x``."""
+    v = torch.tensor(x, dtype=torch.float32)
+    out = []
+    for k in steps:
+        y = v.clone()
+        for _ in range(abs(k)):
+            y = torch.nextafter(y, torch.tensor(math.copysign(math.inf, k), dtype=torch.float32))
+        out.append(float(y))
+    return out
+
+
+_ACC32, _REJ32 = (float(torch.tensor(v, dtype=torch.float32)) for v in (0.00312, 0.43))
+# (wall Z, ridge Z): steps inside, beyond and behind the radii at Z = 10, and ridges at and a few
+# float32 ulps either side of each radius below a wall at twice that radius (so that the step
+# is exact and meets the radius exactly at 0 ulps).
+_WALL_RIDGE = ([(10.0, 9.8), (10.0, 9.0), (10.0, 10.2)]
+               + [(2 * _ACC32, r) for r in _ulps(_ACC32, range(-2, 3))]
+               + [(2 * _REJ32, r) for r in _ulps(_REJ32, range(-2, 3))])
+
+
+@pytest.mark.parametrize("deep", [False, True])
+@pytest.mark.parametrize("wall, ridge", _WALL_RIDGE)
+def test_apron_test_keeps_exactly_the_flat_tiles_that_can_hold_valleys(wall, ridge, deep):
+    """Skipping's texel-by-texel stage on flat tiles: a 3x3-tile wall with two ridges in the side
+    tile columns, within reach (scale 3: 22 texels) of the middle column's pixels on both sides.
+    The middle column's flat tiles can hold a valley exactly when accept < wall - ridge < reject
+    in float32 (then they do); the side tiles count when |wall - ridge| > accept. With ``deep``,
+    strips far nearer than the wall (wall - 5) lie in the side tiles and the middle tiles'
+    aprons: the bounds stage passes every tile, and the texel stage alone decides. Stats count
+    those tiles, and the output is skip=False's bit for bit."""
+    z = torch.full((1, 1, 96, 96), wall)
+    z[..., :, 24:32] = ridge
+    z[..., :, 64:72] = ridge
+    if deep:
+        z[..., :, 12:16] = wall - 5
+        z[..., :, 80:84] = wall - 5
+    kw = dict(convention="linear", kernel_scale=(3.0, 3.0))
+    ao, stats = hdao(z, return_stats=True, **kw)
+    gap = float(torch.tensor(wall) - torch.tensor(ridge))  # exact in float32 (Sterbenz)
+    possible = _ACC32 < gap < _REJ32
+    side_tiles = 6 if deep or abs(gap) > _ACC32 else 0  # not flat
+    assert stats.tiles_computed == side_tiles + 3 * possible
+    assert torch.equal(ao, hdao(z, skip=False, **kw))
+    assert bool((ao[..., 32:64, 32:64] < 1).any()) == possible
+
+
+def test_apron_test_drops_tiles_beside_sky_and_nan():
+    """Flat tiles beside a step larger than the reject radius (geometry in front of sky at the far
+    plane) or beside NaN holes are not computed; the output is skip=False's bit for bit."""
+    d = torch.ones(1, 1, 128, 128)  # NDC 1: the far plane
+    d[..., 32:96, 32:96] = 0.99  # four tiles of camera Z ~9.9 in front of Z = 1000
+    _, stats = hdao(d, return_stats=True, kernel_scale=(1.0, 1.0))
+    assert stats.tiles_computed == 0
+    assert torch.equal(hdao(d, kernel_scale=(1.0, 1.0)), hdao(d, skip=False, kernel_scale=(1.0, 1.0)))
+    z = torch.full((1, 1, 96, 96), 10.0)
+    z[..., :, 24:32] = float("nan")
+    z[..., :, 64:72] = float("nan")
+    ao, stats = hdao(z, return_stats=True, convention="linear", kernel_scale=(3.0, 3.0))
+    assert stats.tiles_computed == 0 and torch.equal(ao, torch.ones_like(ao))
 
 
 def _linear(z):

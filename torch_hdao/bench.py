@@ -331,9 +331,9 @@ def active_fraction_depth(fraction: float, h: int, w: int, seed: int = 0) -> tor
 
 def scattered_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> torch.Tensor:
     """NDC depth (1, 1, H, W): the built-in scene in 32x32 tiles drawn at random with
-    ``probability``, a fronto-parallel wall elsewhere. The active tiles lie scattered, each with
-    its own apron (a wall tile beside a scene tile is active too): about 30% of the tiles are
-    active at ``probability=0.12``."""
+    ``probability``, a fronto-parallel wall elsewhere. The active tiles lie scattered (a wall tile
+    beside a scene tile is active where the scene comes within the reject radius in front of the
+    wall): about 30% of the tiles are active at ``probability=0.3``."""
     depth, hit = _scene_depth(h, w, seed)
     wall = torch.full_like(depth, float(depth[hit].median()))
     g = torch.Generator().manual_seed(seed)
@@ -361,7 +361,7 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
     configs = []
     for b, h, w in shapes:
         scenes_ = [("active_fraction", active_fraction_depth(f, h, w), None) for f in (0.1, 0.3, 0.5, 1.0)]
-        scenes_.append(("scattered_tiles", scattered_tiles_depth(0.12, h, w), None))
+        scenes_.append(("scattered_tiles", scattered_tiles_depth(0.3, h, w), None))
         scene = _scene(h, w, 0)
         scenes_.append(("normals", scene.depth, scene.normals))
         for sweep, depth, normals in scenes_:

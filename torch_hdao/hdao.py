@@ -36,7 +36,9 @@ class HDAOStats:
 
     Attributes:
         tiles_total: tiles of ``tile_size`` x ``tile_size`` pixels in the batch.
-        tiles_computed: tiles the engine ran on (all of them with ``skip=False``).
+        tiles_computed: tiles the engine ran on (all of them with ``skip=False``). The torch
+            engines use both stages of :func:`torch_hdao.hdao_engines.active_tiles`, the Triton
+            kernels the bounds stage alone, so their counts can differ; the outputs do not.
         tile_size: the tile side in pixels.
         engine: the engine that ran.
     """

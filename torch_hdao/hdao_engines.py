@@ -289,12 +289,17 @@ def active_tiles(
 ) -> torch.Tensor:
     """Which tiles can hold a valley: the exact skipping test.
 
-    A tile can hold a valley only if, for one of the sources, ``max(c) - min(a) > accept`` and
-    ``min(c) - max(a) < reject``, with ``c`` over the tile's centres and ``a`` over every texel its
-    pairs can read (the tile grown by ``reach``). Rounding is monotonic, so when either bound fails
-    every ``c - a`` of the tile fails it too and the tile's sum is exactly 0. With early rejection,
-    a tile counts only if one of its pixels has ``f > 0.5``. NaN never forms a valley, so it is left
-    out of the min and max.
+    A valley at a centre ``c`` of a tile needs a texel ``a`` of its apron (the tile grown by
+    ``reach``) with ``accept < c - a < reject``. Rounding is monotonic, so such an ``a`` has
+    ``max(c) - a > accept`` and ``min(c) - a < reject``, with ``max`` and ``min`` over the tile's
+    centres; a tile where no apron texel passes both has sums of exactly 0. The test runs in two
+    stages: on the tile's and its neighbours' bounds (``max(c) - min(a) > accept`` and
+    ``min(c) - max(a) < reject``, cheap, on every tile), then texel by texel on the aprons of the
+    near-flat tiles left (``max(c) - min(c) <= accept``; in any other tile ``a = min(c)`` passes),
+    which drops flat tiles beside a depth step larger than ``reject_radius`` (sky behind an
+    object, a wall behind a nearer one). With several sources a tile counts if one of
+    them passes; with early rejection, only if one of its pixels has ``f > 0.5``. NaN never forms
+    a valley, so it is left out of the bounds and passes no test.
 
     Args:
         sources: unpadded sources, each (B, H, W).
@@ -323,13 +328,51 @@ def active_tiles(
         size = 2 * grow + 1
         apron_hi = F.max_pool2d(hi[:, None], size, 1, grow)[:, 0]
         apron_lo = -F.max_pool2d(-lo[:, None], size, 1, grow)[:, 0]
-        active |= ((hi - apron_lo) > accept) & ((lo - apron_hi) < reject)
+        candidates = ((hi - apron_lo) > accept) & ((lo - apron_hi) < reject)
+        # A tile's own texels lie in its apron, and a = min(c) passes the texel test when
+        # max(c) - min(c) > accept: only near-flat tiles need their aprons read.
+        active |= candidates & ((hi - lo) > accept)
+        active |= _apron_test(src, candidates & ~active, hi, lo, reach, accept, reject, tile)
     if factor is not None:
         # Padding past the image with f = 0.5 (rejected) adds no accepted pixel.
         accepted = blocks_of(F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5)
         accepted = accepted.any(4).any(2)
         active &= accepted
     return active
+
+
+def _tile_aprons(src: torch.Tensor, reach: int, tile: int) -> torch.Tensor:
+    """(B, hb, wb, tile + 2 reach, tile + 2 reach) view of the edge-padded ``src``: tile (ty, tx)
+    with its apron."""
+    b, h, w = src.shape
+    hb, wb = _block_grid(h, w, tile)
+    padded = pad_edge(src, reach, wb * tile - w + reach, reach, hb * tile - h + reach)
+    s0, s1, s2 = padded.stride()
+    span = tile + 2 * reach
+    return padded.as_strided((b, hb, wb, span, span), (s0, tile * s1, tile * s2, s1, s2))
+
+
+def _apron_test(src: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, reach: int,
+                accept: Scalar, reject: Scalar, tile: int) -> torch.Tensor:
+    """The candidate tiles of which an apron texel ``a`` has ``hi - a > accept`` and
+    ``lo - a < reject`` (``hi``, ``lo``: the tiles' centre bounds), in chunks of bounded size."""
+    index = candidates.nonzero().unbind(1)
+    passed = torch.zeros_like(candidates)
+    if not index[0].numel():
+        return passed
+    aprons = _tile_aprons(src, reach, tile)
+    # Four operations a texel instead of the engines' 800: chunks four times theirs.
+    chunk_pixels = 4 * (_CHUNK_PIXELS if src.device.type == "cpu" else _CHUNK_PIXELS_GPU)
+    per_chunk = max(1, chunk_pixels // aprons.shape[-1] ** 2)
+    for start in range(0, index[0].numel(), per_chunk):
+        chunk = tuple(i[start : start + per_chunk] for i in index)
+        texels = aprons[chunk].flatten(1)
+        # hi - a > accept holds for every a up to some value and lo - a < reject for every a from
+        # some value on (rounding is monotonic): a texel passes both only if the largest texel
+        # passing the first passes the second (-inf where none does: it passes no second test).
+        largest = torch.where((hi[chunk][:, None] - texels) > accept, texels, -math.inf).amax(1)
+        passed[chunk] = (lo[chunk] - largest) < reject
+    return passed
 
 
 def valley_units_tiled(
@@ -361,13 +404,7 @@ def valley_units_tiled(
     units = sources[0].new_zeros(b, hb, wb, tile, tile)
     index = active.nonzero().unbind(1)
     if index[0].numel():
-        span = tile + 2 * reach
-        tiled = []
-        for src in sources:
-            padded = pad_edge(src, reach, wb * tile - w + reach, reach, hb * tile - h + reach)
-            s0, s1, s2 = padded.stride()
-            # (B, hb, wb, span, span) view: tile (ty, tx) with its apron.
-            tiled.append(padded.as_strided((b, hb, wb, span, span), (s0, tile * s1, tile * s2, s1, s2)))
+        tiled = [_tile_aprons(src, reach, tile) for src in sources]
         chunk_pixels = _CHUNK_PIXELS if sources[0].device.type == "cpu" else _CHUNK_PIXELS_GPU
         per_chunk = max(1, chunk_pixels // (tile * tile))
         for start in range(0, index[0].numel(), per_chunk):

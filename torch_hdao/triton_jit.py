@@ -159,7 +159,7 @@ def _loaded(v, KEYS: tl.constexpr):
 def _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP: tl.constexpr,
                            R: tl.constexpr, SOURCES: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr,
                            KEYS: tl.constexpr = False):
-    # active_tiles' test on this tile's exact apron: when max(c) - min(a) <= accept or
+    # active_tiles' bounds stage on this tile's exact apron: when max(c) - min(a) <= accept or
     # min(c) - max(a) >= reject for every source, every pair's c - a fails (rounding is
     # monotonic) and the sum is exactly 0. NaN forms no valley and is left out.
     ys = y0 + tl.arange(0, T)[:, None]
