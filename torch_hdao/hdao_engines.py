@@ -361,8 +361,8 @@ def _apron_test(src: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, l
     if not index[0].numel():
         return passed
     aprons = _tile_aprons(src, reach, tile)
-    # Four operations a texel instead of the engines' 800: chunks four times theirs.
-    chunk_pixels = 4 * (_CHUNK_PIXELS if src.device.type == "cpu" else _CHUNK_PIXELS_GPU)
+    # Four operations a texel instead of the engines' 800: on the CPU, chunks four times theirs.
+    chunk_pixels = 4 * _CHUNK_PIXELS if src.device.type == "cpu" else _CHUNK_PIXELS_GPU
     per_chunk = max(1, chunk_pixels // aprons.shape[-1] ** 2)
     for start in range(0, index[0].numel(), per_chunk):
         chunk = tuple(i[start : start + per_chunk] for i in index)
