@@ -78,6 +78,8 @@ def test_tiny_images(hw):
 
 def test_empty_batch():
     assert hdao(torch.rand(0, 1, 8, 8)).shape == (0, 1, 8, 8)
+    for engine in ("shift", "unfold", "index"):
+        assert hdao(torch.rand(0, 1, 8, 8), engine=engine, skip=False).shape == (0, 1, 8, 8), engine
     assert hdao(torch.rand(0, 1, 8, 8), normals=torch.rand(0, 3, 8, 8)).shape == (0, 1, 8, 8)
     assert pcf(torch.rand(0, 1, 8, 8), torch.rand(0, 3, 4, 4)).shape == (0, 1, 4, 4)
 

@@ -265,8 +265,9 @@ def valley_units_unfold(
         main = neighbourhood[..., main_tl[:, 1] + reach, main_tl[:, 0] + reach]  # (n, 4, h, w, G)
         twin = neighbourhood[..., twin_tl[:, 1] + reach, twin_tl[:, 0] + reach][:, twin_of]
         # Pair order g * 4 + c, as in ValleyPairs.
-        main = main.permute(0, 4, 1, 2, 3).reshape(n, -1, h, w)
-        twin = twin.permute(0, 4, 1, 2, 3).reshape(n, -1, h, w)
+        pairs_count = 4 * main.shape[-1]  # explicit: an empty batch leaves -1 ambiguous
+        main = main.permute(0, 4, 1, 2, 3).reshape(n, pairs_count, h, w)
+        twin = twin.permute(0, 4, 1, 2, 3).reshape(n, pairs_count, h, w)
         centre = src[:, None, reach : reach + h, reach : reach + w]
         to_main = centre - main
         to_twin = centre - twin
