@@ -376,8 +376,9 @@ def hdao(
         reach = pairs.reach
         valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
         if skip and not E.tracing() and b * h * w > 0:
-            active = E.active_tiles(sources, factor, reach, accept, reject, tile)
-            units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile)
+            padded = [E.pad_to_tiles(s, reach, tile) for s in sources]  # once, for the test and the engine
+            active = E.active_tiles(sources, factor, reach, accept, reject, tile, padded)
+            units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile, padded)
             tiles_computed = int(active.sum()) if return_stats else -1
         else:
             padded = [E.pad_edge(s, reach, reach, reach, reach) for s in sources]

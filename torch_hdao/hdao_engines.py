@@ -23,6 +23,7 @@ from .pattern import COMPONENT_OFFSETS, REJECTION_OFFSETS, TWIN_COMPONENT, Valle
 __all__ = [
     "TILE_SIZE",
     "pad_edge",
+    "pad_to_tiles",
     "rejection_factor",
     "valley_units_shift",
     "valley_units_unfold",
@@ -287,6 +288,7 @@ def active_tiles(
     accept: Scalar,
     reject: Scalar,
     tile: int = TILE_SIZE,
+    padded: Sequence[torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Which tiles can hold a valley: the exact skipping test.
 
@@ -307,6 +309,7 @@ def active_tiles(
         factor: the early-rejection factor (B, H, W), or None.
         reach, accept, reject: as for the engines.
         tile: the tile side.
+        padded: the sources' :func:`pad_to_tiles`, if the caller has them (else made here).
 
     Returns:
         A bool tensor (B, ceil(H / tile), ceil(W / tile)).
@@ -314,18 +317,17 @@ def active_tiles(
     b, h, w = sources[0].shape
     hb, wb = _block_grid(h, w, tile)
     grow = math.ceil(reach / tile)  # blocks of apron on each side
+    padded = padded if padded is not None else [pad_to_tiles(src, reach, tile) for src in sources]
 
-    def blocks(x: torch.Tensor) -> torch.Tensor:  # (B, hb, tile, wb, tile), edge-padded
-        # Edge copies leave each edge block's min and max unchanged.
-        return blocks_of(pad_edge(x, 0, wb * tile - w, 0, hb * tile - h))
-
-    def blocks_of(padded: torch.Tensor) -> torch.Tensor:
-        return padded.view(b, hb, tile, wb, tile)
+    def blocks_of(x: torch.Tensor) -> torch.Tensor:  # (B, hb, tile, wb, tile)
+        return x.reshape(b, hb, tile, wb, tile)
 
     active = torch.zeros(b, hb, wb, dtype=torch.bool, device=sources[0].device)
-    for src in sources:
-        hi = blocks(torch.nan_to_num(src, nan=-math.inf, posinf=math.inf, neginf=-math.inf)).amax((2, 4))
-        lo = blocks(torch.nan_to_num(src, nan=math.inf, posinf=math.inf, neginf=-math.inf)).amin((2, 4))
+    for grid in padded:
+        # The tile grid of the padded source: edge copies leave each edge block's min and max unchanged.
+        core = grid[:, reach : reach + hb * tile, reach : reach + wb * tile]
+        hi = blocks_of(torch.nan_to_num(core, nan=-math.inf, posinf=math.inf, neginf=-math.inf)).amax((2, 4))
+        lo = blocks_of(torch.nan_to_num(core, nan=math.inf, posinf=math.inf, neginf=-math.inf)).amin((2, 4))
         size = 2 * grow + 1
         apron_hi = F.max_pool2d(hi[:, None], size, 1, grow)[:, 0]
         apron_lo = -F.max_pool2d(-lo[:, None], size, 1, grow)[:, 0]
@@ -333,7 +335,7 @@ def active_tiles(
         # A tile's own texels lie in its apron, and a = min(c) passes the texel test when
         # max(c) - min(c) > accept: only near-flat tiles need their aprons read.
         active |= candidates & ((hi - lo) > accept)
-        active |= _apron_test(src, candidates & ~active, hi, lo, reach, accept, reject, tile)
+        active |= _apron_test(_tile_aprons(grid, reach, tile), candidates & ~active, hi, lo, accept, reject)
     if factor is not None:
         # Padding past the image with f = 0.5 (rejected) adds no accepted pixel.
         accepted = blocks_of(F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5)
@@ -342,28 +344,35 @@ def active_tiles(
     return active
 
 
-def _tile_aprons(src: torch.Tensor, reach: int, tile: int) -> torch.Tensor:
-    """(B, hb, wb, tile + 2 reach, tile + 2 reach) view of the edge-padded ``src``: tile (ty, tx)
-    with its apron."""
+def pad_to_tiles(src: torch.Tensor, reach: int, tile: int = TILE_SIZE) -> torch.Tensor:
+    """``src`` (B, H, W) edge-padded to whole tiles plus ``reach`` on every side: what skipping's
+    tile test and the tiled engine read, padded once a call."""
     b, h, w = src.shape
     hb, wb = _block_grid(h, w, tile)
-    padded = pad_edge(src, reach, wb * tile - w + reach, reach, hb * tile - h + reach)
+    return pad_edge(src, reach, wb * tile - w + reach, reach, hb * tile - h + reach)
+
+
+def _tile_aprons(padded: torch.Tensor, reach: int, tile: int) -> torch.Tensor:
+    """(B, hb, wb, tile + 2 reach, tile + 2 reach) view of a :func:`pad_to_tiles` output: tile
+    (ty, tx) with its apron."""
+    b, hp, wp = padded.shape
     s0, s1, s2 = padded.stride()
     span = tile + 2 * reach
-    return padded.as_strided((b, hb, wb, span, span), (s0, tile * s1, tile * s2, s1, s2))
+    return padded.as_strided((b, (hp - 2 * reach) // tile, (wp - 2 * reach) // tile, span, span),
+                             (s0, tile * s1, tile * s2, s1, s2), padded.storage_offset())
 
 
-def _apron_test(src: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, reach: int,
-                accept: Scalar, reject: Scalar, tile: int) -> torch.Tensor:
+def _apron_test(aprons: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
+                accept: Scalar, reject: Scalar) -> torch.Tensor:
     """The candidate tiles of which an apron texel ``a`` has ``hi - a > accept`` and
-    ``lo - a < reject`` (``hi``, ``lo``: the tiles' centre bounds), in chunks of bounded size."""
+    ``lo - a < reject`` (``aprons``: :func:`_tile_aprons`; ``hi``, ``lo``: the tiles' centre
+    bounds), in chunks of bounded size."""
     index = candidates.nonzero().unbind(1)
     passed = torch.zeros_like(candidates)
     if not index[0].numel():
         return passed
-    aprons = _tile_aprons(src, reach, tile)
     # Four operations a texel instead of the engines' 800: on the CPU, chunks four times theirs.
-    chunk_pixels = 4 * _CHUNK_PIXELS if src.device.type == "cpu" else _CHUNK_PIXELS_GPU
+    chunk_pixels = 4 * _CHUNK_PIXELS if aprons.device.type == "cpu" else _CHUNK_PIXELS_GPU
     per_chunk = max(1, chunk_pixels // aprons.shape[-1] ** 2)
     for start in range(0, index[0].numel(), per_chunk):
         chunk = tuple(i[start : start + per_chunk] for i in index)
@@ -385,6 +394,7 @@ def valley_units_tiled(
     accept: Scalar,
     reject: Scalar,
     tile: int = TILE_SIZE,
+    padded: Sequence[torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Run ``engine`` on the active tiles only, in chunks of bounded size; other tiles get 0.
 
@@ -396,6 +406,7 @@ def valley_units_tiled(
         sources: unpadded sources, each (B, H, W).
         active: the tiles to compute, (B, ceil(H / tile), ceil(W / tile)).
         pairs, reach, accept, reject: as for the engines.
+        padded: the sources' :func:`pad_to_tiles`, if the caller has them (else made here).
 
     Returns:
         The valley sums (B, H, W), 0 on inactive tiles.
@@ -405,7 +416,8 @@ def valley_units_tiled(
     units = sources[0].new_zeros(b, hb, wb, tile, tile)
     index = active.nonzero().unbind(1)
     if index[0].numel():
-        tiled = [_tile_aprons(src, reach, tile) for src in sources]
+        padded = padded if padded is not None else [pad_to_tiles(src, reach, tile) for src in sources]
+        tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
         chunk_pixels = _CHUNK_PIXELS if sources[0].device.type == "cpu" else _CHUNK_PIXELS_GPU
         per_chunk = max(1, chunk_pixels // (tile * tile))
         for start in range(0, index[0].numel(), per_chunk):
