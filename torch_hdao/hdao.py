@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from . import hdao_engines as E
+from . import hdao_skip as S
 from . import triton_kernels as TK  # imports no Triton itself: that waits for a kernel's first launch
 from .check import (
     check_bool,
@@ -37,7 +38,7 @@ class HDAOStats:
     Attributes:
         tiles_total: tiles of ``tile_size`` x ``tile_size`` pixels in the batch.
         tiles_computed: tiles the engine ran on (all of them with ``skip=False``). The torch
-            engines use both stages of :func:`torch_hdao.hdao_engines.active_tiles`, the Triton
+            engines use both stages of :func:`torch_hdao.hdao_skip.active_tiles`, the Triton
             kernels the bounds stage alone, so their counts can differ; the outputs do not.
         tile_size: the tile side in pixels.
         engine: the engine that ran.
@@ -252,7 +253,7 @@ def hdao(
             ``kernel_scale=None`` does not export (its offsets would be frozen at the tracing
             size) and says so.
         skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
-            :func:`torch_hdao.hdao_engines.active_tiles`) and tiles the early-rejection test rejects
+            :func:`torch_hdao.hdao_skip.active_tiles`) and tiles the early-rejection test rejects
             whole. ``skip=False`` computes every tile; the output is bit-identical.
         precision: ``"exact"`` (the spec's float32 comparisons) or ``"reduced"``, opt-in and on
             ``engine="triton"`` only (``"auto"`` resolving to it; elsewhere a ``ValueError``): the
@@ -309,7 +310,7 @@ def hdao(
         raise ValueError(f"precision='reduced' runs on the Triton engine only (CUDA with Triton, float32 work); "
                          f"here the engine is {engine!r} (device {depth.device}, input {depth.dtype})")
 
-    tile = E.TILE_SIZE
+    tile = S.TILE_SIZE
     tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
     scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
     if engine == "triton" and b * h * w > 0:
@@ -376,9 +377,9 @@ def hdao(
         reach = pairs.reach
         valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
         if skip and not E.tracing() and b * h * w > 0:
-            padded = [E.pad_to_tiles(s, reach, tile) for s in sources]  # once, for the test and the engine
-            active = E.active_tiles(sources, factor, reach, accept, reject, tile, padded)
-            units = E.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile, padded)
+            padded = [S.pad_to_tiles(s, reach, tile) for s in sources]  # once, for the test and the engine
+            active = S.active_tiles(sources, factor, reach, accept, reject, tile, padded)
+            units = S.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile, padded)
             tiles_computed = int(active.sum()) if return_stats else -1
         else:
             padded = [E.pad_edge(s, reach, reach, reach, reach) for s in sources]

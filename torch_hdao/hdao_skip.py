@@ -1,0 +1,184 @@
+"""Exact skipping for the torch HDAO engines: which tiles can hold a valley, and the engines run
+on those tiles alone.
+
+A tile is skipped only where its valley sums are exactly 0, so ``skip=True`` and ``skip=False`` give
+the same bits (see :func:`active_tiles`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+
+from .hdao_engines import Scalar, ValleyEngine, _valley_units_shift_last, pad_edge, valley_units_shift
+from .pattern import ValleyPairs
+
+__all__ = ["TILE_SIZE", "pad_to_tiles", "active_tiles", "valley_units_tiled"]
+
+# Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
+# while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
+TILE_SIZE = 32
+# Pixels a chunk of tiles covers at most: bounds the engines' temporaries whatever the image size.
+# On the CPU 64 Ki pixels (about 1 MB per float32 temporary) stay in cache; on a GPU each chunk
+# costs a launch per operation and pair, so chunks are 4 Mi pixels (16 MB per temporary, all the
+# active tiles of a 1920x1080 image in one or two chunks).
+_CHUNK_PIXELS = 1 << 16
+_CHUNK_PIXELS_GPU = 1 << 22
+
+
+def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
+    return math.ceil(h / tile), math.ceil(w / tile)
+
+
+def active_tiles(
+    sources: Sequence[torch.Tensor],
+    factor: torch.Tensor | None,
+    reach: int,
+    accept: Scalar,
+    reject: Scalar,
+    tile: int = TILE_SIZE,
+    padded: Sequence[torch.Tensor] | None = None,
+) -> torch.Tensor:
+    """Which tiles can hold a valley: the exact skipping test.
+
+    A valley at a centre ``c`` of a tile needs a texel ``a`` of its apron (the tile grown by
+    ``reach``) with ``accept < c - a < reject``. Rounding is monotonic, so such an ``a`` has
+    ``max(c) - a > accept`` and ``min(c) - a < reject``, with ``max`` and ``min`` over the tile's
+    centres; a tile where no apron texel passes both has sums of exactly 0. The test runs in two
+    stages: on the tile's and its neighbours' bounds (``max(c) - min(a) > accept`` and
+    ``min(c) - max(a) < reject``, cheap, on every tile), then texel by texel on the aprons of the
+    near-flat tiles left (``max(c) - min(c) <= accept``; in any other tile ``a = min(c)`` passes),
+    which drops flat tiles beside a depth step larger than ``reject_radius`` (sky behind an
+    object, a wall behind a nearer one). With several sources a tile counts if one of
+    them passes; with early rejection, only if one of its pixels has ``f > 0.5``. NaN never forms
+    a valley, so it is left out of the bounds and passes no test.
+
+    Args:
+        sources: unpadded sources, each (B, H, W).
+        factor: the early-rejection factor (B, H, W), or None.
+        reach, accept, reject: as for the engines.
+        tile: the tile side.
+        padded: the sources' :func:`pad_to_tiles`, if the caller has them (else made here).
+
+    Returns:
+        A bool tensor (B, ceil(H / tile), ceil(W / tile)).
+    """
+    b, h, w = sources[0].shape
+    hb, wb = _block_grid(h, w, tile)
+    grow = math.ceil(reach / tile)  # blocks of apron on each side
+    padded = padded if padded is not None else [pad_to_tiles(src, reach, tile) for src in sources]
+
+    def blocks_of(x: torch.Tensor) -> torch.Tensor:  # (B, hb, tile, wb, tile)
+        return x.reshape(b, hb, tile, wb, tile)
+
+    active = torch.zeros(b, hb, wb, dtype=torch.bool, device=sources[0].device)
+    for grid in padded:
+        # The tile grid of the padded source: edge copies leave each edge block's min and max unchanged.
+        core = grid[:, reach : reach + hb * tile, reach : reach + wb * tile]
+        hi = blocks_of(torch.nan_to_num(core, nan=-math.inf, posinf=math.inf, neginf=-math.inf)).amax((2, 4))
+        lo = blocks_of(torch.nan_to_num(core, nan=math.inf, posinf=math.inf, neginf=-math.inf)).amin((2, 4))
+        size = 2 * grow + 1
+        apron_hi = F.max_pool2d(hi[:, None], size, 1, grow)[:, 0]
+        apron_lo = -F.max_pool2d(-lo[:, None], size, 1, grow)[:, 0]
+        candidates = ((hi - apron_lo) > accept) & ((lo - apron_hi) < reject)
+        # A tile's own texels lie in its apron, and a = min(c) passes the texel test when
+        # max(c) - min(c) > accept: only near-flat tiles need their aprons read.
+        active |= candidates & ((hi - lo) > accept)
+        active |= _apron_test(_tile_aprons(grid, reach, tile), candidates & ~active, hi, lo, accept, reject)
+    if factor is not None:
+        # Padding past the image with f = 0.5 (rejected) adds no accepted pixel.
+        accepted = blocks_of(F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5)
+        accepted = accepted.any(4).any(2)
+        active &= accepted
+    return active
+
+
+def pad_to_tiles(src: torch.Tensor, reach: int, tile: int = TILE_SIZE) -> torch.Tensor:
+    """``src`` (B, H, W) edge-padded to whole tiles plus ``reach`` on every side: what skipping's
+    tile test and the tiled engine read, padded once a call."""
+    b, h, w = src.shape
+    hb, wb = _block_grid(h, w, tile)
+    return pad_edge(src, reach, wb * tile - w + reach, reach, hb * tile - h + reach)
+
+
+def _tile_aprons(padded: torch.Tensor, reach: int, tile: int) -> torch.Tensor:
+    """(B, hb, wb, tile + 2 reach, tile + 2 reach) view of a :func:`pad_to_tiles` output: tile
+    (ty, tx) with its apron."""
+    b, hp, wp = padded.shape
+    s0, s1, s2 = padded.stride()
+    span = tile + 2 * reach
+    return padded.as_strided((b, (hp - 2 * reach) // tile, (wp - 2 * reach) // tile, span, span),
+                             (s0, tile * s1, tile * s2, s1, s2), padded.storage_offset())
+
+
+def _apron_test(aprons: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
+                accept: Scalar, reject: Scalar) -> torch.Tensor:
+    """The candidate tiles of which an apron texel ``a`` has ``hi - a > accept`` and
+    ``lo - a < reject`` (``aprons``: :func:`_tile_aprons`; ``hi``, ``lo``: the tiles' centre
+    bounds), in chunks of bounded size."""
+    index = candidates.nonzero().unbind(1)
+    passed = torch.zeros_like(candidates)
+    if not index[0].numel():
+        return passed
+    # Four operations a texel instead of the engines' 800: on the CPU, chunks four times theirs.
+    chunk_pixels = 4 * _CHUNK_PIXELS if aprons.device.type == "cpu" else _CHUNK_PIXELS_GPU
+    per_chunk = max(1, chunk_pixels // aprons.shape[-1] ** 2)
+    for start in range(0, index[0].numel(), per_chunk):
+        chunk = tuple(i[start : start + per_chunk] for i in index)
+        texels = aprons[chunk].flatten(1)
+        # hi - a > accept holds for every a up to some value and lo - a < reject for every a from
+        # some value on (rounding is monotonic): a texel passes both only if the largest texel
+        # passing the first passes the second (-inf where none does: it passes no second test).
+        largest = torch.where((hi[chunk][:, None] - texels) > accept, texels, -math.inf).amax(1)
+        passed[chunk] = (lo[chunk] - largest) < reject
+    return passed
+
+
+def valley_units_tiled(
+    engine: ValleyEngine,
+    sources: Sequence[torch.Tensor],
+    active: torch.Tensor,
+    pairs: ValleyPairs,
+    reach: int,
+    accept: Scalar,
+    reject: Scalar,
+    tile: int = TILE_SIZE,
+    padded: Sequence[torch.Tensor] | None = None,
+) -> torch.Tensor:
+    """Run ``engine`` on the active tiles only, in chunks of bounded size; other tiles get 0.
+
+    Each active tile is cut out of the padded sources with its apron (one copy), so the engine's
+    passes touch only the active tiles' pixels.
+
+    Args:
+        engine: :func:`valley_units_shift` or :func:`valley_units_unfold`.
+        sources: unpadded sources, each (B, H, W).
+        active: the tiles to compute, (B, ceil(H / tile), ceil(W / tile)).
+        pairs, reach, accept, reject: as for the engines.
+        padded: the sources' :func:`pad_to_tiles`, if the caller has them (else made here).
+
+    Returns:
+        The valley sums (B, H, W), 0 on inactive tiles.
+    """
+    b, h, w = sources[0].shape
+    hb, wb = active.shape[1:]
+    units = sources[0].new_zeros(b, hb, wb, tile, tile)
+    index = active.nonzero().unbind(1)
+    if index[0].numel():
+        padded = padded if padded is not None else [pad_to_tiles(src, reach, tile) for src in sources]
+        tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
+        chunk_pixels = _CHUNK_PIXELS if sources[0].device.type == "cpu" else _CHUNK_PIXELS_GPU
+        per_chunk = max(1, chunk_pixels // (tile * tile))
+        for start in range(0, index[0].numel(), per_chunk):
+            chunk = tuple(i[start : start + per_chunk] for i in index)
+            if engine is valley_units_shift:
+                # Tiles innermost, (span, span, n): a window's row is one contiguous run of
+                # tile * n values, which the CPU's vector loops (and the GPU's) stream well.
+                last = [t[chunk].permute(1, 2, 0).contiguous() for t in tiled]
+                units[chunk] = _valley_units_shift_last(last, pairs, reach, accept, reject).permute(2, 0, 1)
+            else:
+                units[chunk] = engine([t[chunk] for t in tiled], pairs, reach, accept, reject)
+    return units.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
