@@ -107,12 +107,15 @@ def test_non_finite_camera_z_matches_reference(fresh_seed):
             assert torch.equal(out, outs32[0])
 
 
+@pytest.mark.parametrize("scale", [(1.37, 0.81), (0.45, 0.3)])
 @pytest.mark.parametrize("loop", ["pairs", "quads"])
-def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop):
-    """The CPU shift engine runs windows below torch's parallel grain a gather location (four
+def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop, scale):
+    """The CPU shift engine runs windows below torch's parallel grain two gather locations (eight
     pairs) at a time, larger ones a pair at a time. Each loop forced on its own, whole image and
-    tiled, depth only and with normals, at a non-integer scale and with NaN and infinite holes:
-    against the float64 reference, and float32 bit for bit alike across engines and tilings."""
+    tiled, depth only and with normals, at non-integer scales and with NaN and infinite holes:
+    against the float64 reference, and float32 bit for bit alike across engines and tilings. At
+    (1.37, 0.81) every pair of locations has its twin quads in the other order; at (0.45, 0.3)
+    some do not, and some locations share their quads."""
     import torch_hdao.hdao_engines as E
 
     monkeypatch.setattr(E, "_CPU_GRAIN", 0 if loop == "pairs" else 1 << 62)
@@ -124,8 +127,8 @@ def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop):
     z[:, :, :32, 32:64] = 5.0  # a flat tile, which skipping leaves out
     n = torch.nn.functional.normalize(torch.randn(2, 3, 75, 101, generator=g, dtype=torch.float64), dim=1)
     for nrm in [None, n]:
-        kw = dict(convention="linear", kernel_scale=(1.37, 0.81), rings=4)
-        want = hdao_reference(z, nrm, linear=True, rings=4, kernel_scale=(1.37, 0.81))
+        kw = dict(convention="linear", kernel_scale=scale, rings=4)
+        want = hdao_reference(z, nrm, linear=True, rings=4, kernel_scale=scale)
         assert (want < 1).any() and (want == 1).any()
         outs32 = [hdao(z.float(), normals=None if nrm is None else nrm.float(), engine="unfold", skip=False, **kw)]
         for skip in (True, False):

@@ -134,45 +134,71 @@ _CPU_GRAIN = 32768
 
 
 @functools.lru_cache(maxsize=64)
-def _quad_weights(pairs: ValleyPairs, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
-    """Per gather location, its four pairs' weights as a (4,) tensor in ``[dy][dx]`` order of the
-    main quad's texels. :func:`~torch_hdao.pattern.valley_pairs` makes the four pairs of a location
-    from its main quad's component ``(dx, dy)`` and its twin quad's ``(1 - dx, 1 - dy)``."""
+def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_stride: int) -> tuple[tuple, ...]:
+    """The gather locations two by two, as :func:`_quad_sums` reads them from a source with these
+    strides: per group, its main quads' first top-left texel and the step from it to the second
+    (in elements, not negative: the one with the smaller offset comes first), the same for the
+    twin quads, whether the twin quads come in the other order, and the group's eight weights as
+    a tensor in ``[location][dy][dx]`` order of the main quads' texels.
+    :func:`~torch_hdao.pattern.valley_pairs` makes the four pairs of a location from its main
+    quad's component ``(dx, dy)`` and its twin quad's ``(1 - dx, 1 - dy)``."""
     weights = [[0] * 4 for _ in pairs.main_quads]
     for g, c, units in zip(pairs.gather_index, pairs.component, pairs.weight_units):
         dx, dy = COMPONENT_OFFSETS[c]
         weights[g][2 * dy + dx] = units
-    return tuple(torch.tensor(quad, dtype=dtype) for quad in weights)
+
+    def offset(xy: tuple[int, int]) -> int:
+        return xy[1] * row_stride + xy[0] * col_stride
+
+    groups = []
+    for first in range(0, len(pairs.main_quads), 2):
+        locations = list(range(first, min(first + 2, len(pairs.main_quads))))
+        mains = sorted(locations, key=lambda g: offset(pairs.main_quads[g]))
+        twins = sorted(locations, key=lambda g: offset(pairs.twin_quads[g]))
+        main_step = offset(pairs.main_quads[mains[-1]]) - offset(pairs.main_quads[mains[0]])
+        twin_step = offset(pairs.twin_quads[twins[-1]]) - offset(pairs.twin_quads[twins[0]])
+        group_weights = torch.tensor([units for g in mains for units in weights[g]], dtype=dtype)
+        groups.append((pairs.main_quads[mains[0]], main_step, len(mains), pairs.twin_quads[twins[0]], twin_step,
+                       twins != mains, group_weights))
+    return tuple(groups)
 
 
 def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
                reject: Scalar, units: torch.Tensor, window: Callable[..., torch.Tensor], yx_dims: tuple[int, int],
                h: int, w: int) -> None:
-    """Add one source's valley sums to ``units`` (CPU, contiguous), a gather location at a time.
+    """Add one source's valley sums to ``units`` (CPU, contiguous), two gather locations at a time.
 
-    A quad's four windows are one strided view of the source, so each operation runs over four
-    windows; the twin quad's differences are point-mirrored (one flip) to line up with the main
-    quad's. Every pair's arithmetic is the one-by-one loop's, and the weighted sum over the four
-    pairs adds integers of ``WEIGHT_UNITS`` (exact in any order), so the sums are the same bits.
+    A quad's four windows are one strided view of the source, and so are two quads' eight (the
+    step between the quads is one more stride), so each operation runs over eight windows: twice
+    torch's parallel grain for a window of a quarter of it. The twin quads' differences are
+    point-mirrored (one flip, over the locations too where the twin quads come in the other
+    order) to line up with the main quads'. Every pair's arithmetic is the one-by-one loop's,
+    and the weighted sum over the eight pairs adds integers of ``WEIGHT_UNITS`` (exact in any
+    order), so the sums are the same bits.
     """
     row_stride, col_stride = src.stride(yx_dims[0]), src.stride(yx_dims[1])
 
-    def quad(x: int, y: int) -> torch.Tensor:  # (2, 2, *window): [dy, dx] is the window of (x + dx, y + dy)
-        top_left = window(src, reach, x, y, h, w)
-        return top_left.as_strided((2, 2, *top_left.shape), (row_stride, col_stride, *top_left.stride()),
-                                   top_left.storage_offset())
+    def quads(xy: tuple[int, int], step: int, count: int) -> torch.Tensor:
+        # (count, 2, 2, *window): [q, dy, dx] is the window of texel (x + dx, y + dy) of quad q
+        top_left = window(src, reach, xy[0], xy[1], h, w)
+        return top_left.as_strided((count, 2, 2, *top_left.shape),
+                                   (step, row_stride, col_stride, *top_left.stride()), top_left.storage_offset())
 
-    to_main = units.new_empty((2, 2, *units.shape))
-    to_twin, nearest = torch.empty_like(to_main), torch.empty_like(to_main)
     flat_units = units.view(-1)
-    for (mx, my), (tx, ty), weights in zip(pairs.main_quads, pairs.twin_quads, _quad_weights(pairs, units.dtype)):
-        torch.sub(centre, quad(mx, my), out=to_main)
-        torch.sub(centre, quad(tx, ty), out=to_twin)
-        twin = to_twin.flip(0, 1)
+    buffers: dict[int, tuple[torch.Tensor, ...]] = {}
+    for main_xy, main_step, count, twin_xy, twin_step, reversed_twins, weights in _quad_groups(
+            pairs, units.dtype, row_stride, col_stride):
+        if count not in buffers:
+            to_main = units.new_empty((count, 2, 2, *units.shape))
+            buffers[count] = (to_main, torch.empty_like(to_main), torch.empty_like(to_main))
+        to_main, to_twin, nearest = buffers[count]
+        torch.sub(centre, quads(main_xy, main_step, count), out=to_main)
+        torch.sub(centre, quads(twin_xy, twin_step, count), out=to_twin)
+        twin = to_twin.flip(0, 1, 2) if reversed_twins else to_twin.flip(1, 2)
         torch.minimum(to_main, twin, out=nearest)
         farthest = torch.maximum(to_main, twin, out=to_main)
         valley = _valley_indicator(nearest, farthest, accept, reject)
-        flat_units.addmv_(valley.view(4, -1).t(), weights)
+        flat_units.addmv_(valley.view(4 * count, -1).t(), weights)
 
 
 def _valley_indicator(nearest: torch.Tensor, farthest: torch.Tensor, accept: Scalar, reject: Scalar) -> torch.Tensor:
