@@ -7,6 +7,8 @@ import torch
 
 from reference import PATTERN, TOTALS, WEIGHTS, hdao_reference
 from torch_hdao import HDAO, hdao, scenes
+from torch_hdao import hdao_skip as S
+from torch_hdao.pattern import valley_pairs
 
 ENGINES = ["shift", "unfold"]
 
@@ -161,6 +163,14 @@ _WALL_RIDGE = ([(10.0, 9.8), (10.0, 9.0), (10.0, 10.2)]
                + [(2 * _REJ32, r) for r in _ulps(_REJ32, range(-2, 3))])
 
 
+def _tile_stage(z, kernel_scale):
+    """The tiles :func:`torch_hdao.hdao_skip.active_tiles` keeps for linear Z (B, 1, H, W),
+    depth only, at the default radii: the tile stage alone, before the block stage."""
+    pairs = valley_pairs(4, kernel_scale)
+    accept, reject = torch.tensor(0.00312, dtype=z.dtype), torch.tensor(0.43, dtype=z.dtype)
+    return S.active_tiles([z[:, 0]], None, pairs.reach, accept, reject, S.TILE_SIZE)
+
+
 @pytest.mark.parametrize("deep", [False, True])
 @pytest.mark.parametrize("wall, ridge", _WALL_RIDGE)
 def test_apron_test_keeps_exactly_the_flat_tiles_that_can_hold_valleys(wall, ridge, deep):
@@ -169,8 +179,8 @@ def test_apron_test_keeps_exactly_the_flat_tiles_that_can_hold_valleys(wall, rid
     The middle column's flat tiles can hold a valley exactly when accept < wall - ridge < reject
     in float32 (then they do); the side tiles count when |wall - ridge| > accept. With ``deep``,
     strips far nearer than the wall (wall - 5) lie in the side tiles and the middle tiles'
-    aprons: the bounds stage passes every tile, and the texel stage alone decides. Stats count
-    those tiles, and the output is skip=False's bit for bit."""
+    aprons: the bounds stage passes every tile, and the texel stage alone decides. The tile
+    stage keeps those tiles, and the output is skip=False's bit for bit."""
     z = torch.full((1, 1, 96, 96), wall)
     z[..., :, 24:32] = ridge
     z[..., :, 64:72] = ridge
@@ -178,13 +188,92 @@ def test_apron_test_keeps_exactly_the_flat_tiles_that_can_hold_valleys(wall, rid
         z[..., :, 12:16] = wall - 5
         z[..., :, 80:84] = wall - 5
     kw = dict(convention="linear", kernel_scale=(3.0, 3.0))
-    ao, stats = hdao(z, return_stats=True, **kw)
+    ao = hdao(z, **kw)
     gap = float(torch.tensor(wall) - torch.tensor(ridge))  # exact in float32 (Sterbenz)
     possible = _ACC32 < gap < _REJ32
     side_tiles = 6 if deep or abs(gap) > _ACC32 else 0  # not flat
-    assert stats.tiles_computed == side_tiles + 3 * possible
+    assert int(_tile_stage(z, (3.0, 3.0)).sum()) == side_tiles + 3 * possible
     assert torch.equal(ao, hdao(z, skip=False, **kw))
     assert bool((ao[..., 32:64, 32:64] < 1).any()) == possible
+
+
+@pytest.mark.parametrize("wall, groove", [(10.0, 10.2), (10.0, 9.8), (10.0, 10.6)]
+                         + [(_ACC32, g) for g in _ulps(2 * _ACC32, range(-2, 3))])
+def test_block_stage_keeps_exactly_the_blocks_of_a_groove(wall, groove):
+    """Skipping's block stage: a wall with one column deeper (a groove) or nearer (a ridge).
+    Only the groove's pixels have texels nearer than themselves on both sides, so the 8x8 blocks
+    computed are the groove's column of blocks exactly when fl(groove - wall) > accept in float32
+    (a wall at the accept radius and grooves at twice it and a few ulps either side: the step is
+    exact and meets the radius at 0 ulps), and none for a ridge. A second ridge in the same tiles
+    makes the tile stage keep them. A groove deeper than the reject radius keeps its blocks (the
+    test looks at the accept radius alone) and occludes nothing. Output: skip=False's bit for
+    bit."""
+    z = torch.full((1, 1, 64, 96), wall)
+    z[..., :, 41] = groove  # in block column 5 of 12, tile column 1 of 3
+    # A ridge in block column 7, beyond the reach (8 texels at scale 1) of column 41 and of block
+    # column 5's pixels: its tiles are not flat, and it forms no valley.
+    z[..., :, 60] = wall - 1
+    kw = dict(convention="linear", kernel_scale=(1.0, 1.0))
+    ao, stats = hdao(z, return_stats=True, **kw)
+    step = float(torch.tensor(groove) - torch.tensor(wall))
+    groove = step > _ACC32
+    # The tile stage keeps the middle tile column whatever the groove (the ridge makes its tiles
+    # not flat), and drops the right one (the ridge is nearer than the reject radius allows):
+    # the block stage alone decides.
+    tiles = torch.zeros(1, 2, 3, dtype=torch.bool)
+    tiles[..., 1] = True
+    assert torch.equal(_tile_stage(z, (1.0, 1.0)), tiles)
+    assert stats.block_size == 8 and stats.blocks_computed == 8 * groove
+    assert stats.tiles_computed == 2 * groove
+    assert stats.computed_fraction == pytest.approx(8 * 64 * groove / (64 * 96))
+    assert torch.equal(ao, hdao(z, skip=False, **kw))
+    assert bool((ao[..., 41] < 1).all()) == (groove and step < _REJ32)
+    assert torch.equal(ao[..., :41], torch.ones_like(ao[..., :41]))
+    assert torch.equal(ao[..., 42:], torch.ones_like(ao[..., 42:]))
+
+
+def test_block_stage_keeps_valleys_beside_nan():
+    """A NaN texel next to a groove forms no valley in the pairs that read it, but the groove's
+    other pairs still occlude: the block stage must not let the NaN hide them (a NaN-propagating
+    quad minimum would). NaN and -inf centres form none. Output: skip=False's bit for bit."""
+    z = torch.full((1, 1, 64, 64), 10.0)
+    z[..., :, 20] = 10.2
+    z[..., 16:24, 21] = float("nan")
+    z[..., 40:48, 52] = float("nan")  # a NaN hole in a flat area: no valley there
+    z[..., 50:54, 52] = -float("inf")
+    kw = dict(convention="linear", kernel_scale=(1.0, 1.0))
+    ao, stats = hdao(z, return_stats=True, **kw)
+    assert torch.equal(ao, hdao(z, skip=False, **kw))
+    assert bool((ao[..., 20] < 1).all())
+    assert stats.blocks_computed < 64
+
+
+@pytest.mark.parametrize("with_normals", [False, True])
+def test_block_stage_on_random_patches_matches_skip_false(fresh_seed, with_normals):
+    """Random patches of random depth (some with noise, NaN or infinities) on a wall, at a
+    non-integer scale, depth only and with normals and early rejection: some blocks skipped, some
+    computed, and the output is skip=False's bit for bit, in float32 and float64."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = torch.full((2, 1, 120, 150), 6.0, dtype=torch.float64)
+    for _ in range(14):
+        b, y, x = (int(torch.randint(0, n, (1,), generator=g)) for n in (2, 110, 140))
+        size = int(torch.randint(2, 20, (1,), generator=g))
+        patch = z[b, 0, y : y + size, x : x + size]
+        patch += torch.rand((), generator=g, dtype=torch.float64) - 0.5
+        patch += 0.05 * torch.rand(patch.shape, generator=g, dtype=torch.float64) * float(torch.rand((), generator=g) < 0.5)
+    holes = torch.rand(z.shape, generator=g)
+    z[holes < 0.002] = float("nan")
+    z[(holes >= 0.002) & (holes < 0.003)] = float("inf")
+    n = torch.nn.functional.normalize(torch.randn(2, 3, 120, 150, generator=g, dtype=torch.float64), dim=1)
+    n[:, :, :60] = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)[:, None, None]  # equal: rejected
+    normals = n if with_normals else None
+    kw = dict(convention="linear", kernel_scale=(1.37, 0.81))
+    for dtype in (torch.float32, torch.float64):
+        nd = None if normals is None else normals.to(dtype)
+        ao, stats = hdao(z.to(dtype), normals=nd, return_stats=True, **kw)
+        assert torch.equal(ao, hdao(z.to(dtype), normals=nd, skip=False, **kw))
+        assert 0 < stats.blocks_computed < stats.tiles_total * 16
+        assert (ao < 1).any()
 
 
 def test_apron_test_drops_tiles_beside_sky_and_nan():

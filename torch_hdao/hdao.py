@@ -37,22 +37,37 @@ class HDAOStats:
 
     Attributes:
         tiles_total: tiles of ``tile_size`` x ``tile_size`` pixels in the batch.
-        tiles_computed: tiles the engine ran on (all of them with ``skip=False``). The torch
-            engines use both stages of :func:`torch_hdao.hdao_skip.active_tiles`, the Triton
-            kernels the bounds stage alone, so their counts can differ; the outputs do not.
+        tiles_computed: tiles the engine ran on, in whole or in part (all of them with
+            ``skip=False``). The torch engines use both stages of
+            :func:`torch_hdao.hdao_skip.active_tiles`, the Triton kernels the bounds stage alone,
+            so their counts can differ; the outputs do not.
         tile_size: the tile side in pixels.
         engine: the engine that ran.
+        blocks_computed: blocks of ``block_size`` pixels the pair loop ran on. The torch engines
+            run it on the blocks of the active tiles that pass
+            :func:`torch_hdao.hdao_skip.active_blocks`; the Triton kernels and ``skip=False`` on
+            whole tiles (``block_size == tile_size``).
+        block_size: the block side in pixels.
     """
 
     tiles_total: int
     tiles_computed: int
     tile_size: int
     engine: str
+    blocks_computed: int
+    block_size: int
 
     @property
     def active_fraction(self) -> float:
-        """Fraction of tiles computed (1.0 for an empty batch)."""
+        """Fraction of tiles computed, in whole or in part (1.0 for an empty batch)."""
         return self.tiles_computed / self.tiles_total if self.tiles_total else 1.0
+
+    @property
+    def computed_fraction(self) -> float:
+        """Fraction of the tiles' pixels the pair loop ran on (1.0 for an empty batch)."""
+        if not self.tiles_total:
+            return 1.0
+        return self.blocks_computed * self.block_size**2 / (self.tiles_total * self.tile_size**2)
 
 
 def _resolve_engine(engine: str, device: torch.device, kernel_scale: Any, work: torch.dtype) -> str:
@@ -254,7 +269,10 @@ def hdao(
             size) and says so.
         skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
             :func:`torch_hdao.hdao_skip.active_tiles`) and tiles the early-rejection test rejects
-            whole. ``skip=False`` computes every tile; the output is bit-identical.
+            whole; the torch engines then also skip the ``BLOCK_SIZE`` blocks of the tiles left
+            where no pixel has texels nearer than itself on both sides of a pair
+            (:func:`torch_hdao.hdao_skip.active_blocks`). ``skip=False`` computes every tile;
+            the output is bit-identical.
         precision: ``"exact"`` (the spec's float32 comparisons) or ``"reduced"``, opt-in and on
             ``engine="triton"`` only (``"auto"`` resolving to it; elsewhere a ``ValueError``): the
             valley test on camera Z quantised to ``2**-k`` units (:func:`torch_hdao.reduced.step_log2`:
@@ -310,7 +328,7 @@ def hdao(
         raise ValueError(f"precision='reduced' runs on the Triton engine only (CUDA with Triton, float32 work); "
                          f"here the engine is {engine!r} (device {depth.device}, input {depth.dtype})")
 
-    tile = S.TILE_SIZE
+    tile, block = S.TILE_SIZE, S.BLOCK_SIZE
     tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
     scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
     if engine == "triton" and b * h * w > 0:
@@ -337,7 +355,8 @@ def hdao(
         def run(depth: torch.Tensor, normals: torch.Tensor | None):
             ao, flags = launch(depth, normals if sources_need_normals else None)
             if return_stats:
-                return ao, HDAOStats(tiles_total, int(flags.sum()), tile, "triton")
+                computed = int(flags.sum())
+                return ao, HDAOStats(tiles_total, computed, tile, "triton", computed, tile)
             return ao
 
         if key is not None:  # (never with per-image planes: a tensor option makes no key)
@@ -369,7 +388,7 @@ def hdao(
         else:
             scale_t = tuple(torch.tensor(float(v), dtype=torch.float64) for v in kernel_scale)
         units = E.valley_units_index(sources, rings, scale_t, accept, reject)
-        tiles_computed = tiles_total
+        tiles_computed, blocks_computed, block_size = tiles_total, tiles_total, tile
         total_units = valley_pairs(rings, (1.0, 1.0)).total_units
     else:
         pairs = valley_pairs(rings, scale)
@@ -377,14 +396,18 @@ def hdao(
         reach = pairs.reach
         valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
         if skip and not E.tracing() and b * h * w > 0:
-            padded = [S.pad_to_tiles(s, reach, tile) for s in sources]  # once, for the test and the engine
+            padded = [S.pad_to_tiles(s, reach, tile) for s in sources]  # once, for the tests and the engine
             active = S.active_tiles(sources, factor, reach, accept, reject, tile, padded)
-            units = S.valley_units_tiled(valley_engine, sources, active, pairs, reach, accept, reject, tile, padded)
-            tiles_computed = int(active.sum()) if return_stats else -1
+            blocks = S.active_blocks(padded, active, pairs, reach, accept, factor, tile, block)
+            units = S.valley_units_tiled(valley_engine, sources, blocks, pairs, reach, accept, reject, block, padded)
+            block_size = block
+            if return_stats:
+                tiles_computed = int(S.tiles_with_blocks(blocks, tile, block).sum())
+                blocks_computed = int(blocks.sum())
         else:
             padded = [E.pad_edge(s, reach, reach, reach, reach) for s in sources]
             units = valley_engine(padded, pairs, reach, accept, reject)
-            tiles_computed = tiles_total
+            tiles_computed, blocks_computed, block_size = tiles_total, tiles_total, tile
 
     if factor is not None:
         units = units * factor
@@ -395,7 +418,7 @@ def hdao(
         ao = torch.where(factor > 0.5, ao, 1.0)
     ao = ao[:, None].to(depth.dtype)
     if return_stats:
-        return ao, HDAOStats(tiles_total, tiles_computed, tile, engine)
+        return ao, HDAOStats(tiles_total, tiles_computed, tile, engine, blocks_computed, block_size)
     return ao
 
 

@@ -1,8 +1,9 @@
-"""Exact skipping for the torch HDAO engines: which tiles can hold a valley, and the engines run
-on those tiles alone.
+"""Exact skipping for the torch HDAO engines: which tiles can hold a valley (:func:`active_tiles`),
+which blocks of those tiles can (:func:`active_blocks`), and the engines run on those blocks alone
+(:func:`valley_units_tiled`).
 
-A tile is skipped only where its valley sums are exactly 0, so ``skip=True`` and ``skip=False`` give
-the same bits (see :func:`active_tiles`).
+A tile or block is skipped only where its valley sums are exactly 0, so ``skip=True`` and
+``skip=False`` give the same bits.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import torch.nn.functional as F
 from .hdao_engines import Scalar, ValleyEngine, _valley_units_shift_last, pad_edge, valley_units_shift
 from .pattern import ValleyPairs
 
-__all__ = ["TILE_SIZE", "pad_to_tiles", "active_tiles", "valley_units_tiled"]
+__all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "active_blocks", "tiles_with_blocks",
+           "valley_units_tiled"]
 
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
@@ -27,6 +29,11 @@ TILE_SIZE = 32
 # active tiles of a 1920x1080 image in one or two chunks).
 _CHUNK_PIXELS = 1 << 16
 _CHUNK_PIXELS_GPU = 1 << 22
+# Side of the blocks that the near test (active_blocks) splits active tiles into, and that the
+# pair loop then runs on. On the benchmark's scenes, 8x8 blocks leave the pair loop 0.1 of the
+# pixels where whole tiles leave it 0.3, and a block's apron copy stays a few per cent of its
+# pair loop.
+BLOCK_SIZE = 8
 
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
@@ -135,6 +142,97 @@ def _apron_test(aprons: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor
         largest = torch.where((hi[chunk][:, None] - texels) > accept, texels, -math.inf).amax(1)
         passed[chunk] = (lo[chunk] - largest) < reject
     return passed
+
+
+def active_blocks(
+    padded: Sequence[torch.Tensor],
+    active: torch.Tensor,
+    pairs: ValleyPairs,
+    reach: int,
+    accept: Scalar,
+    factor: torch.Tensor | None = None,
+    tile: int = TILE_SIZE,
+    block: int = BLOCK_SIZE,
+) -> torch.Tensor:
+    """Which blocks of the active tiles can hold a valley: a test of every pixel's nearest texels.
+
+    A valley pair at a centre ``c`` needs ``fl(c - a) > accept`` for both its texels ``a`` and
+    ``b``, that is ``fl(c - max(a, b)) > accept`` (rounding is monotonic). A pair's texels lie in
+    its gather location's main and twin quads, so ``max(a, b)`` is at least
+    ``max(min(main quad), min(twin quad))``, and over the pattern at least the least of those:
+    where ``fl(c - least) <= accept``, every pair of the pixel fails and its sums are exactly 0.
+    That is two operations per gather location against the pair loop's nine per pair, and it
+    drops what the tile bounds keep: slopes and convex shapes, where each pair has one texel
+    behind the centre. NaN texels count as -inf, so they only make the test pass; a NaN or -inf
+    centre fails it, as it forms no valley. With early rejection, a block counts only if one of
+    its pixels has ``f > 0.5`` (the others output 1).
+
+    Args:
+        padded: the sources' :func:`pad_to_tiles`, each (B, hb * tile + 2 reach, wb * tile + 2 reach).
+        active: the tiles to test, (B, hb, wb), from :func:`active_tiles`.
+        pairs, reach, accept: as for the engines.
+        factor: the early-rejection factor (B, H, W), or None.
+        tile: the tile side; a multiple of ``block``.
+        block: the block side.
+
+    Returns:
+        A bool tensor (B, hb * tile / block, wb * tile / block), False outside the active tiles.
+    """
+    b, hb, wb = active.shape
+    k = tile // block
+    blocks = torch.zeros(b, hb, wb, k, k, dtype=torch.bool, device=active.device)
+    index = active.nonzero().unbind(1)
+    if index[0].numel():
+        tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
+        accepted = None
+        if factor is not None:  # as in active_tiles: the padding past the image is rejected
+            h, w = factor.shape[1:]
+            accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
+            accepted = accepted.view(b, hb, tile, wb, tile).permute(0, 1, 3, 2, 4)
+        chunk_pixels = _CHUNK_PIXELS if active.device.type == "cpu" else _CHUNK_PIXELS_GPU
+        per_chunk = max(1, chunk_pixels // (tile * tile))
+        for start in range(0, index[0].numel(), per_chunk):
+            chunk = tuple(i[start : start + per_chunk] for i in index)
+            near = None
+            for aprons in tiled:
+                texels = aprons[chunk].permute(1, 2, 0).contiguous()
+                # NaN as -inf: a quad's minimum then leaves it out or is -inf, either of which
+                # passes the test (fmin would leave it out too, but runs 5x slower on the CPU).
+                texels.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf)
+                passed = _near_test(texels, pairs, reach, accept, tile)
+                near = passed if near is None else near.logical_or_(passed)
+            if accepted is not None:
+                near &= accepted[chunk].permute(1, 2, 0)
+            blocks[chunk] = near.view(k, block, k, block, -1).any(3).any(1).permute(2, 0, 1)
+    return blocks.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
+
+
+def _near_test(aprons: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar, tile: int) -> torch.Tensor:
+    """:func:`active_blocks`' pixel test on (tile + 2 reach, tile + 2 reach, N) aprons, tiles
+    innermost, without NaN; returns (tile, tile, N) bool."""
+    # Each quad's least texel, at its top-left texel: a 2x2 minimum in two passes.
+    rows = torch.minimum(aprons[:, :-1], aprons[:, 1:])
+    quad_min = torch.minimum(rows[:-1], rows[1:])
+
+    def at(dx: int, dy: int) -> torch.Tensor:
+        return quad_min[reach + dy : reach + dy + tile, reach + dx : reach + dx + tile]
+
+    least, scratch = None, None
+    for (mx, my), (tx, ty) in zip(pairs.main_quads, pairs.twin_quads):
+        if least is None:
+            least = torch.maximum(at(mx, my), at(tx, ty))
+            scratch = torch.empty_like(least)
+        else:
+            torch.minimum(least, torch.maximum(at(mx, my), at(tx, ty), out=scratch), out=least)
+    centre = aprons[reach : reach + tile, reach : reach + tile]
+    return (centre - least) > accept
+
+
+def tiles_with_blocks(blocks: torch.Tensor, tile: int = TILE_SIZE, block: int = BLOCK_SIZE) -> torch.Tensor:
+    """The tiles (B, hb, wb) that hold an active block of ``blocks`` (:func:`active_blocks`)."""
+    b, hk, wk = blocks.shape
+    k = tile // block
+    return blocks.view(b, hk // k, k, wk // k, k).any(4).any(2)
 
 
 def valley_units_tiled(
