@@ -374,7 +374,8 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
 
                 configs.append(Config("hdao", "auto", fn, None, (b, h, w), torch.float32, False, rings=4,
                                       normals=n is not None,
-                                      extra={"skip": skip, "active_fraction": stats.active_fraction, "sweep": sweep}))
+                                      extra={"skip": skip, "active_fraction": stats.active_fraction,
+                                             "computed_fraction": stats.computed_fraction, "sweep": sweep}))
     return configs
 
 
@@ -735,15 +736,18 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         out += ["**Skipping against the active fraction** (HDAO ring 4, engine auto; scene: the built-in scene "
                 "in the leftmost columns or in scattered 32x32 tiles, a wall elsewhere, depth only; or the whole "
                 "built-in scene with its normals)", "",
-                "| shape | scene | active tiles | skip=True ms | skip=False ms | ratio |", "|---|---|---|---|---|---|"]
+                "| shape | scene | active tiles | pixels computed | skip=True ms | skip=False ms | ratio |",
+                "|---|---|---|---|---|---|---|"]
         for shape, sweep, frac in sorted({(tuple(r["shape"]), r["sweep"], r["active_fraction"]) for r in sw}):
             pair = [r for r in sw if tuple(r["shape"]) == shape and r["sweep"] == sweep and r["active_fraction"] == frac]
             on = next((r for r in pair if r["skip"]), None)
             off = next((r for r in pair if not r["skip"]), None)
             if on and off:
                 scene = SKIP_SCENES[sweep]
-                out.append(f"| {on['shape']} | {scene} | {frac:.2f} | {f(on['time_ms'])} | {f(off['time_ms'])} | "
-                           f"{on['time_ms'] / off['time_ms']:.2f} |")
+                computed = on.get("computed_fraction")
+                out.append(f"| {on['shape']} | {scene} | {frac:.2f} | "
+                           f"{'' if computed is None else f'{computed:.3f}'} | {f(on['time_ms'])} | "
+                           f"{f(off['time_ms'])} | {on['time_ms'] / off['time_ms']:.2f} |")
         out.append("")
     au = [r for r in records if r["op"] == "augment"]
     if au:
