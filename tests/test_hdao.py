@@ -168,7 +168,7 @@ def _tile_stage(z, kernel_scale):
     depth only, at the default radii: the tile stage alone, before the block stage."""
     pairs = valley_pairs(4, kernel_scale)
     accept, reject = torch.tensor(0.00312, dtype=z.dtype), torch.tensor(0.43, dtype=z.dtype)
-    return S.active_tiles([z[:, 0]], None, pairs.reach, accept, reject, S.TILE_SIZE)
+    return S.active_tiles([z[:, 0]], pairs.reach, accept, reject, S.TILE_SIZE)
 
 
 @pytest.mark.parametrize("deep", [False, True])
@@ -293,6 +293,29 @@ def test_apron_test_drops_tiles_beside_sky_and_nan():
 
 def _linear(z):
     return z[None, None].double()
+
+
+@pytest.mark.parametrize("whole_image_above", [0.0, 1.0])
+def test_rejection_factor_on_tiles_is_the_whole_images(monkeypatch, fresh_seed, whole_image_above):
+    """Skipping computes the early-rejection factor on the tiles that can hold a valley only:
+    there it is the whole image's bit for bit (edges clamped as the image's, NaN normals
+    included), elsewhere 1; above a fraction of active tiles it is the whole image's everywhere."""
+    from torch_hdao import hdao_engines as E
+
+    monkeypatch.setattr(S, "_WHOLE_IMAGE_FACTOR", whole_image_above)
+    g = torch.Generator().manual_seed(fresh_seed)
+    n = torch.nn.functional.normalize(torch.randn(2, 3, 70, 100, generator=g), dim=1)
+    n[:, :, 10:40, 20:60] = torch.tensor([0.0, 0.0, -1.0])[:, None, None]
+    n[torch.rand(n.shape, generator=g) < 0.01] = float("nan")
+    active = torch.rand(2, 3, 4, generator=g) < 0.5
+    active[0, 0, 0] = active[1, 2, 3] = True  # the corners, which read clamped texels
+    want = E.rejection_factor(n, torch.tensor(0.98))
+    got = S.rejection_factor_on_tiles(n, active, torch.tensor(0.98))
+    inside = active.repeat_interleave(32, 1).repeat_interleave(32, 2)[:, :70, :100]
+    assert torch.equal(got[inside].nan_to_num(-1.0), want[inside].nan_to_num(-1.0))
+    outside = want if whole_image_above == 0.0 else torch.ones_like(want)
+    assert torch.equal(got[~inside].nan_to_num(-1.0), outside[~inside].nan_to_num(-1.0))
+    assert torch.equal(S.accepted_tiles(got) & active, S.accepted_tiles(want) & active)
 
 
 def test_flat_and_tilted_planes_are_unoccluded():

@@ -374,13 +374,13 @@ def hdao(
 
     accept, reject = const(accept_radius), const(reject_radius)
     sources = [z]
-    factor = None
     if use_normals or normal_rejection:
         n = normals.to(work)
         if use_normals:
             sources.append(z + n[:, 2] * const(normal_scale))
-        if normal_rejection:
-            factor = E.rejection_factor(n, const(accept_angle))
+    tiled = engine != "index" and skip and not E.tracing() and b * h * w > 0
+    # Skipping computes the factor on the tiles that can hold a valley only (below).
+    factor = E.rejection_factor(n, const(accept_angle)) if normal_rejection and not tiled else None
 
     if engine == "index":
         if kernel_scale is None:  # W / 1024, H / 768 as tensors: exact, and alive in a traced graph
@@ -395,9 +395,12 @@ def hdao(
         total_units = pairs.total_units
         reach = pairs.reach
         valley_engine = E.valley_units_unfold if engine == "unfold" else E.valley_units_shift
-        if skip and not E.tracing() and b * h * w > 0:
+        if tiled:
             padded = [S.pad_to_tiles(s, reach, tile) for s in sources]  # once, for the tests and the engine
-            active = S.active_tiles(sources, factor, reach, accept, reject, tile, padded)
+            active = S.active_tiles(sources, reach, accept, reject, tile, padded)
+            if normal_rejection:
+                factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile)
+                active &= S.accepted_tiles(factor, tile)
             blocks = S.active_blocks(padded, active, pairs, reach, accept, factor, tile, block)
             units = S.valley_units_tiled(valley_engine, sources, blocks, pairs, reach, accept, reject, block, padded)
             block_size = block

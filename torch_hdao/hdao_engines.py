@@ -22,6 +22,7 @@ from .pattern import COMPONENT_OFFSETS, REJECTION_OFFSETS, TWIN_COMPONENT, Valle
 __all__ = [
     "pad_edge",
     "rejection_factor",
+    "rejection_factor_padded",
     "valley_units_shift",
     "valley_units_unfold",
     "valley_units_index",
@@ -77,9 +78,15 @@ def rejection_factor(normals: torch.Tensor, accept_angle: float | torch.Tensor) 
         ``f``, shape (B, H, W).
     """
     r = REJECTION_REACH
-    _, _, h, w = normals.shape
-    padded = pad_edge(normals, r, r, r, r)
-    s = torch.zeros_like(normals[:, 0])
+    return rejection_factor_padded(pad_edge(normals, r, r, r, r), accept_angle)
+
+
+def rejection_factor_padded(padded: torch.Tensor, accept_angle: float | torch.Tensor) -> torch.Tensor:
+    """:func:`rejection_factor` of normals (N, 3, h + 2 r, w + 2 r) already padded by
+    ``r = REJECTION_REACH``; returns (N, h, w)."""
+    r = REJECTION_REACH
+    h, w = padded.shape[2] - 2 * r, padded.shape[3] - 2 * r
+    s = padded.new_zeros(padded.shape[0], h, w)
     for px, py in REJECTION_OFFSETS:
         mx, my = -(px + 1), -(py + 1)
         n1 = padded[:, :, r + py : r + py + h, r + px : r + px + w]

@@ -14,11 +14,19 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-from .hdao_engines import Scalar, ValleyEngine, _valley_units_shift_last, pad_edge, valley_units_shift
+from .hdao_engines import (
+    REJECTION_REACH,
+    Scalar,
+    ValleyEngine,
+    _valley_units_shift_last,
+    pad_edge,
+    rejection_factor_padded,
+    valley_units_shift,
+)
 from .pattern import ValleyPairs
 
-__all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "active_blocks", "tiles_with_blocks",
-           "valley_units_tiled"]
+__all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "rejection_factor_on_tiles",
+           "accepted_tiles", "active_blocks", "tiles_with_blocks", "valley_units_tiled"]
 
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
@@ -34,6 +42,9 @@ _CHUNK_PIXELS_GPU = 1 << 22
 # pixels where whole tiles leave it 0.3, and a block's apron copy stays a few per cent of its
 # pair loop.
 BLOCK_SIZE = 8
+# Above this fraction of active tiles, rejection_factor_on_tiles computes the whole image: on the
+# 2-core CPU, the tiles' pass costs about what the whole image's does at three quarters of them.
+_WHOLE_IMAGE_FACTOR = 0.75
 
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
@@ -42,7 +53,6 @@ def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
 
 def active_tiles(
     sources: Sequence[torch.Tensor],
-    factor: torch.Tensor | None,
     reach: int,
     accept: Scalar,
     reject: Scalar,
@@ -60,12 +70,11 @@ def active_tiles(
     near-flat tiles left (``max(c) - min(c) <= accept``; in any other tile ``a = min(c)`` passes),
     which drops flat tiles beside a depth step larger than ``reject_radius`` (sky behind an
     object, a wall behind a nearer one). With several sources a tile counts if one of
-    them passes; with early rejection, only if one of its pixels has ``f > 0.5``. NaN never forms
-    a valley, so it is left out of the bounds and passes no test.
+    them passes. NaN never forms a valley, so it is left out of the bounds and passes no test.
+    Early rejection comes after (:func:`rejection_factor_on_tiles`, :func:`accepted_tiles`).
 
     Args:
         sources: unpadded sources, each (B, H, W).
-        factor: the early-rejection factor (B, H, W), or None.
         reach, accept, reject: as for the engines.
         tile: the tile side.
         padded: the sources' :func:`pad_to_tiles`, if the caller has them (else made here).
@@ -95,12 +104,57 @@ def active_tiles(
         # max(c) - min(c) > accept: only near-flat tiles need their aprons read.
         active |= candidates & ((hi - lo) > accept)
         active |= _apron_test(_tile_aprons(grid, reach, tile), candidates & ~active, hi, lo, accept, reject)
-    if factor is not None:
-        # Padding past the image with f = 0.5 (rejected) adds no accepted pixel.
-        accepted = blocks_of(F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5)
-        accepted = accepted.any(4).any(2)
-        active &= accepted
     return active
+
+
+def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accept_angle: Scalar,
+                              tile: int = TILE_SIZE) -> torch.Tensor:
+    """The early-rejection factor (:func:`~torch_hdao.hdao_engines.rejection_factor`) on the
+    active tiles only, 1.0 elsewhere: outside them the sums are 0 and the output is 1 whatever
+    the factor, and with a factor of 1 the epilogue gives 1 there too. Inside, each pixel's value
+    is the whole image's, bit for bit (the same texels, clamped at the image's edges, and the
+    same operations). Where most tiles are active, the whole image's pass is the cheaper (each
+    tile copies its apron, and its rows are a tile wide): above ``_WHOLE_IMAGE_FACTOR`` of the
+    tiles it computes the factor everywhere.
+
+    Args:
+        normals: camera-space normals in the working dtype, (B, 3, H, W).
+        active: the tiles (B, hb, wb) to compute it on.
+        accept_angle: as for ``rejection_factor``.
+        tile: the tile side.
+
+    Returns:
+        The factor (B, H, W).
+    """
+    r = REJECTION_REACH
+    b, _, h, w = normals.shape
+    hb, wb = active.shape[1:]
+    index = active.nonzero().unbind(1)
+    if index[0].numel() > _WHOLE_IMAGE_FACTOR * active.numel():
+        return rejection_factor_padded(pad_edge(normals, r, r, r, r), accept_angle)
+    factor = normals.new_ones(b, hb, wb, tile, tile)
+    if index[0].numel():
+        padded = pad_edge(normals, r, wb * tile - w + r, r, hb * tile - h + r)
+        s0, s1, s2, s3 = padded.stride()
+        span = tile + 2 * r
+        aprons = padded.as_strided((b, hb, wb, 3, span, span), (s0, tile * s2, tile * s3, s1, s2, s3),
+                                   padded.storage_offset())
+        chunk_pixels = _CHUNK_PIXELS if normals.device.type == "cpu" else _CHUNK_PIXELS_GPU
+        per_chunk = max(1, chunk_pixels // (tile * tile))
+        for start in range(0, index[0].numel(), per_chunk):
+            chunk = tuple(i[start : start + per_chunk] for i in index)
+            factor[chunk] = rejection_factor_padded(aprons[chunk], accept_angle)
+    return factor.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
+
+
+def accepted_tiles(factor: torch.Tensor, tile: int = TILE_SIZE) -> torch.Tensor:
+    """The tiles (B, ceil(H / tile), ceil(W / tile)) with a pixel the early-rejection test
+    accepts (``f > 0.5``); the others output 1."""
+    b, h, w = factor.shape
+    hb, wb = _block_grid(h, w, tile)
+    # Padding past the image with f = 0.5 (rejected) adds no accepted pixel.
+    accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
+    return accepted.view(b, hb, tile, wb, tile).any(4).any(2)
 
 
 def pad_to_tiles(src: torch.Tensor, reach: int, tile: int = TILE_SIZE) -> torch.Tensor:
@@ -185,7 +239,7 @@ def active_blocks(
     if index[0].numel():
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
         accepted = None
-        if factor is not None:  # as in active_tiles: the padding past the image is rejected
+        if factor is not None:  # as in accepted_tiles: the padding past the image is rejected
             h, w = factor.shape[1:]
             accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
             accepted = accepted.view(b, hb, tile, wb, tile).permute(0, 1, 3, 2, 4)
