@@ -114,8 +114,8 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # test is formed in floats: the same predicate, bit for bit (see _valley_indicator).
     in_floats = units.device.type == "cpu" and not tracing()
     # A window below torch's parallel grain runs each operation on one core, and its cost is
-    # mostly the operation's fixed overhead: then the four pairs of a gather location go
-    # through every operation together.
+    # mostly the operation's fixed overhead: then the four pairs of a gather location (or the
+    # eight of two) go through every operation together.
     by_quads = in_floats and units.numel() < _CPU_GRAIN
     for src in sources:
         centre = window(src, reach, 0, 0, h, w)
@@ -138,12 +138,17 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
 # torch's CPU kernels split an elementwise operation across threads only above this many elements
 # (at::internal::GRAIN_SIZE).
 _CPU_GRAIN = 32768
+# Windows up to this many elements go two gather locations an operation, larger ones one: on the
+# 2-core CPU two won below half the grain and lost above it, where their eight-window
+# temporaries outgrow the cache.
+_TWO_LOCATIONS_UP_TO = _CPU_GRAIN // 2
 
 
 @functools.lru_cache(maxsize=64)
-def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_stride: int) -> tuple[tuple, ...]:
-    """The gather locations two by two, as :func:`_quad_sums` reads them from a source with these
-    strides: per group, its main quads' first top-left texel and the step from it to the second
+def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_stride: int,
+                 size: int) -> tuple[tuple, ...]:
+    """The gather locations ``size`` (1 or 2) at a time, as :func:`_quad_sums` reads them from a
+    source with these strides: per group, its main quads' first top-left texel and the step from it to the second
     (in elements, not negative: the one with the smaller offset comes first), the same for the
     twin quads, whether the twin quads come in the other order, and the group's eight weights as
     a tensor in ``[location][dy][dx]`` order of the main quads' texels.
@@ -158,8 +163,8 @@ def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_st
         return xy[1] * row_stride + xy[0] * col_stride
 
     groups = []
-    for first in range(0, len(pairs.main_quads), 2):
-        locations = list(range(first, min(first + 2, len(pairs.main_quads))))
+    for first in range(0, len(pairs.main_quads), size):
+        locations = list(range(first, min(first + size, len(pairs.main_quads))))
         mains = sorted(locations, key=lambda g: offset(pairs.main_quads[g]))
         twins = sorted(locations, key=lambda g: offset(pairs.twin_quads[g]))
         main_step = offset(pairs.main_quads[mains[-1]]) - offset(pairs.main_quads[mains[0]])
@@ -173,11 +178,12 @@ def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_st
 def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
                reject: Scalar, units: torch.Tensor, window: Callable[..., torch.Tensor], yx_dims: tuple[int, int],
                h: int, w: int) -> None:
-    """Add one source's valley sums to ``units`` (CPU, contiguous), two gather locations at a time.
+    """Add one source's valley sums to ``units`` (CPU, contiguous), one or two gather locations
+    at a time.
 
     A quad's four windows are one strided view of the source, and so are two quads' eight (the
-    step between the quads is one more stride), so each operation runs over eight windows: twice
-    torch's parallel grain for a window of a quarter of it. The twin quads' differences are
+    step between the quads is one more stride), so each operation runs over four or eight
+    windows: above torch's parallel grain for a window of a quarter or an eighth of it. The twin quads' differences are
     point-mirrored (one flip, over the locations too where the twin quads come in the other
     order) to line up with the main quads'. Every pair's arithmetic is the one-by-one loop's,
     and the weighted sum over the eight pairs adds integers of ``WEIGHT_UNITS`` (exact in any
@@ -192,9 +198,10 @@ def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reac
                                    (step, row_stride, col_stride, *top_left.stride()), top_left.storage_offset())
 
     flat_units = units.view(-1)
+    size = 2 if units.numel() <= _TWO_LOCATIONS_UP_TO else 1
     buffers: dict[int, tuple[torch.Tensor, ...]] = {}
     for main_xy, main_step, count, twin_xy, twin_step, reversed_twins, weights in _quad_groups(
-            pairs, units.dtype, row_stride, col_stride):
+            pairs, units.dtype, row_stride, col_stride, size):
         if count not in buffers:
             to_main = units.new_empty((count, 2, 2, *units.shape))
             buffers[count] = (to_main, torch.empty_like(to_main), torch.empty_like(to_main))
