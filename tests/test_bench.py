@@ -145,6 +145,17 @@ def test_scattered_tiles_scene_skips_exactly():
     assert (ao < 1).any()
 
 
+def test_noise_tiles_scene_keeps_its_tiles_whole():
+    """The sweep's noise-tiles scene: the drawn tiles hold valleys nearly everywhere, so the block
+    stage keeps nearly all their blocks; the wall elsewhere is skipped; output bit-identical."""
+    d = bench.noise_tiles_depth(0.3, 192, 320).float()
+    ao, stats = hdao(d, return_stats=True)
+    assert 0.1 < stats.active_fraction < 0.6
+    assert stats.computed_fraction > 0.8 * stats.active_fraction
+    assert torch.equal(ao, hdao(d, skip=False))
+    assert (ao < 1).mean(dtype=torch.float32) > 0.5 * stats.computed_fraction
+
+
 def test_warm_shares_deal_each_compile_once():
     """--jobs: every configuration that compiles goes to exactly one worker, the longest first and
     to the least loaded; configurations that compile nothing go to none."""

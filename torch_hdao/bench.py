@@ -341,6 +341,21 @@ def scattered_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> 
     return torch.where(tiles.repeat_interleave(32, 0).repeat_interleave(32, 1)[:h, :w], depth, wall)
 
 
+def noise_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> torch.Tensor:
+    """NDC depth (1, 1, H, W): the built-in scene's median wall, with 32x32 tiles drawn at random
+    with ``probability`` in which camera Z gets uniform noise of up to 0.1 (well inside the reject
+    radius). Nearly every pixel of a noise tile holds a valley, so skipping's block stage drops
+    nothing there: its worst case, where the work left is the tiles' fraction itself."""
+    s = _scene(h, w, seed)
+    wall = torch.full_like(s.depth, float(s.depth[s.hit].median()))
+    z = s.near / (1 - wall / (s.far / (s.far - s.near)))  # the wall's camera Z (d3d: d = q (1 - near / z))
+    g = torch.Generator().manual_seed(seed)
+    tiles = torch.rand(-(-h // 32), -(-w // 32), generator=g) < probability
+    noisy = z + 0.1 * torch.rand(z.shape, generator=g, dtype=z.dtype)
+    noise = s.far / (s.far - s.near) * (1 - s.near / noisy)
+    return torch.where(tiles.repeat_interleave(32, 0).repeat_interleave(32, 1)[:h, :w], noise, wall)
+
+
 def _scene_depth(h: int, w: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The scene's depth and hit mask (:func:`_scene`)."""
     s = _scene(h, w, seed)
@@ -356,12 +371,13 @@ def _scene(h: int, w: int, seed: int) -> scenes.Scene:
 
 def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> list[Config]:
     """HDAO with and without skipping against the active fraction of tiles (same inputs): depth
-    only on the columns and scattered-tiles scenes, and the built-in scene with its normals, where
-    the early-rejection test leaves about a quarter of the tiles active."""
+    only on the columns, scattered-tiles and noise-tiles scenes, and the built-in scene with its
+    normals, where the early-rejection test leaves about a quarter of the tiles active."""
     configs = []
     for b, h, w in shapes:
         scenes_ = [("active_fraction", active_fraction_depth(f, h, w), None) for f in (0.1, 0.3, 0.5, 1.0)]
         scenes_.append(("scattered_tiles", scattered_tiles_depth(0.3, h, w), None))
+        scenes_.append(("noise_tiles", noise_tiles_depth(0.3, h, w), None))
         scene = _scene(h, w, 0)
         scenes_.append(("normals", scene.depth, scene.normals))
         for sweep, depth, normals in scenes_:
@@ -380,7 +396,8 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
 
 
 # The skipping sweep's scenes, as the summary names them.
-SKIP_SCENES = {"active_fraction": "columns", "scattered_tiles": "scattered tiles", "normals": "with normals"}
+SKIP_SCENES = {"active_fraction": "columns", "scattered_tiles": "scattered tiles", "noise_tiles": "noise tiles",
+               "normals": "with normals"}
 
 
 def _shapes(text: str) -> list[tuple[int, int, int]]:
@@ -734,8 +751,8 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     sw = [r for r in records if r.get("sweep") in SKIP_SCENES and r["time_ms"]]
     if sw:
         out += ["**Skipping against the active fraction** (HDAO ring 4, engine auto; scene: the built-in scene "
-                "in the leftmost columns or in scattered 32x32 tiles, a wall elsewhere, depth only; or the whole "
-                "built-in scene with its normals)", "",
+                "in the leftmost columns or in scattered 32x32 tiles, or camera-Z noise in scattered tiles, a wall "
+                "elsewhere, depth only; or the whole built-in scene with its normals)", "",
                 "| shape | scene | active tiles | pixels computed | skip=True ms | skip=False ms | ratio |",
                 "|---|---|---|---|---|---|---|"]
         for shape, sweep, frac in sorted({(tuple(r["shape"]), r["sweep"], r["active_fraction"]) for r in sw}):
