@@ -319,6 +319,29 @@ def test_rejection_factor_on_tiles_is_the_whole_images(monkeypatch, fresh_seed, 
     assert torch.equal(S.accepted_tiles(got) & active, S.accepted_tiles(want) & active)
 
 
+def test_skipping_in_small_chunks_matches_skip_false(monkeypatch, fresh_seed):
+    """Chunks of one tile and of three blocks (every chunked loop of skipping: the apron test,
+    the factor on tiles, the block test, the engine) give skip=False's bits; on a GPU a chunk's
+    apron copy stays within its bound whatever the reach."""
+    monkeypatch.setattr(S, "_CHUNK_PIXELS", 200)
+    monkeypatch.setattr(S, "_WHOLE_IMAGE_FACTOR", 1.0)
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = torch.full((2, 1, 90, 110), 4.0)
+    z[:, :, 20:50, 10:70] += 0.2 * torch.rand(2, 1, 30, 60, generator=g)
+    z[:, :, 60:, 80:] = 9.0  # a flat step beyond the reject radius: the apron test drops tiles
+    n = torch.nn.functional.normalize(torch.randn(2, 3, 90, 110, generator=g), dim=1)
+    kw = dict(convention="linear", kernel_scale=(1.1, 0.9))
+    for normals in (None, n):
+        ao, stats = hdao(z, normals=normals, return_stats=True, **kw)
+        assert torch.equal(ao, hdao(z, normals=normals, skip=False, **kw))
+        assert 3 < stats.blocks_computed < stats.tiles_total * 16
+    for reach in (1, 14, 40):
+        for side, channels in ((32, 1), (32, 3), (8, 1)):
+            span = side + 2 * reach
+            count = S._per_chunk(torch.device("cuda"), side, span, channels)
+            assert count >= 1 and (count == 1 or count * channels * span * span <= S._CHUNK_PIXELS_GPU)
+
+
 def test_flat_and_tilted_planes_are_unoccluded():
     """On any plane c - a and c - b cannot both be positive (z is linear, or convex where 1/z is
     linear), so AO = 1 - except within the pattern's reach of the border, where clamp-to-edge

@@ -148,10 +148,11 @@ _TWO_LOCATIONS_UP_TO = _CPU_GRAIN // 2
 def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_stride: int,
                  size: int) -> tuple[tuple, ...]:
     """The gather locations ``size`` (1 or 2) at a time, as :func:`_quad_sums` reads them from a
-    source with these strides: per group, its main quads' first top-left texel and the step from it to the second
-    (in elements, not negative: the one with the smaller offset comes first), the same for the
-    twin quads, whether the twin quads come in the other order, and the group's eight weights as
-    a tensor in ``[location][dy][dx]`` order of the main quads' texels.
+    source with these strides. Per group: its main quads' first top-left texel, the step from it
+    to the second (in elements, not negative: the quad with the smaller offset comes first) and
+    the number of quads; the same for the twin quads but the number; whether the twin quads come
+    in the other order; and the group's weights (four a location) as a tensor in
+    ``[location][dy][dx]`` order of the main quads' texels.
     :func:`~torch_hdao.pattern.valley_pairs` makes the four pairs of a location from its main
     quad's component ``(dx, dy)`` and its twin quad's ``(1 - dx, 1 - dy)``."""
     weights = [[0] * 4 for _ in pairs.main_quads]
@@ -183,11 +184,11 @@ def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reac
 
     A quad's four windows are one strided view of the source, and so are two quads' eight (the
     step between the quads is one more stride), so each operation runs over four or eight
-    windows: above torch's parallel grain for a window of a quarter or an eighth of it. The twin quads' differences are
-    point-mirrored (one flip, over the locations too where the twin quads come in the other
-    order) to line up with the main quads'. Every pair's arithmetic is the one-by-one loop's,
-    and the weighted sum over the eight pairs adds integers of ``WEIGHT_UNITS`` (exact in any
-    order), so the sums are the same bits.
+    windows: above torch's parallel grain for a window of a quarter or an eighth of it. The twin
+    quads' differences are point-mirrored (one flip, over the locations too where the twin quads
+    come in the other order) to line up with the main quads'. Every pair's arithmetic is the
+    one-by-one loop's, and the weighted sum over the group's pairs adds integers of
+    ``WEIGHT_UNITS`` (exact in any order), so the sums are the same bits.
     """
     row_stride, col_stride = src.stride(yx_dims[0]), src.stride(yx_dims[1])
 

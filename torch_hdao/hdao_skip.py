@@ -31,10 +31,10 @@ __all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "rejection
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
 TILE_SIZE = 32
-# Pixels a chunk of tiles covers at most: bounds the engines' temporaries whatever the image size.
-# On the CPU 64 Ki pixels (about 1 MB per float32 temporary) stay in cache; on a GPU each chunk
-# costs a launch per operation and pair, so chunks are 4 Mi pixels (16 MB per temporary, all the
-# active tiles of a 1920x1080 image in one or two chunks).
+# What a chunk of tiles or blocks holds at most (_per_chunk): it bounds the engines' temporaries
+# and the apron copies whatever the image size. On the CPU 64 Ki pixels (about 1 MB per float32
+# temporary) stay in cache; on a GPU each chunk costs a launch per operation and pair, so chunks
+# are large: 4 Mi values of apron copy (16 MB in float32).
 _CHUNK_PIXELS = 1 << 16
 _CHUNK_PIXELS_GPU = 1 << 22
 # Side of the blocks that the near test (active_blocks) splits active tiles into, and that the
@@ -49,6 +49,16 @@ _WHOLE_IMAGE_FACTOR = 0.75
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
     return math.ceil(h / tile), math.ceil(w / tile)
+
+
+def _per_chunk(device: torch.device, side: int, span: int, channels: int = 1) -> int:
+    """How many tiles or blocks of ``side`` pixels, each copied with its apron (``span`` a side,
+    ``channels`` planes), a chunk takes. On the CPU, ``_CHUNK_PIXELS`` pixels (the copies stay a
+    few MB: 20 values a pixel at most, for 8x8 blocks at reach 14); on a GPU, as many as keep the
+    copy within ``_CHUNK_PIXELS_GPU`` values (twice a 1920x1080 image), whatever the apron."""
+    if device.type == "cpu":
+        return max(1, _CHUNK_PIXELS // (side * side))
+    return max(1, _CHUNK_PIXELS_GPU // (channels * span * span))
 
 
 def active_tiles(
@@ -139,8 +149,7 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
         span = tile + 2 * r
         aprons = padded.as_strided((b, hb, wb, 3, span, span), (s0, tile * s2, tile * s3, s1, s2, s3),
                                    padded.storage_offset())
-        chunk_pixels = _CHUNK_PIXELS if normals.device.type == "cpu" else _CHUNK_PIXELS_GPU
-        per_chunk = max(1, chunk_pixels // (tile * tile))
+        per_chunk = _per_chunk(normals.device, tile, span, 3)
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             factor[chunk] = rejection_factor_padded(aprons[chunk], accept_angle)
@@ -243,8 +252,7 @@ def active_blocks(
             h, w = factor.shape[1:]
             accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
             accepted = accepted.view(b, hb, tile, wb, tile).permute(0, 1, 3, 2, 4)
-        chunk_pixels = _CHUNK_PIXELS if active.device.type == "cpu" else _CHUNK_PIXELS_GPU
-        per_chunk = max(1, chunk_pixels // (tile * tile))
+        per_chunk = _per_chunk(active.device, tile, tile + 2 * reach)
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             near = None
@@ -322,8 +330,7 @@ def valley_units_tiled(
     if index[0].numel():
         padded = padded if padded is not None else [pad_to_tiles(src, reach, tile) for src in sources]
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
-        chunk_pixels = _CHUNK_PIXELS if sources[0].device.type == "cpu" else _CHUNK_PIXELS_GPU
-        per_chunk = max(1, chunk_pixels // (tile * tile))
+        per_chunk = _per_chunk(sources[0].device, tile, tile + 2 * reach)
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             if engine is valley_units_shift:
