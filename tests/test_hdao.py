@@ -261,7 +261,8 @@ def test_block_stage_on_random_patches_matches_skip_false(fresh_seed, with_norma
         size = int(torch.randint(2, 20, (1,), generator=g))
         patch = z[b, 0, y : y + size, x : x + size]
         patch += torch.rand((), generator=g, dtype=torch.float64) - 0.5
-        patch += 0.05 * torch.rand(patch.shape, generator=g, dtype=torch.float64) * float(torch.rand((), generator=g) < 0.5)
+        noisy = float(torch.rand((), generator=g) < 0.5)
+        patch += noisy * 0.05 * torch.rand(patch.shape, generator=g, dtype=torch.float64)
     holes = torch.rand(z.shape, generator=g)
     z[holes < 0.002] = float("nan")
     z[(holes >= 0.002) & (holes < 0.003)] = float("inf")
