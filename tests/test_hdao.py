@@ -233,6 +233,23 @@ def test_block_stage_keeps_exactly_the_blocks_of_a_groove(wall, groove):
     assert torch.equal(ao[..., 42:], torch.ones_like(ao[..., 42:]))
 
 
+def test_tiles_with_most_blocks_active_run_whole(fresh_seed):
+    """Camera-Z noise (valleys nearly everywhere) in two tiles of a wall, one with one 8x8 block
+    left flat and one with two: at reach 8 (scale 1) a tile runs whole from 15 active blocks of
+    16, so the first counts 16 blocks and the second its 14. Output: skip=False's bit for bit."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = torch.full((1, 1, 64, 96), 5.0)
+    z[..., :32, :32] += 0.1 * torch.rand(32, 32, generator=g)
+    z[..., 32:, 64:] += 0.1 * torch.rand(32, 32, generator=g)
+    z[..., 8:16, 8:16] = 5.0  # flat, and deeper texels around it: no valley
+    z[..., 40:48, 72:88] = 5.0
+    kw = dict(convention="linear", kernel_scale=(1.0, 1.0))
+    ao, stats = hdao(z, return_stats=True, **kw)
+    assert stats.tiles_computed == 2 and stats.blocks_computed == 16 + 14
+    assert torch.equal(ao, hdao(z, skip=False, **kw))
+    assert torch.equal(ao[..., 8:16, 8:16], torch.ones(1, 1, 8, 8))
+
+
 def test_block_stage_keeps_valleys_beside_nan():
     """A NaN texel next to a groove forms no valley in the pairs that read it, but the groove's
     other pairs still occlude: the block stage must not let the NaN hide them (a NaN-propagating

@@ -402,7 +402,8 @@ def hdao(
                 factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile)
                 active &= S.accepted_tiles(factor, tile)
             blocks = S.active_blocks(padded, active, pairs, reach, accept, factor, tile, block)
-            units = S.valley_units_tiled(valley_engine, sources, blocks, pairs, reach, accept, reject, block, padded)
+            units, blocks = S.valley_units_blocks(valley_engine, sources, blocks, pairs, reach, accept, reject, tile,
+                                                  block, padded)
             block_size = block
             if return_stats:
                 tiles_computed = int(S.tiles_with_blocks(blocks, tile, block).sum())

@@ -26,7 +26,7 @@ from .hdao_engines import (
 from .pattern import ValleyPairs
 
 __all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "rejection_factor_on_tiles",
-           "accepted_tiles", "active_blocks", "tiles_with_blocks", "valley_units_tiled"]
+           "accepted_tiles", "active_blocks", "tiles_with_blocks", "valley_units_blocks", "valley_units_tiled"]
 
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
@@ -295,6 +295,52 @@ def tiles_with_blocks(blocks: torch.Tensor, tile: int = TILE_SIZE, block: int = 
     b, hk, wk = blocks.shape
     k = tile // block
     return blocks.view(b, hk // k, k, wk // k, k).any(4).any(2)
+
+
+def valley_units_blocks(
+    engine: ValleyEngine,
+    sources: Sequence[torch.Tensor],
+    blocks: torch.Tensor,
+    pairs: ValleyPairs,
+    reach: int,
+    accept: Scalar,
+    reject: Scalar,
+    tile: int = TILE_SIZE,
+    block: int = BLOCK_SIZE,
+    padded: Sequence[torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run ``engine`` on the active blocks (:func:`active_blocks`): a tile runs whole where that
+    costs less than its active blocks, the others block by block.
+
+    A block copies an apron of ``block + 2 reach`` a side with its pixels (20 values a pixel for
+    8x8 blocks at reach 14), so where a tile's blocks are nearly all active (noise, fine
+    structure) one tile costs less than its blocks: with an apron value copied at 1/50 of a
+    pixel's pair loop (the 2-core CPU), that is 13 of 16 blocks at reach 14, 15 at reach 8 and
+    all 16 at reach 5 or less. The sums are the same bits either way.
+
+    Args:
+        engine, sources, pairs, reach, accept, reject, padded: as for :func:`valley_units_tiled`.
+        blocks: the active blocks, (B, hb * tile / block, wb * tile / block).
+        tile, block: the tile and block sides.
+
+    Returns:
+        The valley sums (B, H, W), 0 outside the blocks run, and the blocks run (a superset of
+        ``blocks``, the same shape).
+    """
+    b, hk, wk = blocks.shape
+    k = tile // block
+    counts = blocks.view(b, hk // k, k, wk // k, k).sum((2, 4))
+
+    def cost(side: int) -> float:  # in pixels of the pair loop
+        return side * side + (side + 2 * reach) ** 2 / 50
+
+    whole = counts >= math.ceil(cost(tile) / cost(block) - 1e-9)
+    whole_blocks = whole.repeat_interleave(k, 1).repeat_interleave(k, 2)
+    rest = blocks & ~whole_blocks
+    units = valley_units_tiled(engine, sources, whole, pairs, reach, accept, reject, tile, padded)
+    if bool(rest.any()):
+        units += valley_units_tiled(engine, sources, rest, pairs, reach, accept, reject, block, padded)
+    return units, rest | whole_blocks
 
 
 def valley_units_tiled(
