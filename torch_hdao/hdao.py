@@ -45,8 +45,9 @@ class HDAOStats:
         engine: the engine that ran.
         blocks_computed: blocks of ``block_size`` pixels the pair loop ran on. The torch engines
             run it on the blocks of the active tiles that pass
-            :func:`torch_hdao.hdao_skip.active_blocks`; the Triton kernels and ``skip=False`` on
-            whole tiles (``block_size == tile_size``).
+            :func:`torch_hdao.hdao_skip.active_blocks`, and on every block of a tile where most
+            pass (:func:`torch_hdao.hdao_skip.valley_units_blocks`); the Triton kernels and
+            ``skip=False`` on whole tiles (``block_size == tile_size``).
         block_size: the block side in pixels.
     """
 
