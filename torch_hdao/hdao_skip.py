@@ -252,32 +252,74 @@ def active_blocks(
             h, w = factor.shape[1:]
             accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
             accepted = accepted.view(b, hb, tile, wb, tile).permute(0, 1, 3, 2, 4)
+        whole_from = _whole_tile_from(reach, tile, block)
         per_chunk = _per_chunk(active.device, tile, tile + 2 * reach)
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
-            near = None
+            texels, quad_min = [], []
             for aprons in tiled:
-                texels = aprons[chunk].permute(1, 2, 0).contiguous()
+                t = aprons[chunk].permute(1, 2, 0).contiguous()
                 # NaN as -inf: a quad's minimum then leaves it out or is -inf, either of which
                 # passes the test (fmin would leave it out too, but runs 5x slower on the CPU).
-                texels.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf)
-                passed = _near_test(texels, pairs, reach, accept, tile)
-                near = passed if near is None else near.logical_or_(passed)
-            if accepted is not None:
-                near &= accepted[chunk].permute(1, 2, 0)
-            blocks[chunk] = near.view(k, block, k, block, -1).any(3).any(1).permute(2, 0, 1)
+                t.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf)
+                texels.append(t)
+                quad_min.append(_quad_minima(t))
+            accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
+
+            def test(select: torch.Tensor | None, step: int) -> torch.Tensor:
+                near = None
+                for t, q in zip(texels, quad_min):
+                    if select is not None:
+                        t, q = t[..., select], q[..., select]
+                    passed = _near_test(t, q, pairs, reach, accept, tile, step)
+                    near = passed if near is None else near.logical_or_(passed)
+                if accepted_chunk is not None:
+                    near &= (accepted_chunk if select is None else accepted_chunk[..., select])[::step]
+                return near
+
+            # First each block's top row: a pass there is a pass, and a tile with passes in
+            # enough blocks runs whole (valley_units_blocks) whatever its other rows hold. On
+            # noise, where nearly every pixel passes, that is an eighth of the test.
+            found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, N)
+            rest = (found.sum((0, 1)) < whole_from).nonzero()[:, 0]
+            found[:, :, found.sum((0, 1)) >= whole_from] = True
+            if rest.numel():
+                # The whole test where the top rows leave it open; on the whole chunk when that
+                # is most of it (no copies of the tiles to test).
+                select = None if 2 * rest.numel() > found.shape[-1] else rest
+                near = test(select, 1).view(k, block, k, block, -1).any(3).any(1)
+                if select is None:
+                    found[..., rest] = near[..., rest]
+                else:
+                    found[..., rest] = near
+            blocks[chunk] = found.permute(2, 0, 1)
     return blocks.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
 
 
-def _near_test(aprons: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar, tile: int) -> torch.Tensor:
-    """:func:`active_blocks`' pixel test on (tile + 2 reach, tile + 2 reach, N) aprons, tiles
-    innermost, without NaN; returns (tile, tile, N) bool."""
-    # Each quad's least texel, at its top-left texel: a 2x2 minimum in two passes.
+def _whole_tile_from(reach: int, tile: int, block: int) -> int:
+    """How many of a tile's active blocks make it run whole (:func:`valley_units_blocks`)."""
+
+    def cost(side: int) -> float:  # in pixels of the pair loop; an apron value copied costs 1/50 of one
+        return side * side + (side + 2 * reach) ** 2 / 50
+
+    return math.ceil(cost(tile) / cost(block) - 1e-9)
+
+
+def _quad_minima(aprons: torch.Tensor) -> torch.Tensor:
+    """Each quad's least texel, at its top-left texel, of (span, span, N) aprons: a 2x2
+    minimum in two passes, (span - 1, span - 1, N)."""
     rows = torch.minimum(aprons[:, :-1], aprons[:, 1:])
-    quad_min = torch.minimum(rows[:-1], rows[1:])
+    return torch.minimum(rows[:-1], rows[1:])
+
+
+def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
+               tile: int, step: int = 1) -> torch.Tensor:
+    """:func:`active_blocks`' pixel test on (tile + 2 reach, tile + 2 reach, N) aprons, tiles
+    innermost, without NaN, and their :func:`_quad_minima`, on every ``step``-th row of the
+    tile; returns (tile / step, tile, N) bool."""
 
     def at(dx: int, dy: int) -> torch.Tensor:
-        return quad_min[reach + dy : reach + dy + tile, reach + dx : reach + dx + tile]
+        return quad_min[reach + dy : reach + dy + tile : step, reach + dx : reach + dx + tile]
 
     least, scratch = None, None
     for (mx, my), (tx, ty) in zip(pairs.main_quads, pairs.twin_quads):
@@ -286,7 +328,7 @@ def _near_test(aprons: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Sca
             scratch = torch.empty_like(least)
         else:
             torch.minimum(least, torch.maximum(at(mx, my), at(tx, ty), out=scratch), out=least)
-    centre = aprons[reach : reach + tile, reach : reach + tile]
+    centre = aprons[reach : reach + tile : step, reach : reach + tile]
     return (centre - least) > accept
 
 
@@ -330,11 +372,7 @@ def valley_units_blocks(
     b, hk, wk = blocks.shape
     k = tile // block
     counts = blocks.view(b, hk // k, k, wk // k, k).sum((2, 4))
-
-    def cost(side: int) -> float:  # in pixels of the pair loop
-        return side * side + (side + 2 * reach) ** 2 / 50
-
-    whole = counts >= math.ceil(cost(tile) / cost(block) - 1e-9)
+    whole = counts >= _whole_tile_from(reach, tile, block)
     whole_blocks = whole.repeat_interleave(k, 1).repeat_interleave(k, 2)
     rest = blocks & ~whole_blocks
     units = valley_units_tiled(engine, sources, whole, pairs, reach, accept, reject, tile, padded)
