@@ -228,7 +228,9 @@ def active_blocks(
     drops what the tile bounds keep: slopes and convex shapes, where each pair has one texel
     behind the centre. NaN texels count as -inf, so they only make the test pass; a NaN or -inf
     centre fails it, as it forms no valley. With early rejection, a block counts only if one of
-    its pixels has ``f > 0.5`` (the others output 1).
+    its pixels has ``f > 0.5`` (the others output 1). The test looks at each block's top row
+    first: a tile with passes there in as many blocks as make it run whole
+    (:func:`valley_units_blocks`) gets all its blocks, and the other tiles the whole test.
 
     Args:
         padded: the sources' :func:`pad_to_tiles`, each (B, hb * tile + 2 reach, wb * tile + 2 reach).
@@ -239,7 +241,8 @@ def active_blocks(
         block: the block side.
 
     Returns:
-        A bool tensor (B, hb * tile / block, wb * tile / block), False outside the active tiles.
+        A bool tensor (B, hb * tile / block, wb * tile / block), False outside the active tiles:
+        a superset of the blocks that can hold a valley.
     """
     b, hb, wb = active.shape
     k = tile // block
@@ -281,8 +284,9 @@ def active_blocks(
             # enough blocks runs whole (valley_units_blocks) whatever its other rows hold. On
             # noise, where nearly every pixel passes, that is an eighth of the test.
             found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, N)
-            rest = (found.sum((0, 1)) < whole_from).nonzero()[:, 0]
-            found[:, :, found.sum((0, 1)) >= whole_from] = True
+            settled = found.sum((0, 1)) >= whole_from
+            rest = (~settled).nonzero()[:, 0]
+            found[:, :, settled] = True
             if rest.numel():
                 # The whole test where the top rows leave it open; on the whole chunk when that
                 # is most of it (no copies of the tiles to test).
