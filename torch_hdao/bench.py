@@ -36,6 +36,7 @@ from typing import Any, Callable
 import torch
 
 from . import __version__, lights, metrics, scenes
+from .depth import camera_z
 from .groundtruth import scene_ground_truth
 from .hdao import hdao
 from .pcf import pcf
@@ -348,11 +349,11 @@ def noise_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> torc
     nothing there: its worst case, where the work left is the tiles' fraction itself."""
     s = _scene(h, w, seed)
     wall = torch.full_like(s.depth, float(s.depth[s.hit].median()))
-    z = s.near / (1 - wall / (s.far / (s.far - s.near)))  # the wall's camera Z (d3d: d = q (1 - near / z))
+    z = camera_z(wall, s.near, s.far)
     g = torch.Generator().manual_seed(seed)
     tiles = torch.rand(-(-h // 32), -(-w // 32), generator=g) < probability
     noisy = z + 0.1 * torch.rand(z.shape, generator=g, dtype=z.dtype)
-    noise = s.far / (s.far - s.near) * (1 - s.near / noisy)
+    noise = s.far / (s.far - s.near) * (1 - s.near / noisy)  # back to NDC (d3d: d = q (1 - near / z))
     return torch.where(tiles.repeat_interleave(32, 0).repeat_interleave(32, 1)[:h, :w], noise, wall)
 
 

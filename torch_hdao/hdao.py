@@ -399,10 +399,12 @@ def hdao(
         if tiled:
             padded = [S.pad_to_tiles(s, reach, tile) for s in sources]  # once, for the tests and the engine
             active = S.active_tiles(sources, reach, accept, reject, tile, padded)
+            accepted = None
             if normal_rejection:
                 factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile)
-                active &= S.accepted_tiles(factor, tile)
-            blocks = S.active_blocks(padded, active, pairs, reach, accept, factor, tile, block)
+                accepted = S.accepted_pixels(factor, tile)  # once, for the tiles and the blocks
+                active &= S.accepted_tiles(factor, tile, accepted)
+            blocks = S.active_blocks(padded, active, pairs, reach, accept, accepted, tile, block)
             units, blocks = S.valley_units_blocks(valley_engine, sources, blocks, pairs, reach, accept, reject, tile,
                                                   block, padded)
             block_size = block

@@ -20,13 +20,15 @@ from .hdao_engines import (
     ValleyEngine,
     _valley_units_shift_last,
     pad_edge,
+    rejection_factor,
     rejection_factor_padded,
     valley_units_shift,
 )
 from .pattern import ValleyPairs
 
 __all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "rejection_factor_on_tiles",
-           "accepted_tiles", "active_blocks", "tiles_with_blocks", "valley_units_blocks", "valley_units_tiled"]
+           "accepted_pixels", "accepted_tiles", "active_blocks", "tiles_with_blocks", "valley_units_blocks",
+           "valley_units_tiled"]
 
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
@@ -81,7 +83,7 @@ def active_tiles(
     which drops flat tiles beside a depth step larger than ``reject_radius`` (sky behind an
     object, a wall behind a nearer one). With several sources a tile counts if one of
     them passes. NaN never forms a valley, so it is left out of the bounds and passes no test.
-    Early rejection comes after (:func:`rejection_factor_on_tiles`, :func:`accepted_tiles`).
+    Early rejection comes after (:func:`rejection_factor_on_tiles`, :func:`accepted_pixels`).
 
     Args:
         sources: unpadded sources, each (B, H, W).
@@ -141,7 +143,7 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
     hb, wb = active.shape[1:]
     index = active.nonzero().unbind(1)
     if index[0].numel() > _WHOLE_IMAGE_FACTOR * active.numel():
-        return rejection_factor_padded(pad_edge(normals, r, r, r, r), accept_angle)
+        return rejection_factor(normals, accept_angle)
     factor = normals.new_ones(b, hb, wb, tile, tile)
     if index[0].numel():
         padded = pad_edge(normals, r, wb * tile - w + r, r, hb * tile - h + r)
@@ -156,14 +158,21 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
     return factor.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
 
 
-def accepted_tiles(factor: torch.Tensor, tile: int = TILE_SIZE) -> torch.Tensor:
-    """The tiles (B, ceil(H / tile), ceil(W / tile)) with a pixel the early-rejection test
-    accepts (``f > 0.5``); the others output 1."""
+def accepted_pixels(factor: torch.Tensor, tile: int = TILE_SIZE) -> torch.Tensor:
+    """The pixels the early-rejection test accepts (``f > 0.5``; the others output 1), tile by
+    tile: (B, ceil(H / tile), ceil(W / tile), tile, tile), the padding past the image rejected."""
     b, h, w = factor.shape
     hb, wb = _block_grid(h, w, tile)
-    # Padding past the image with f = 0.5 (rejected) adds no accepted pixel.
     accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
-    return accepted.view(b, hb, tile, wb, tile).any(4).any(2)
+    return accepted.view(b, hb, tile, wb, tile).permute(0, 1, 3, 2, 4)
+
+
+def accepted_tiles(factor: torch.Tensor, tile: int = TILE_SIZE,
+                   accepted: torch.Tensor | None = None) -> torch.Tensor:
+    """The tiles (B, ceil(H / tile), ceil(W / tile)) with a pixel the early-rejection test
+    accepts, from ``factor`` or from its :func:`accepted_pixels` where the caller has them."""
+    accepted = accepted_pixels(factor, tile) if accepted is None else accepted
+    return accepted.flatten(3).any(3)
 
 
 def pad_to_tiles(src: torch.Tensor, reach: int, tile: int = TILE_SIZE) -> torch.Tensor:
@@ -213,7 +222,7 @@ def active_blocks(
     pairs: ValleyPairs,
     reach: int,
     accept: Scalar,
-    factor: torch.Tensor | None = None,
+    accepted: torch.Tensor | None = None,
     tile: int = TILE_SIZE,
     block: int = BLOCK_SIZE,
 ) -> torch.Tensor:
@@ -236,7 +245,8 @@ def active_blocks(
         padded: the sources' :func:`pad_to_tiles`, each (B, hb * tile + 2 reach, wb * tile + 2 reach).
         active: the tiles to test, (B, hb, wb), from :func:`active_tiles`.
         pairs, reach, accept: as for the engines.
-        factor: the early-rejection factor (B, H, W), or None.
+        accepted: the pixels the early-rejection test accepts (:func:`accepted_pixels`), or
+            None without the test.
         tile: the tile side; a multiple of ``block``.
         block: the block side.
 
@@ -250,11 +260,6 @@ def active_blocks(
     index = active.nonzero().unbind(1)
     if index[0].numel():
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
-        accepted = None
-        if factor is not None:  # as in accepted_tiles: the padding past the image is rejected
-            h, w = factor.shape[1:]
-            accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
-            accepted = accepted.view(b, hb, tile, wb, tile).permute(0, 1, 3, 2, 4)
         whole_from = _whole_tile_from(reach, tile, block)
         per_chunk = _per_chunk(active.device, tile, tile + 2 * reach)
         for start in range(0, index[0].numel(), per_chunk):
@@ -379,9 +384,14 @@ def valley_units_blocks(
     whole = counts >= _whole_tile_from(reach, tile, block)
     whole_blocks = whole.repeat_interleave(k, 1).repeat_interleave(k, 2)
     rest = blocks & ~whole_blocks
-    units = valley_units_tiled(engine, sources, whole, pairs, reach, accept, reject, tile, padded)
-    if bool(rest.any()):
-        units += valley_units_tiled(engine, sources, rest, pairs, reach, accept, reject, block, padded)
+    # One pass where the other would run on nothing (each pass zero-fills and reorders an image).
+    has_whole, has_rest = bool(whole.any()), bool(rest.any())
+    if has_whole or not has_rest:
+        units = valley_units_tiled(engine, sources, whole, pairs, reach, accept, reject, tile, padded)
+        if has_rest:
+            units += valley_units_tiled(engine, sources, rest, pairs, reach, accept, reject, block, padded)
+    else:
+        units = valley_units_tiled(engine, sources, rest, pairs, reach, accept, reject, block, padded)
     return units, rest | whole_blocks
 
 
