@@ -143,6 +143,33 @@ def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop, 
             assert torch.equal(out, outs32[0]), loop
 
 
+@pytest.mark.parametrize("strip", ["rows", "images"])
+def test_cpu_strips_match_whole_image(monkeypatch, fresh_seed, strip):
+    """The CPU shift engine runs whole-image passes strip by strip (rows of one image, or whole
+    images of a batch, the last strip shorter). Forced to small strips, with and without normals
+    and with NaN and infinite holes: against the float64 reference, and float32 bit for bit
+    alike with the one-pass engine (strips larger than the batch)."""
+    import torch_hdao.hdao_engines as E
+
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = 5 + 0.3 * torch.rand(3, 1, 75, 101, generator=g, dtype=torch.float64)
+    holes = torch.rand(z.shape, generator=g)
+    z[holes < 0.02] = float("nan")
+    z[(holes >= 0.02) & (holes < 0.03)] = float("inf")
+    n = torch.nn.functional.normalize(torch.randn(3, 3, 75, 101, generator=g, dtype=torch.float64), dim=1)
+    # 9 rows a strip (the last 3), or two whole images and then one.
+    small = 9 * 101 if strip == "rows" else 2 * 75 * 101
+    for nrm in [None, n]:
+        kw = dict(convention="linear", kernel_scale=(1.37, 0.81), rings=4, engine="shift", skip=False)
+        want = hdao_reference(z, nrm, linear=True, rings=4, kernel_scale=(1.37, 0.81))
+        assert (want < 1).any() and (want == 1).any()
+        monkeypatch.setattr(E, "_CPU_STRIP_PIXELS", 1 << 62)
+        whole = hdao(z.float(), normals=None if nrm is None else nrm.float(), **kw)
+        monkeypatch.setattr(E, "_CPU_STRIP_PIXELS", small)
+        torch.testing.assert_close(hdao(z, normals=nrm, **kw), want, rtol=0, atol=1e-12, msg=strip)
+        assert torch.equal(hdao(z.float(), normals=None if nrm is None else nrm.float(), **kw), whole), strip
+
+
 def _ulps(x: float, steps: range) -> list[float]:
     """float32 values ``steps`` units in the last place from float32 ``x``."""
     v = torch.tensor(x, dtype=torch.float32)

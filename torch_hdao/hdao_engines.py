@@ -138,6 +138,10 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
 # torch's CPU kernels split an elementwise operation across threads only above this many elements
 # (at::internal::GRAIN_SIZE).
 _CPU_GRAIN = 32768
+# What a strip of the CPU shift engine's whole-image passes holds (valley_units_shift): on the
+# 2-core CPU, 2**16 to 2**18 pixels ran 2.2 to 2.6 times faster than whole 1920x1080 images, the
+# largest the fastest at batch 4 of 640x480 (its nine temporaries, 1 MB each, stay in cache).
+_CPU_STRIP_PIXELS = 1 << 18
 # Windows up to this many elements go two gather locations an operation, larger ones one: on the
 # 2-core CPU two won below half the grain and lost above it, where their eight-window
 # temporaries outgrow the cache.
@@ -236,8 +240,12 @@ def valley_units_shift(
 ) -> torch.Tensor:
     """Valley sums by shifted slices: one pass over the image per valley pair, no k-fold stack.
 
-    On the CPU, an image below torch's parallel grain (32768 pixels) goes a gather location (four
-    pairs) per pass instead, with temporaries of four images; the sums are the same bits.
+    On the CPU (eager), the passes run strip by strip (:data:`_CPU_STRIP_PIXELS` pixels: rows of
+    one image, or whole images of a batch), so that the loop's temporaries stay in cache: at
+    1920x1080 that is 2.6 times faster than passes over the whole image, whose temporaries (8 MB
+    each) go to memory and back. A strip below torch's parallel grain (32768 pixels) goes a
+    gather location (four pairs) per pass instead, with temporaries of four strips. Each pixel's
+    arithmetic is the same either way, so the sums are the same bits.
 
     Args:
         sources: padded sources, each (N, h + 2 reach, w + 2 reach); their sums are added.
@@ -249,9 +257,20 @@ def valley_units_shift(
         The sum of the weights (in ``WEIGHT_UNITS``) of every valley pair, (N, h, w).
     """
     first = sources[0]
-    h, w = first.shape[-2] - 2 * reach, first.shape[-1] - 2 * reach
-    units = torch.zeros(first.shape[0], h, w, dtype=first.dtype, device=first.device)
-    return _shift_sums(sources, pairs, reach, accept, reject, units, _window, (1, 2), h, w)
+    n, h, w = first.shape[0], first.shape[-2] - 2 * reach, first.shape[-1] - 2 * reach
+    units = torch.zeros(n, h, w, dtype=first.dtype, device=first.device)
+    if first.device.type != "cpu" or tracing() or n * h * w <= _CPU_STRIP_PIXELS:
+        return _shift_sums(sources, pairs, reach, accept, reject, units, _window, (1, 2), h, w)
+    # Rows of one image, or whole images: either way each strip of ``units`` is contiguous.
+    rows = max(1, min(h, _CPU_STRIP_PIXELS // max(w, 1)))
+    images = max(1, _CPU_STRIP_PIXELS // (rows * w)) if rows == h else 1
+    for b in range(0, n, images):
+        for y in range(0, h, rows):
+            strip = min(rows, h - y)
+            # The strip's sources: its rows and ``reach`` rows either side (views, no copy).
+            _shift_sums([src[b : b + images, y : y + strip + 2 * reach] for src in sources], pairs, reach, accept,
+                        reject, units[b : b + images, y : y + strip], _window, (1, 2), strip, w)
+    return units
 
 
 def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
