@@ -44,10 +44,9 @@ class HDAOStats:
         tile_size: the tile side in pixels.
         engine: the engine that ran.
         blocks_computed: blocks of ``block_size`` pixels the pair loop ran on. The torch engines
-            run it on the blocks of the active tiles that pass
-            :func:`torch_hdao.hdao_skip.active_blocks`, and on every block of a tile where most
-            pass (:func:`torch_hdao.hdao_skip.valley_units_blocks`); the Triton kernels and
-            ``skip=False`` on whole tiles (``block_size == tile_size``).
+            run it on the blocks of the active tiles that pass the block test, and on every
+            block of a tile where most pass (:func:`torch_hdao.hdao_skip.valley_units_skipping`);
+            the Triton kernels and ``skip=False`` on whole tiles (``block_size == tile_size``).
         block_size: the block side in pixels.
     """
 
@@ -272,7 +271,7 @@ def hdao(
             :func:`torch_hdao.hdao_skip.active_tiles`) and tiles the early-rejection test rejects
             whole; the torch engines then also skip the ``BLOCK_SIZE`` blocks of the tiles left
             where no pixel has texels nearer than itself on both sides of a pair
-            (:func:`torch_hdao.hdao_skip.active_blocks`). ``skip=False`` computes every tile;
+            (:func:`torch_hdao.hdao_skip.valley_units_skipping`). ``skip=False`` computes every tile;
             the output is bit-identical.
         precision: ``"exact"`` (the spec's float32 comparisons) or ``"reduced"``, opt-in and on
             ``engine="triton"`` only (``"auto"`` resolving to it; elsewhere a ``ValueError``): the
@@ -404,9 +403,8 @@ def hdao(
                 factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile)
                 accepted = S.accepted_pixels(factor, tile)  # once, for the tiles and the blocks
                 active &= S.accepted_tiles(factor, tile, accepted)
-            blocks = S.active_blocks(padded, active, pairs, reach, accept, accepted, tile, block)
-            units, blocks = S.valley_units_blocks(valley_engine, sources, blocks, pairs, reach, accept, reject, tile,
-                                                  block, padded)
+            units, blocks = S.valley_units_skipping(valley_engine, padded, active, pairs, reach, accept, reject,
+                                                    (h, w), accepted, tile, block)
             block_size = block
             if return_stats:
                 tiles_computed = int(S.tiles_with_blocks(blocks, tile, block).sum())

@@ -1,6 +1,6 @@
 """Exact skipping for the torch HDAO engines: which tiles can hold a valley (:func:`active_tiles`),
-which blocks of those tiles can (:func:`active_blocks`), and the engines run on those blocks alone
-(:func:`valley_units_tiled`).
+then, in one pass over those tiles, which of their blocks can and the engine on those blocks
+alone (:func:`valley_units_skipping`).
 
 A tile or block is skipped only where its valley sums are exactly 0, so ``skip=True`` and
 ``skip=False`` give the same bits.
@@ -27,8 +27,7 @@ from .hdao_engines import (
 from .pattern import ValleyPairs
 
 __all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "rejection_factor_on_tiles",
-           "accepted_pixels", "accepted_tiles", "active_blocks", "tiles_with_blocks", "valley_units_blocks",
-           "valley_units_tiled"]
+           "accepted_pixels", "accepted_tiles", "valley_units_skipping", "tiles_with_blocks"]
 
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
@@ -39,7 +38,12 @@ TILE_SIZE = 32
 # are large: 4 Mi values of apron copy (16 MB in float32).
 _CHUNK_PIXELS = 1 << 16
 _CHUNK_PIXELS_GPU = 1 << 22
-# Side of the blocks that the near test (active_blocks) splits active tiles into, and that the
+# valley_units_skipping's chunks of tiles on the CPU: the block test and the whole tiles run on
+# each chunk, and the blocks left on it in chunks of _CHUNK_PIXELS. Against 64 Ki pixels, 256 Ki
+# (4 MB of tile copies at reach 14) ran 0.84-0.88 of the time on the bench's noise tiles, where
+# every tile runs whole, and 0.91-0.98 on its scattered tiles, where more blocks go a chunk.
+_TILE_CHUNK_PIXELS = 1 << 18
+# Side of the blocks that the block test (_blocks_test) splits active tiles into, and that the
 # pair loop then runs on. On the benchmark's scenes, 8x8 blocks leave the pair loop 0.1 of the
 # pixels where whole tiles leave it 0.3, and a block's apron copy stays a few per cent of its
 # pair loop.
@@ -53,13 +57,14 @@ def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
     return math.ceil(h / tile), math.ceil(w / tile)
 
 
-def _per_chunk(device: torch.device, side: int, span: int, channels: int = 1) -> int:
+def _per_chunk(device: torch.device, side: int, span: int, channels: int = 1, cpu_pixels: int | None = None) -> int:
     """How many tiles or blocks of ``side`` pixels, each copied with its apron (``span`` a side,
-    ``channels`` planes), a chunk takes. On the CPU, ``_CHUNK_PIXELS`` pixels (the copies stay a
-    few MB: 20 values a pixel at most, for 8x8 blocks at reach 14); on a GPU, as many as keep the
-    copy within ``_CHUNK_PIXELS_GPU`` values (twice a 1920x1080 image), whatever the apron."""
+    ``channels`` planes), a chunk takes. On the CPU, ``cpu_pixels`` pixels (``_CHUNK_PIXELS``
+    unless given; the copies stay a few MB: 20 values a pixel at most, for 8x8 blocks at reach
+    14); on a GPU, as many as keep the copy within ``_CHUNK_PIXELS_GPU`` values (twice a
+    1920x1080 image), whatever the apron."""
     if device.type == "cpu":
-        return max(1, _CHUNK_PIXELS // (side * side))
+        return max(1, (_CHUNK_PIXELS if cpu_pixels is None else cpu_pixels) // (side * side))
     return max(1, _CHUNK_PIXELS_GPU // (channels * span * span))
 
 
@@ -216,97 +221,157 @@ def _apron_test(aprons: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor
     return passed
 
 
-def active_blocks(
+def valley_units_skipping(
+    engine: ValleyEngine,
     padded: Sequence[torch.Tensor],
     active: torch.Tensor,
     pairs: ValleyPairs,
     reach: int,
     accept: Scalar,
+    reject: Scalar,
+    size: tuple[int, int],
     accepted: torch.Tensor | None = None,
     tile: int = TILE_SIZE,
     block: int = BLOCK_SIZE,
-) -> torch.Tensor:
-    """Which blocks of the active tiles can hold a valley: a test of every pixel's nearest texels.
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The valley sums of the active tiles, in one pass over them: chunk by chunk, each tile is
+    copied out with its apron once, its blocks are tested (:func:`_blocks_test`), and ``engine``
+    runs on the tile whole where most of its blocks pass, else on the blocks that pass.
 
-    A valley pair at a centre ``c`` needs ``fl(c - a) > accept`` for both its texels ``a`` and
-    ``b``, that is ``fl(c - max(a, b)) > accept`` (rounding is monotonic). A pair's texels lie in
-    its gather location's main and twin quads, so ``max(a, b)`` is at least
+    The block test: a valley pair at a centre ``c`` needs ``fl(c - a) > accept`` for both its
+    texels ``a`` and ``b``, that is ``fl(c - max(a, b)) > accept`` (rounding is monotonic). A
+    pair's texels lie in its gather location's main and twin quads, so ``max(a, b)`` is at least
     ``max(min(main quad), min(twin quad))``, and over the pattern at least the least of those:
     where ``fl(c - least) <= accept``, every pair of the pixel fails and its sums are exactly 0.
     That is two operations per gather location against the pair loop's nine per pair, and it
     drops what the tile bounds keep: slopes and convex shapes, where each pair has one texel
-    behind the centre. NaN texels count as -inf, so they only make the test pass; a NaN or -inf
-    centre fails it, as it forms no valley. With early rejection, a block counts only if one of
-    its pixels has ``f > 0.5`` (the others output 1). The test looks at each block's top row
-    first: a tile with passes there in as many blocks as make it run whole
-    (:func:`valley_units_blocks`) gets all its blocks, and the other tiles the whole test.
+    behind the centre. With early rejection, a block counts only if one of its pixels has
+    ``f > 0.5`` (the others output 1).
+
+    A block copies an apron of ``block + 2 reach`` a side with its pixels (20 values a pixel for
+    8x8 blocks at reach 14), so where a tile's blocks are nearly all active (noise, fine
+    structure) one tile costs less than its blocks: with an apron value copied at 1/50 of a
+    pixel's pair loop (the 2-core CPU), that is 13 of 16 blocks at reach 14, 15 at reach 8 and
+    all 16 at reach 5 or less.
+
+    The copies hold NaN as -inf, which the test needs (a quad's minimum then leaves a NaN out or
+    is -inf, either of which passes) and the engine does not mind: a pair with a -inf operand has
+    ``c - a`` of +inf, -inf or NaN, which no radius accepts, as it accepts no NaN. The sums are
+    the same bits as the engine's on the whole image.
 
     Args:
+        engine: :func:`~torch_hdao.hdao_engines.valley_units_shift` or
+            :func:`~torch_hdao.hdao_engines.valley_units_unfold`.
         padded: the sources' :func:`pad_to_tiles`, each (B, hb * tile + 2 reach, wb * tile + 2 reach).
-        active: the tiles to test, (B, hb, wb), from :func:`active_tiles`.
-        pairs, reach, accept: as for the engines.
+        active: the tiles to compute, (B, hb, wb), from :func:`active_tiles` (and
+            :func:`accepted_tiles`).
+        pairs, reach, accept, reject: as for the engines.
+        size: the image's (H, W).
         accepted: the pixels the early-rejection test accepts (:func:`accepted_pixels`), or
             None without the test.
         tile: the tile side; a multiple of ``block``.
         block: the block side.
 
     Returns:
-        A bool tensor (B, hb * tile / block, wb * tile / block), False outside the active tiles:
-        a superset of the blocks that can hold a valley.
+        The valley sums (B, H, W), 0 outside the blocks run, and the blocks run (B, hb * tile /
+        block, wb * tile / block): a superset of those that can hold a valley, False outside the
+        active tiles.
     """
     b, hb, wb = active.shape
-    k = tile // block
-    blocks = torch.zeros(b, hb, wb, k, k, dtype=torch.bool, device=active.device)
+    k, span, block_span = tile // block, tile + 2 * reach, block + 2 * reach
+    device = active.device
+    units = padded[0].new_zeros(b, hb, wb, tile, tile)
+    blocks_run = torch.zeros(b, hb, wb, k, k, dtype=torch.bool, device=device)
     index = active.nonzero().unbind(1)
     if index[0].numel():
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
         whole_from = _whole_tile_from(reach, tile, block)
-        per_chunk = _per_chunk(active.device, tile, tile + 2 * reach)
+        per_chunk = _per_chunk(device, tile, span, len(padded), _TILE_CHUNK_PIXELS)
+        blocks_per_chunk = _per_chunk(device, block, block_span, len(padded))
+
+        def run(sources: list[torch.Tensor]) -> torch.Tensor:  # (side, side, n) from (span, span, n)
+            if engine is valley_units_shift:
+                # Tiles innermost: a window's row is one contiguous run of side * n values, which
+                # the CPU's vector loops (and the GPU's) stream well.
+                return _valley_units_shift_last(sources, pairs, reach, accept, reject)
+            sums = engine([t.permute(2, 0, 1) for t in sources], pairs, reach, accept, reject)
+            return sums.permute(1, 2, 0).contiguous()
+
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
-            texels, quad_min = [], []
+            texels = []
             for aprons in tiled:
-                t = aprons[chunk].permute(1, 2, 0).contiguous()
-                # NaN as -inf: a quad's minimum then leaves it out or is -inf, either of which
-                # passes the test (fmin would leave it out too, but runs 5x slower on the CPU).
-                t.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf)
-                texels.append(t)
-                quad_min.append(_quad_minima(t))
+                t = aprons[chunk].permute(1, 2, 0).contiguous()  # (span, span, n), tiles innermost
+                # NaN as -inf (see above; fmin would leave NaN out of the minima too, but runs 5x
+                # slower on the CPU).
+                texels.append(t.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf))
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
+            found = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from)
+            whole = found.sum((0, 1)) >= whole_from  # (n,)
+            count = whole.numel()
+            out = units.new_zeros(tile, tile, count)
+            whole_index = whole.nonzero()[:, 0]
+            if whole_index.numel() == count:
+                out = run(texels)
+            elif whole_index.numel():
+                out[..., whole_index] = run([t[..., whole_index] for t in texels])
+            # The other tiles block by block, each block's apron cut out of its tile's.
+            rest = (found & ~whole).nonzero().unbind(1)  # (block row, block column, tile)
+            out_blocks = out.view(k, block, k, block, count)
+            for first in range(0, rest[0].numel(), blocks_per_chunk):
+                by, bx, n = (i[first : first + blocks_per_chunk] for i in rest)
+                block_texels = []
+                for t in texels:
+                    s0, s1, s2 = t.stride()
+                    cut = t.as_strided((k, k, block_span, block_span, count), (block * s0, block * s1, s0, s1, s2),
+                                       t.storage_offset())
+                    block_texels.append(cut[by, bx, :, :, n].permute(1, 2, 0).contiguous())
+                out_blocks[by, :, bx, :, n] = run(block_texels).permute(2, 0, 1)
+            units[chunk] = out.permute(2, 0, 1)
+            blocks_run[chunk] = (found | whole).permute(2, 0, 1)
+    h, w = size
+    units = units.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
+    return units, blocks_run.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
 
-            def test(select: torch.Tensor | None, step: int) -> torch.Tensor:
-                near = None
-                for t, q in zip(texels, quad_min):
-                    if select is not None:
-                        t, q = t[..., select], q[..., select]
-                    passed = _near_test(t, q, pairs, reach, accept, tile, step)
-                    near = passed if near is None else near.logical_or_(passed)
-                if accepted_chunk is not None:
-                    near &= (accepted_chunk if select is None else accepted_chunk[..., select])[::step]
-                return near
 
-            # First each block's top row: a pass there is a pass, and a tile with passes in
-            # enough blocks runs whole (valley_units_blocks) whatever its other rows hold. On
-            # noise, where nearly every pixel passes, that is an eighth of the test.
-            found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, N)
-            settled = found.sum((0, 1)) >= whole_from
-            rest = (~settled).nonzero()[:, 0]
-            found[:, :, settled] = True
-            if rest.numel():
-                # The whole test where the top rows leave it open; on the whole chunk when that
-                # is most of it (no copies of the tiles to test).
-                select = None if 2 * rest.numel() > found.shape[-1] else rest
-                near = test(select, 1).view(k, block, k, block, -1).any(3).any(1)
-                if select is None:
-                    found[..., rest] = near[..., rest]
-                else:
-                    found[..., rest] = near
-            blocks[chunk] = found.permute(2, 0, 1)
-    return blocks.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
+def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
+                 accepted: torch.Tensor | None, tile: int, block: int, whole_from: int) -> torch.Tensor:
+    """:func:`valley_units_skipping`'s block test on (span, span, n) tile copies without NaN:
+    the blocks (block row, block column, n) that can hold a valley, all of a tile's where
+    ``whole_from`` of them can (it then runs whole).
+
+    The test looks at each block's top row first: a pass there is a pass, and a tile with passes
+    in ``whole_from`` blocks is settled whatever its other rows hold; on noise, where nearly
+    every pixel passes, that is an eighth of the test. The other tiles get the whole test."""
+    k = tile // block
+    quad_min = [_quad_minima(t) for t in texels]
+
+    def test(select: torch.Tensor | None, step: int) -> torch.Tensor:
+        near = None
+        for t, q in zip(texels, quad_min):
+            if select is not None:
+                t, q = t[..., select], q[..., select]
+            passed = _near_test(t, q, pairs, reach, accept, tile, step)
+            near = passed if near is None else near.logical_or_(passed)
+        if accepted is not None:
+            near &= (accepted if select is None else accepted[..., select])[::step]
+        return near
+
+    found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, n)
+    settled = found.sum((0, 1)) >= whole_from
+    rest = (~settled).nonzero()[:, 0]
+    found[:, :, settled] = True
+    if rest.numel():
+        # The whole test where the top rows leave it open; on all the tiles when that is most of
+        # them (no copies of the tiles to test).
+        select = None if 2 * rest.numel() > found.shape[-1] else rest
+        near = test(select, 1).view(k, block, k, block, -1).any(3).any(1)
+        found[..., rest] = near[..., rest] if select is None else near
+    return found
 
 
 def _whole_tile_from(reach: int, tile: int, block: int) -> int:
-    """How many of a tile's active blocks make it run whole (:func:`valley_units_blocks`)."""
+    """How many of a tile's active blocks make it run whole (:func:`valley_units_skipping`)."""
 
     def cost(side: int) -> float:  # in pixels of the pair loop; an apron value copied costs 1/50 of one
         return side * side + (side + 2 * reach) ** 2 / 50
@@ -323,7 +388,7 @@ def _quad_minima(aprons: torch.Tensor) -> torch.Tensor:
 
 def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
                tile: int, step: int = 1) -> torch.Tensor:
-    """:func:`active_blocks`' pixel test on (tile + 2 reach, tile + 2 reach, N) aprons, tiles
+    """:func:`_blocks_test`'s pixel test on (tile + 2 reach, tile + 2 reach, N) aprons, tiles
     innermost, without NaN, and their :func:`_quad_minima`, on every ``step``-th row of the
     tile; returns (tile / step, tile, N) bool."""
 
@@ -342,100 +407,7 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
 
 
 def tiles_with_blocks(blocks: torch.Tensor, tile: int = TILE_SIZE, block: int = BLOCK_SIZE) -> torch.Tensor:
-    """The tiles (B, hb, wb) that hold an active block of ``blocks`` (:func:`active_blocks`)."""
+    """The tiles (B, hb, wb) that hold a block of ``blocks`` (:func:`valley_units_skipping`)."""
     b, hk, wk = blocks.shape
     k = tile // block
     return blocks.view(b, hk // k, k, wk // k, k).any(4).any(2)
-
-
-def valley_units_blocks(
-    engine: ValleyEngine,
-    sources: Sequence[torch.Tensor],
-    blocks: torch.Tensor,
-    pairs: ValleyPairs,
-    reach: int,
-    accept: Scalar,
-    reject: Scalar,
-    tile: int = TILE_SIZE,
-    block: int = BLOCK_SIZE,
-    padded: Sequence[torch.Tensor] | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Run ``engine`` on the active blocks (:func:`active_blocks`): a tile runs whole where that
-    costs less than its active blocks, the others block by block.
-
-    A block copies an apron of ``block + 2 reach`` a side with its pixels (20 values a pixel for
-    8x8 blocks at reach 14), so where a tile's blocks are nearly all active (noise, fine
-    structure) one tile costs less than its blocks: with an apron value copied at 1/50 of a
-    pixel's pair loop (the 2-core CPU), that is 13 of 16 blocks at reach 14, 15 at reach 8 and
-    all 16 at reach 5 or less. The sums are the same bits either way.
-
-    Args:
-        engine, sources, pairs, reach, accept, reject, padded: as for :func:`valley_units_tiled`.
-        blocks: the active blocks, (B, hb * tile / block, wb * tile / block).
-        tile, block: the tile and block sides.
-
-    Returns:
-        The valley sums (B, H, W), 0 outside the blocks run, and the blocks run (a superset of
-        ``blocks``, the same shape).
-    """
-    b, hk, wk = blocks.shape
-    k = tile // block
-    counts = blocks.view(b, hk // k, k, wk // k, k).sum((2, 4))
-    whole = counts >= _whole_tile_from(reach, tile, block)
-    whole_blocks = whole.repeat_interleave(k, 1).repeat_interleave(k, 2)
-    rest = blocks & ~whole_blocks
-    # One pass where the other would run on nothing (each pass zero-fills and reorders an image).
-    has_whole, has_rest = bool(whole.any()), bool(rest.any())
-    if has_whole or not has_rest:
-        units = valley_units_tiled(engine, sources, whole, pairs, reach, accept, reject, tile, padded)
-        if has_rest:
-            units += valley_units_tiled(engine, sources, rest, pairs, reach, accept, reject, block, padded)
-    else:
-        units = valley_units_tiled(engine, sources, rest, pairs, reach, accept, reject, block, padded)
-    return units, rest | whole_blocks
-
-
-def valley_units_tiled(
-    engine: ValleyEngine,
-    sources: Sequence[torch.Tensor],
-    active: torch.Tensor,
-    pairs: ValleyPairs,
-    reach: int,
-    accept: Scalar,
-    reject: Scalar,
-    tile: int = TILE_SIZE,
-    padded: Sequence[torch.Tensor] | None = None,
-) -> torch.Tensor:
-    """Run ``engine`` on the active tiles only, in chunks of bounded size; other tiles get 0.
-
-    Each active tile is cut out of the padded sources with its apron (one copy), so the engine's
-    passes touch only the active tiles' pixels.
-
-    Args:
-        engine: :func:`valley_units_shift` or :func:`valley_units_unfold`.
-        sources: unpadded sources, each (B, H, W).
-        active: the tiles to compute, (B, ceil(H / tile), ceil(W / tile)).
-        pairs, reach, accept, reject: as for the engines.
-        padded: the sources' :func:`pad_to_tiles`, if the caller has them (else made here).
-
-    Returns:
-        The valley sums (B, H, W), 0 on inactive tiles.
-    """
-    b, h, w = sources[0].shape
-    hb, wb = active.shape[1:]
-    units = sources[0].new_zeros(b, hb, wb, tile, tile)
-    index = active.nonzero().unbind(1)
-    if index[0].numel():
-        padded = padded if padded is not None else [pad_to_tiles(src, reach, tile) for src in sources]
-        tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
-        per_chunk = _per_chunk(sources[0].device, tile, tile + 2 * reach)
-        for start in range(0, index[0].numel(), per_chunk):
-            chunk = tuple(i[start : start + per_chunk] for i in index)
-            if engine is valley_units_shift:
-                # Tiles innermost, (span, span, n): a window's row is one contiguous run of
-                # tile * n values, which the CPU's vector loops (and the GPU's) stream well.
-                last = [t[chunk].permute(1, 2, 0).contiguous() for t in tiled]
-                units[chunk] = _valley_units_shift_last(last, pairs, reach, accept, reject).permute(2, 0, 1)
-            else:
-                units[chunk] = engine([t[chunk] for t in tiled], pairs, reach, accept, reject)
-    return units.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
