@@ -32,16 +32,18 @@ __all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "rejection
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
 TILE_SIZE = 32
-# What a chunk of tiles or blocks holds at most (_per_chunk): it bounds the engines' temporaries
-# and the apron copies whatever the image size. On the CPU 64 Ki pixels (about 1 MB per float32
-# temporary) stay in cache; on a GPU each chunk costs a launch per operation and pair, so chunks
-# are large: 4 Mi values of apron copy (16 MB in float32).
+# What a chunk of blocks (or of tiles, for the apron test and the factor) holds at most
+# (_per_chunk): it bounds the engines' temporaries and the apron copies whatever the image size.
+# On the CPU 64 Ki pixels (about 1 MB per float32 temporary) stay in cache; on a GPU each chunk
+# costs a launch per operation and pair, so chunks are large: 4 Mi values of apron copy (16 MB
+# in float32).
 _CHUNK_PIXELS = 1 << 16
 _CHUNK_PIXELS_GPU = 1 << 22
 # valley_units_skipping's chunks of tiles on the CPU: the block test and the whole tiles run on
-# each chunk, and the blocks left on it in chunks of _CHUNK_PIXELS. Against 64 Ki pixels, 256 Ki
-# (4 MB of tile copies at reach 14) ran 0.84-0.88 of the time on the bench's noise tiles, where
-# every tile runs whole, and 0.91-0.98 on its scattered tiles, where more blocks go a chunk.
+# each chunk, and the blocks left on it in chunks of _CHUNK_PIXELS. Calibrated on the 2-core CPU
+# against 64 Ki pixels: 256 Ki (4 MB of tile copies at reach 14) took 0.84-0.88 of the time on
+# the bench's noise tiles, where every tile runs whole, and 0.91-0.98 on its scattered tiles,
+# where a chunk gathers more blocks for each run of the engine.
 _TILE_CHUNK_PIXELS = 1 << 18
 # Side of the blocks that the block test (_blocks_test) splits active tiles into, and that the
 # pair loop then runs on. On the benchmark's scenes, 8x8 blocks leave the pair loop 0.1 of the
@@ -309,12 +311,13 @@ def valley_units_skipping(
             found = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from)
             whole = found.sum((0, 1)) >= whole_from  # (n,)
             count = whole.numel()
-            out = units.new_zeros(tile, tile, count)
             whole_index = whole.nonzero()[:, 0]
-            if whole_index.numel() == count:
+            if whole_index.numel() == count:  # (noise) every tile whole: no copy of the copies
                 out = run(texels)
-            elif whole_index.numel():
-                out[..., whole_index] = run([t[..., whole_index] for t in texels])
+            else:
+                out = units.new_zeros(tile, tile, count)
+                if whole_index.numel():
+                    out[..., whole_index] = run([t[..., whole_index] for t in texels])
             # The other tiles block by block, each block's apron cut out of its tile's.
             rest = (found & ~whole).nonzero().unbind(1)  # (block row, block column, tile)
             out_blocks = out.view(k, block, k, block, count)
