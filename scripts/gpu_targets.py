@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from torch_hdao import hdao, lights, pcf, scenes  # noqa: E402
 from torch_hdao import triton_kernels as TK  # noqa: E402
-from torch_hdao.bench import active_fraction_depth, measure  # noqa: E402
+from torch_hdao.bench import active_fraction_depth, measure, noise_tiles_depth, scattered_tiles_depth  # noqa: E402
 
 
 def timed(fn, repeats=50):
@@ -327,9 +327,12 @@ def pcf_layouts(layouts, s, dev, rows):
 
 
 def skip_part(dev, rows):
-    # Skipping against the active fraction (1920x1080, ring 4, depth only).
-    for frac in (0.1, 0.3, 0.5, 1.0):
-        dd = active_fraction_depth(frac, 1080, 1920).float().to(dev)
+    # Skipping against the active fraction (1920x1080, ring 4, depth only): the bench's columns,
+    # scattered-tiles and noise-tiles scenes; then the shift engine on the scattered tiles.
+    scenes_ = [(f"columns {frac}", active_fraction_depth(frac, 1080, 1920)) for frac in (0.1, 0.3, 0.5, 1.0)]
+    scenes_ += [("scattered tiles", scattered_tiles_depth(0.3, 1080, 1920)), ("noise tiles", noise_tiles_depth(0.3, 1080, 1920))]
+    for name, depth in scenes_:
+        dd = depth.float().to(dev)
         _, st = hdao(dd, return_stats=True)
         assert torch.equal(hdao(dd, engine="triton"), hdao(dd, engine="triton", skip=False))
         on = timed(lambda: hdao(dd, engine="triton"))
@@ -338,12 +341,20 @@ def skip_part(dev, rows):
         g_off = graph_time(lambda: hdao(dd, engine="triton", skip=False))
         k_on = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton")).items() if k.startswith("hdao_"))
         k_off = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton", skip=False)).items() if k.startswith("hdao_"))
-        rows.append({"case": f"skip sweep active={st.active_fraction:.2f}", "skip_us": round(on, 1), "full_us": round(off, 1),
+        rows.append({"case": f"skip sweep {name} active={st.active_fraction:.2f}", "skip_us": round(on, 1), "full_us": round(off, 1),
                      "ratio": round(on / off, 3), "kernels_skip_us": round(k_on, 1), "kernels_full_us": round(k_off, 1),
                      "kernel_ratio": round(k_on / k_off, 3),
                      "graph_ratio": None if g_on is None or g_off is None else round(g_on / g_off, 3)})
         print(rows[-1], flush=True)
-        print(f"skip sweep: active tiles {st.active_fraction:.2f}: skip {on:.1f} us, full {off:.1f} us, ratio {on / off:.2f}", flush=True)
+        print(f"skip sweep {name}: active tiles {st.active_fraction:.2f}: skip {on:.1f} us, full {off:.1f} us, "
+              f"ratio {on / off:.2f}", flush=True)
+    dd = scenes_[4][1].float().to(dev)
+    _, st = hdao(dd, engine="shift", return_stats=True)
+    assert torch.equal(hdao(dd, engine="shift"), hdao(dd, engine="shift", skip=False))
+    on, off = timed(lambda: hdao(dd, engine="shift")), timed(lambda: hdao(dd, engine="shift", skip=False))
+    rows.append({"case": f"skip sweep scattered tiles, shift engine, pixels computed {st.computed_fraction:.3f}",
+                 "skip_us": round(on, 1), "full_us": round(off, 1), "ratio": round(on / off, 3)})
+    print(rows[-1], flush=True)
 
 
 if __name__ == "__main__":
