@@ -8,9 +8,9 @@ nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OU
 timeout -s INT ${TESTS_S:-150} python3 -m pytest -v -n 4 -m gpu tests/test_gpu.py -k "${KEEP:-.}" -p no:cacheprovider \
   --durations=0 > "$OUT/gpu_tests_rest.txt" 2>&1
 tail -4 "$OUT/gpu_tests_rest.txt"
-timeout 150 python3 scripts/gpu_targets.py --parts skip --json "$OUT/targets_skip.json" > "$OUT/targets_skip.txt" 2>&1
+timeout ${SKIP_S:-150} python3 scripts/gpu_targets.py --parts skip --json "$OUT/targets_skip.json" > "$OUT/targets_skip.txt" 2>&1
 grep -v "^{\"device" "$OUT/targets_skip.txt" | tail -20
-timeout 90 ncu --kernel-name regex:hdao_sources --launch-skip 2 --launch-count 1 --section SpeedOfLight \
+timeout ${NCU_S:-90} ncu --kernel-name regex:hdao_sources --launch-skip 2 --launch-count 1 --section SpeedOfLight \
   --section MemoryWorkloadAnalysis_Tables --section Occupancy --section LaunchStats --section WarpStateStats \
   python3 scripts/ncu_call.py normals > "$OUT/ncu_sources_normals.txt" 2>&1
 grep -E "Duration|Throughput|Registers|Achieved|Stall|Block Size|Grid Size|Local|spill|Excessive|uncoalesced" \
