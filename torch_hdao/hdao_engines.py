@@ -117,17 +117,28 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # mostly the operation's fixed overhead: then the four pairs of a gather location (or the
     # eight of two) go through every operation together.
     by_quads = in_floats and units.numel() < _CPU_GRAIN
+    # The loop's temporaries are made once and written in place (out=): on the CPU a fresh
+    # tensor of a strip (1 MB) is fresh pages, which cost about what the operation itself does.
+    # Traced graphs keep plain operations.
+    buffers = None if tracing() else [torch.empty_like(units) for _ in range(3)]
     for src in sources:
         centre = window(src, reach, 0, 0, h, w)
         if by_quads:
             _quad_sums(src, centre, pairs, reach, accept, reject, units, window, yx_dims, h, w)
             continue
         for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
-            to_main = centre - window(src, reach, mdx, mdy, h, w)
-            to_twin = centre - window(src, reach, tdx, tdy, h, w)
-            # min/max pick one of the two differences exactly (and propagate NaN), so this is the
-            # spec's four comparisons in five operations instead of seven.
-            nearest, farthest = torch.minimum(to_main, to_twin), torch.maximum(to_main, to_twin)
+            main, twin = window(src, reach, mdx, mdy, h, w), window(src, reach, tdx, tdy, h, w)
+            if buffers is None:
+                to_main, to_twin = centre - main, centre - twin
+                # min/max pick one of the two differences exactly (and propagate NaN), so this is
+                # the spec's four comparisons in five operations instead of seven.
+                nearest, farthest = torch.minimum(to_main, to_twin), torch.maximum(to_main, to_twin)
+            else:
+                to_main, to_twin, nearest = buffers
+                torch.sub(centre, main, out=to_main)
+                torch.sub(centre, twin, out=to_twin)
+                torch.minimum(to_main, to_twin, out=nearest)
+                farthest = torch.maximum(to_main, to_twin, out=to_main)
             if in_floats:
                 units.add_(_valley_indicator(nearest, farthest, accept, reject), alpha=weight)
             else:
