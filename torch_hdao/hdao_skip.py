@@ -113,8 +113,12 @@ def active_tiles(
     for grid in padded:
         # The tile grid of the padded source: edge copies leave each edge block's min and max unchanged.
         core = grid[:, reach : reach + hb * tile, reach : reach + wb * tile]
-        hi = blocks_of(torch.nan_to_num(core, nan=-math.inf, posinf=math.inf, neginf=-math.inf)).amax((2, 4))
-        lo = blocks_of(torch.nan_to_num(core, nan=math.inf, posinf=math.inf, neginf=-math.inf)).amin((2, 4))
+        # A tile's maximum and minimum propagate NaN, so where none is NaN no texel is, and the
+        # copies without NaN (two passes over the image) are needed only where one is.
+        hi, lo = blocks_of(core).amax((2, 4)), blocks_of(core).amin((2, 4))
+        if bool(hi.isnan().any()):
+            hi = blocks_of(torch.nan_to_num(core, nan=-math.inf, posinf=math.inf, neginf=-math.inf)).amax((2, 4))
+            lo = blocks_of(torch.nan_to_num(core, nan=math.inf, posinf=math.inf, neginf=-math.inf)).amin((2, 4))
         size = 2 * grow + 1
         apron_hi = F.max_pool2d(hi[:, None], size, 1, grow)[:, 0]
         apron_lo = -F.max_pool2d(-lo[:, None], size, 1, grow)[:, 0]
