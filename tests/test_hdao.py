@@ -280,17 +280,19 @@ def test_tiles_with_most_blocks_active_run_whole(fresh_seed):
 def test_block_stage_keeps_valleys_beside_nan():
     """A NaN texel next to a groove forms no valley in the pairs that read it, but the groove's
     other pairs still occlude: the block stage must not let the NaN hide them (a NaN-propagating
-    quad minimum would). NaN and -inf centres form none. Output: skip=False's bit for bit."""
+    quad minimum would). NaN and -inf centres form none. Output: skip=False's bit for bit, for
+    both engines the skipping pass runs (which read the tiles' copies, NaN held as -inf)."""
     z = torch.full((1, 1, 64, 64), 10.0)
     z[..., :, 20] = 10.2
     z[..., 16:24, 21] = float("nan")
     z[..., 40:48, 52] = float("nan")  # a NaN hole in a flat area: no valley there
     z[..., 50:54, 52] = -float("inf")
-    kw = dict(convention="linear", kernel_scale=(1.0, 1.0))
-    ao, stats = hdao(z, return_stats=True, **kw)
-    assert torch.equal(ao, hdao(z, skip=False, **kw))
-    assert bool((ao[..., 20] < 1).all())
-    assert stats.blocks_computed < 64
+    for engine in ENGINES:
+        kw = dict(convention="linear", kernel_scale=(1.0, 1.0), engine=engine)
+        ao, stats = hdao(z, return_stats=True, **kw)
+        assert torch.equal(ao, hdao(z, skip=False, **kw)), engine
+        assert bool((ao[..., 20] < 1).all())
+        assert stats.blocks_computed < 64
 
 
 @pytest.mark.parametrize("with_normals", [False, True])

@@ -120,7 +120,7 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # The loop's temporaries are made once and written in place (out=): on the CPU a fresh
     # tensor of a strip (1 MB) is fresh pages, which cost about what the operation itself does.
     # Traced graphs keep plain operations.
-    buffers = None if tracing() else [torch.empty_like(units) for _ in range(3)]
+    buffers = None if tracing() or by_quads else [torch.empty_like(units) for _ in range(3)]
     for src in sources:
         centre = window(src, reach, 0, 0, h, w)
         if by_quads:
@@ -149,9 +149,10 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
 # torch's CPU kernels split an elementwise operation across threads only above this many elements
 # (at::internal::GRAIN_SIZE).
 _CPU_GRAIN = 32768
-# What a strip of the CPU shift engine's whole-image passes holds (valley_units_shift): on the
-# 2-core CPU, 2**16 to 2**18 pixels ran 2.2 to 2.6 times faster than whole 1920x1080 images, the
-# largest the fastest at batch 4 of 640x480 (its nine temporaries, 1 MB each, stay in cache).
+# What a strip of the CPU shift engine's whole-image passes holds (valley_units_shift).
+# Calibrated on the 2-core CPU: strips of 2**16 to 2**18 pixels ran 2.2 to 2.6 times faster than
+# whole 1920x1080 images, the largest the fastest at batch 4 of 640x480 (its temporaries, 1 MB
+# each, stay in cache).
 _CPU_STRIP_PIXELS = 1 << 18
 # Windows up to this many elements go two gather locations an operation, larger ones one: on the
 # 2-core CPU two won below half the grain and lost above it, where their eight-window
@@ -253,8 +254,8 @@ def valley_units_shift(
 
     On the CPU (eager), the passes run strip by strip (:data:`_CPU_STRIP_PIXELS` pixels: rows of
     one image, or whole images of a batch), so that the loop's temporaries stay in cache: at
-    1920x1080 that is 2.6 times faster than passes over the whole image, whose temporaries (8 MB
-    each) go to memory and back. A strip below torch's parallel grain (32768 pixels) goes a
+    1920x1080 that is over twice as fast as passes over the whole image, whose temporaries (8 MB
+    each) go to memory and back (BENCHMARKS.md). A strip below torch's parallel grain (32768 pixels) goes a
     gather location (four pairs) per pass instead, with temporaries of four strips. Each pixel's
     arithmetic is the same either way, so the sums are the same bits.
 
