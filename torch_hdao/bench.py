@@ -36,7 +36,7 @@ from typing import Any, Callable
 import torch
 
 from . import __version__, lights, metrics, scenes
-from .depth import camera_z
+from .depth import camera_z, depth_buffer
 from .groundtruth import scene_ground_truth
 from .hdao import hdao
 from .pcf import pcf
@@ -353,7 +353,7 @@ def noise_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> torc
     g = torch.Generator().manual_seed(seed)
     tiles = torch.rand(-(-h // 32), -(-w // 32), generator=g) < probability
     noisy = z + 0.1 * torch.rand(z.shape, generator=g, dtype=z.dtype)
-    noise = s.far / (s.far - s.near) * (1 - s.near / noisy)  # back to NDC (d3d: d = q (1 - near / z))
+    noise = depth_buffer(noisy, s.near, s.far)  # back to Direct3D depth, as the scene's
     return torch.where(tiles.repeat_interleave(32, 0).repeat_interleave(32, 1)[:h, :w], noise, wall)
 
 

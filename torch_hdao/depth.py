@@ -6,7 +6,7 @@ import torch
 
 from .check import check_choice, check_image, check_near_far
 
-__all__ = ["camera_z", "CONVENTIONS", "working_dtype", "plane_values", "plane_constants"]
+__all__ = ["camera_z", "depth_buffer", "CONVENTIONS", "working_dtype", "plane_values", "plane_constants"]
 
 CONVENTIONS = ("d3d", "reversed", "opengl", "linear")
 
@@ -106,3 +106,18 @@ def camera_z(
                          for v in (near_far, span, n))
     z = near_far / (n + t * span)
     return z.to(out_dtype)
+
+
+def depth_buffer(z: torch.Tensor, near: float, far: float, convention: str = "d3d") -> torch.Tensor:
+    """Depth-buffer values of camera Z ``z`` in ``convention``: the inverse of :func:`camera_z`,
+    for making scenes (the stress tool's and the benchmark's), in ``z``'s precision (float64 for
+    a reference). Reversed-Z is formed without the cancellation of ``1 - d``; ``"linear"``
+    returns ``z``."""
+    d3d = far / (far - near) * (1 - near / z)
+    if convention == "d3d":
+        return d3d
+    if convention == "reversed":
+        return near * (far - z) / (z * (far - near))  # 1 - d3d without cancellation
+    if convention == "opengl":
+        return 2 * d3d - 1
+    return z

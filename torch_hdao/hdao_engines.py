@@ -255,9 +255,9 @@ def valley_units_shift(
     On the CPU (eager), the passes run strip by strip (:data:`_CPU_STRIP_PIXELS` pixels: rows of
     one image, or whole images of a batch), so that the loop's temporaries stay in cache: at
     1920x1080 that is over twice as fast as passes over the whole image, whose temporaries (8 MB
-    each) go to memory and back (BENCHMARKS.md). A strip below torch's parallel grain (32768 pixels) goes a
-    gather location (four pairs) per pass instead, with temporaries of four strips. Each pixel's
-    arithmetic is the same either way, so the sums are the same bits.
+    each) go to memory and back (BENCHMARKS.md). A strip below torch's parallel grain (32768
+    pixels) goes a gather location (four pairs) per pass instead, with temporaries of four
+    strips. Each pixel's arithmetic is the same either way, so the sums are the same bits.
 
     Args:
         sources: padded sources, each (N, h + 2 reach, w + 2 reach); their sums are added.
@@ -274,7 +274,7 @@ def valley_units_shift(
     if first.device.type != "cpu" or tracing() or n * h * w <= _CPU_STRIP_PIXELS:
         return _shift_sums(sources, pairs, reach, accept, reject, units, _window, (1, 2), h, w)
     # Rows of one image, or whole images: either way each strip of ``units`` is contiguous.
-    rows = max(1, min(h, _CPU_STRIP_PIXELS // max(w, 1)))
+    rows = max(1, min(h, _CPU_STRIP_PIXELS // w))  # (w >= 1: the image is larger than a strip)
     images = max(1, _CPU_STRIP_PIXELS // (rows * w)) if rows == h else 1
     for b in range(0, n, images):
         for y in range(0, h, rows):

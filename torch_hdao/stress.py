@@ -27,25 +27,13 @@ from pathlib import Path
 import torch
 
 from . import scenes
-from .depth import CONVENTIONS, camera_z, working_dtype
+from .depth import CONVENTIONS, camera_z, depth_buffer, working_dtype
 from .hdao import hdao
 from .pattern import default_kernel_scale, valley_pairs
 from .pcf import pcf
 
 RATIOS = (1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7)
 DTYPES = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
-
-
-def _to_convention(z: torch.Tensor, near: float, far: float, convention: str) -> torch.Tensor:
-    """float64 depth-buffer values of camera Z ``z`` in ``convention``."""
-    d3d = far / (far - near) * (1 - near / z)
-    if convention == "d3d":
-        return d3d
-    if convention == "reversed":
-        return near * (far - z) / (z * (far - near))  # 1 - d3d without cancellation
-    if convention == "opengl":
-        return 2 * d3d - 1
-    return z
 
 
 def valley_decisions(z: torch.Tensor, accept: float = 0.00312, reject: float = 0.43, rings: int = 4) -> torch.Tensor:
@@ -104,8 +92,8 @@ def run(height: int = 96, width: int = 128, near: float = 0.1) -> list[dict]:
         z_true = (z_true * (1 + 1e-3 * torch.rand(z_true.shape, generator=g, dtype=torch.float64))).clamp(near, far)
         sweep = near * ratio ** torch.linspace(0, 1, 4001, dtype=torch.float64).view(1, 1, 1, -1)
         for convention in CONVENTIONS:
-            buffer64 = _to_convention(z_true, near, far, convention)
-            sweep64 = _to_convention(sweep, near, far, convention)
+            buffer64 = depth_buffer(z_true, near, far, convention)
+            sweep64 = depth_buffer(sweep, near, far, convention)
             for dtype in DTYPES:
                 rec = dict(far_over_near=ratio, near=near, far=far, convention=convention, dtype=str(dtype).replace("torch.", ""))
                 buf = buffer64.to(dtype)
@@ -129,8 +117,8 @@ def run(height: int = 96, width: int = 128, near: float = 0.1) -> list[dict]:
                 rec["camera_z_rel_err"] = float(rel.max()) if rel.numel() else 0.0
                 rec["spec_formula_rel_err"] = float(torch.nan_to_num(rel_spec, nan=math.inf).max()) if rel_spec.numel() else 0.0
                 # PCF comparisons: light-space NDC depth stored in this dtype; receivers at texel centres.
-                sm = _to_convention(near + (far - near) * smap, near, far, "d3d" if convention == "linear" else convention).to(dtype)
-                zq = _to_convention(near + (far - near) * zr, near, far, "d3d" if convention == "linear" else convention).to(dtype)
+                sm = depth_buffer(near + (far - near) * smap, near, far, "d3d" if convention == "linear" else convention).to(dtype)
+                zq = depth_buffer(near + (far - near) * zr, near, far, "d3d" if convention == "linear" else convention).to(dtype)
                 uvz = torch.cat([uu[None, None].to(dtype), vv[None, None].to(dtype), zq], 1)
                 bias = 1e-4
                 got_v = pcf(sm, uvz, size=2, depth_bias=bias, skip=False)
