@@ -324,6 +324,42 @@ def test_block_stage_on_random_patches_matches_skip_false(fresh_seed, with_norma
         assert (ao < 1).any()
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_tile_stage_is_its_definition_texel_by_texel(monkeypatch, fresh_seed, dtype):
+    """The tile stage against its definition, brute force: a tile counts exactly when a texel
+    ``a`` of its apron (the tile grown by ``reach``, edges clamped) has ``fl(hi - a) > accept`` and
+    ``fl(lo - a) < reject``, ``hi`` and ``lo`` its centres' bounds without NaN. The scene: a
+    wall with patches nearer within the radii, nearer beyond them, behind it and noisy, and NaN,
+    so that the block bounds drop some flat tiles, keep some and leave some to the texels."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    z = torch.full((2, 200, 230), 10.0, dtype=dtype)
+    for _ in range(24):
+        b, y, x = (int(torch.randint(0, n, (1,), generator=g)) for n in (2, 196, 226))
+        size = int(torch.randint(2, 12, (1,), generator=g))
+        step = (-0.2, -3.0, 0.3, 0.0)[int(torch.randint(0, 4, (1,), generator=g))]
+        z[b, y : y + size, x : x + size] += step + 0.01 * torch.rand(1, generator=g, dtype=dtype)
+    z[torch.rand(z.shape, generator=g) < 0.001] = float("nan")
+    reach, tile = 11, S.TILE_SIZE
+    accept, reject = torch.tensor(0.00312, dtype=dtype), torch.tensor(0.43, dtype=dtype)
+    texel_tiles = []
+    texel_test = S._texel_test
+    monkeypatch.setattr(S, "_texel_test", lambda aprons, index, *a: texel_tiles.append(index[0].numel())
+                        or texel_test(aprons, index, *a))
+    active = S.active_tiles([z], reach, accept, reject, tile)
+
+    grid = S.pad_to_tiles(z, reach, tile)
+    hb, wb = active.shape[1:]
+    core = grid[:, reach : reach + hb * tile, reach : reach + wb * tile].reshape(2, hb, tile, wb, tile)
+    hi = core.nan_to_num(nan=-math.inf).amax((2, 4))[..., None, None]
+    lo = core.nan_to_num(nan=math.inf).amin((2, 4))[..., None, None]
+    aprons = S._tile_aprons(grid, reach, tile)  # (B, hb, wb, span, span)
+    want = (((hi - aprons) > accept) & ((lo - aprons) < reject)).flatten(3).any(3)
+    assert torch.equal(active, want)
+    flat = int(((hi - lo)[..., 0, 0] <= accept).sum())
+    # Some flat tiles were decided texel by texel, and some by the block bounds.
+    assert 0 < sum(texel_tiles) < flat
+
+
 def test_apron_test_drops_tiles_beside_sky_and_nan():
     """Flat tiles beside a step larger than the reject radius (geometry in front of sky at the far
     plane) or beside NaN holes are not computed; the output is skip=False's bit for bit."""

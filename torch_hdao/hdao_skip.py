@@ -85,9 +85,10 @@ def active_tiles(
     ``max(c) - a > accept`` and ``min(c) - a < reject``, with ``max`` and ``min`` over the tile's
     centres; a tile where no apron texel passes both has sums of exactly 0. The test runs in two
     stages: on the tile's and its neighbours' bounds (``max(c) - min(a) > accept`` and
-    ``min(c) - max(a) < reject``, cheap, on every tile), then texel by texel on the aprons of the
-    near-flat tiles left (``max(c) - min(c) <= accept``; in any other tile ``a = min(c)`` passes),
-    which drops flat tiles beside a depth step larger than ``reject_radius`` (sky behind an
+    ``min(c) - max(a) < reject``, cheap, on every tile), then on the aprons of the near-flat tiles
+    left (``max(c) - min(c) <= accept``; in any other tile ``a = min(c)`` passes): on the bounds
+    of the 8x8 blocks around each, which settle most, and texel by texel where they do not. That
+    drops flat tiles beside a depth step larger than ``reject_radius`` (sky behind an
     object, a wall behind a nearer one). With several sources a tile counts if one of
     them passes. NaN never forms a valley, so it is left out of the bounds and passes no test.
     Early rejection comes after (:func:`rejection_factor_on_tiles`, :func:`accepted_pixels`).
@@ -103,22 +104,34 @@ def active_tiles(
     """
     b, h, w = sources[0].shape
     hb, wb = _block_grid(h, w, tile)
-    grow = math.ceil(reach / tile)  # blocks of apron on each side
+    grow = math.ceil(reach / tile)  # tiles of apron on each side
+    block = math.gcd(tile, BLOCK_SIZE)  # the block stage's blocks: whole tiles hold whole blocks
+    k = tile // block
     padded = padded if padded is not None else [pad_to_tiles(src, reach, tile) for src in sources]
 
-    def blocks_of(x: torch.Tensor) -> torch.Tensor:  # (B, hb, tile, wb, tile)
-        return x.reshape(b, hb, tile, wb, tile)
+    def bounds(x: torch.Tensor, nan: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each block's largest and least texel, (B, hb * k, wb * k), NaN left out when ``nan``."""
+        rows = x.reshape(b, hb * k, block, wb * tile)
+        if nan:
+            below, above = (torch.nan_to_num(rows, nan=v, posinf=math.inf, neginf=-math.inf) for v in (-math.inf, math.inf))
+        else:
+            below = above = rows
+        # Over the block's rows first, then its columns: on the CPU eight times faster than one
+        # reduction over both (whose innermost run is a block wide).
+        return (below.amax(2).view(b, hb * k, wb * k, block).amax(3),
+                above.amin(2).view(b, hb * k, wb * k, block).amin(3))
 
     active = torch.zeros(b, hb, wb, dtype=torch.bool, device=sources[0].device)
     for grid in padded:
         # The tile grid of the padded source: edge copies leave each edge block's min and max unchanged.
         core = grid[:, reach : reach + hb * tile, reach : reach + wb * tile]
-        # A tile's maximum and minimum propagate NaN, so where none is NaN no texel is, and the
+        # A block's maximum and minimum propagate NaN, so where none is NaN no texel is, and the
         # copies without NaN (two passes over the image) are needed only where one is.
-        hi, lo = blocks_of(core).amax((2, 4)), blocks_of(core).amin((2, 4))
-        if bool(hi.isnan().any()):
-            hi = blocks_of(torch.nan_to_num(core, nan=-math.inf, posinf=math.inf, neginf=-math.inf)).amax((2, 4))
-            lo = blocks_of(torch.nan_to_num(core, nan=math.inf, posinf=math.inf, neginf=-math.inf)).amin((2, 4))
+        block_hi, block_lo = bounds(core, False)
+        if bool(block_hi.isnan().any()):
+            block_hi, block_lo = bounds(core, True)
+        hi = block_hi.view(b, hb, k, wb, k).amax((2, 4))
+        lo = block_lo.view(b, hb, k, wb, k).amin((2, 4))
         size = 2 * grow + 1
         apron_hi = F.max_pool2d(hi[:, None], size, 1, grow)[:, 0]
         apron_lo = -F.max_pool2d(-lo[:, None], size, 1, grow)[:, 0]
@@ -126,7 +139,9 @@ def active_tiles(
         # A tile's own texels lie in its apron, and a = min(c) passes the texel test when
         # max(c) - min(c) > accept: only near-flat tiles need their aprons read.
         active |= candidates & ((hi - lo) > accept)
-        active |= _apron_test(_tile_aprons(grid, reach, tile), candidates & ~active, hi, lo, accept, reject)
+        flat = candidates & ~active
+        if bool(flat.any()):
+            active |= _apron_test(grid, flat, hi, lo, block_hi, block_lo, reach, accept, reject, tile, block)
     return active
 
 
@@ -204,26 +219,67 @@ def _tile_aprons(padded: torch.Tensor, reach: int, tile: int) -> torch.Tensor:
                              (s0, tile * s1, tile * s2, s1, s2), padded.storage_offset())
 
 
-def _apron_test(aprons: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
-                accept: Scalar, reject: Scalar) -> torch.Tensor:
+def _apron_test(grid: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor,
+                block_hi: torch.Tensor, block_lo: torch.Tensor, reach: int, accept: Scalar, reject: Scalar,
+                tile: int, block: int) -> torch.Tensor:
     """The candidate tiles of which an apron texel ``a`` has ``hi - a > accept`` and
-    ``lo - a < reject`` (``aprons``: :func:`_tile_aprons`; ``hi``, ``lo``: the tiles' centre
-    bounds), in chunks of bounded size."""
+    ``lo - a < reject`` (``grid``: a :func:`pad_to_tiles` source; ``hi``, ``lo``: the tiles'
+    centre bounds; ``block_hi``, ``block_lo``: its blocks' bounds, NaN left out), in chunks of
+    bounded size.
+
+    First on the bounds of the blocks around each tile. ``hi - a > accept`` holds for every
+    ``a`` up to some value and ``lo - a < reject`` for every ``a`` from some value on (rounding is
+    monotonic), so a block holds a passing texel only if ``hi - min > accept`` and
+    ``lo - max < reject``; and its min (or max) passes if it passes both. The blocks within
+    ``ceil(reach / block)`` of the tile hold every apron texel's value (the padding copies edge
+    texels), those within ``reach // block`` only apron texels: a tile no block of the first
+    could pass is dropped, a tile with a passing min or max in the second kept, and only the
+    others are read texel by texel."""
+    b, hb, wb = candidates.shape
+    k, ring, inner = tile // block, math.ceil(reach / block), reach // block
+    side = k + 2 * ring
+    # Blocks beyond the image pass no test (their min is +inf, their max -inf).
+    grown_hi = F.pad(block_hi, (ring, ring, ring, ring), value=-math.inf)
+    grown_lo = F.pad(block_lo, (ring, ring, ring, ring), value=-math.inf)
+
+    def around(x: torch.Tensor) -> torch.Tensor:  # (B, hb, wb, side, side): the blocks around each tile
+        s0, s1, s2 = x.stride()
+        return x.as_strided((b, hb, wb, side, side), (s0, k * s1, k * s2, s1, s2), x.storage_offset())
+
     index = candidates.nonzero().unbind(1)
+    tile_hi, tile_lo = hi[index][:, None, None], lo[index][:, None, None]
+    near_hi, near_lo = around(grown_hi)[index], around(grown_lo)[index]  # (n, side, side)
+    possible = (((tile_hi - near_lo) > accept) & ((tile_lo - near_hi) < reject)).flatten(1).any(1)
+    cut = slice(ring - inner, ring + k + inner)
+    inner_hi, inner_lo = near_hi[:, cut, cut], near_lo[:, cut, cut]
+    found = (((tile_hi - inner_lo) > accept) & ((tile_lo - inner_lo) < reject)
+             | ((tile_hi - inner_hi) > accept) & ((tile_lo - inner_hi) < reject)).flatten(1).any(1)
     passed = torch.zeros_like(candidates)
-    if not index[0].numel():
-        return passed
+    passed[index] = found
+    open_ = possible & ~found
+    if bool(open_.any()):
+        left = tuple(i[open_] for i in index)
+        passed[left] = _texel_test(_tile_aprons(grid, reach, tile), left, hi[left], lo[left], accept, reject)
+    return passed
+
+
+def _texel_test(aprons: torch.Tensor, index: tuple[torch.Tensor, ...], hi: torch.Tensor, lo: torch.Tensor,
+                accept: Scalar, reject: Scalar) -> torch.Tensor:
+    """:func:`_apron_test` texel by texel on the tiles ``index`` (``aprons``:
+    :func:`_tile_aprons`; ``hi``, ``lo``: those tiles' centre bounds), in chunks of bounded size."""
+    passed = torch.zeros(index[0].numel(), dtype=torch.bool, device=aprons.device)
     # Four operations a texel instead of the engines' 800: on the CPU, chunks four times theirs.
     chunk_pixels = 4 * _CHUNK_PIXELS if aprons.device.type == "cpu" else _CHUNK_PIXELS_GPU
     per_chunk = max(1, chunk_pixels // aprons.shape[-1] ** 2)
     for start in range(0, index[0].numel(), per_chunk):
         chunk = tuple(i[start : start + per_chunk] for i in index)
+        part = slice(start, start + per_chunk)
         texels = aprons[chunk].flatten(1)
         # hi - a > accept holds for every a up to some value and lo - a < reject for every a from
         # some value on (rounding is monotonic): a texel passes both only if the largest texel
         # passing the first passes the second (-inf where none does: it passes no second test).
-        largest = torch.where((hi[chunk][:, None] - texels) > accept, texels, -math.inf).amax(1)
-        passed[chunk] = (lo[chunk] - largest) < reject
+        largest = torch.where((hi[part][:, None] - texels) > accept, texels, -math.inf).amax(1)
+        passed[part] = (lo[part] - largest) < reject
     return passed
 
 
