@@ -211,7 +211,7 @@ def pad_to_tiles(src: torch.Tensor, reach: int, tile: int = TILE_SIZE) -> torch.
 
 def _tile_aprons(padded: torch.Tensor, reach: int, tile: int) -> torch.Tensor:
     """(B, hb, wb, tile + 2 reach, tile + 2 reach) view of a :func:`pad_to_tiles` output: tile
-    (ty, tx) with its apron."""
+    (ty, tx) with its apron (or, with ``tile`` a divisor of the tiles', its blocks)."""
     b, hp, wp = padded.shape
     s0, s1, s2 = padded.stride()
     span = tile + 2 * reach
@@ -316,10 +316,11 @@ def valley_units_skipping(
     pixel's pair loop (the 2-core CPU), that is 13 of 16 blocks at reach 14, 15 at reach 8 and
     all 16 at reach 5 or less.
 
-    The copies hold NaN as -inf, which the test needs (a quad's minimum then leaves a NaN out or
-    is -inf, either of which passes) and the engine does not mind: a pair with a -inf operand has
-    ``c - a`` of +inf, -inf or NaN, which no radius accepts, as it accepts no NaN. The sums are
-    the same bits as the engine's on the whole image.
+    The tiles' copies hold NaN as -inf, which the test needs (a quad's minimum then leaves a NaN
+    out or is -inf, either of which passes) and the engine does not mind: a pair with a -inf
+    operand has ``c - a`` of +inf, -inf or NaN, which no radius accepts, as it accepts no NaN.
+    The blocks are cut from the sources themselves (NaN as it is). The sums are the same bits as
+    the engine's on the whole image.
 
     Args:
         engine: :func:`~torch_hdao.hdao_engines.valley_units_shift` or
@@ -347,6 +348,7 @@ def valley_units_skipping(
     index = active.nonzero().unbind(1)
     if index[0].numel():
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
+        blocked = [_tile_aprons(grid, reach, block) for grid in padded]  # (B, hb * k, wb * k, span, span)
         whole_from = _whole_tile_from(reach, tile, block)
         per_chunk = _per_chunk(device, tile, span, len(padded), _TILE_CHUNK_PIXELS)
         blocks_per_chunk = _per_chunk(device, block, block_span, len(padded))
@@ -383,12 +385,10 @@ def valley_units_skipping(
             out_blocks = out.view(k, block, k, block, count)
             for first in range(0, rest[0].numel(), blocks_per_chunk):
                 by, bx, n = (i[first : first + blocks_per_chunk] for i in rest)
-                block_texels = []
-                for t in texels:
-                    s0, s1, s2 = t.stride()
-                    cut = t.as_strided((k, k, block_span, block_span, count), (block * s0, block * s1, s0, s1, s2),
-                                       t.storage_offset())
-                    block_texels.append(cut[by, bx, :, :, n].permute(1, 2, 0).contiguous())
+                # Cut from the sources (rows of block_span texels, NaN as it is: the engine does
+                # not mind it), then blocks innermost: twice as fast as from the tiles' copies.
+                at = (chunk[0][n], chunk[1][n] * k + by, chunk[2][n] * k + bx)
+                block_texels = [grid[at].permute(1, 2, 0).contiguous() for grid in blocked]
                 out_blocks[by, :, bx, :, n] = run(block_texels).permute(2, 0, 1)
             units[chunk] = out.permute(2, 0, 1)
             blocks_run[chunk] = (found | whole).permute(2, 0, 1)
