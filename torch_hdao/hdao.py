@@ -381,6 +381,15 @@ def hdao(
     tiled = engine != "index" and skip and not E.tracing() and b * h * w > 0
     # Skipping computes the factor on the tiles that can hold a valley only (below).
     factor = E.rejection_factor(n, const(accept_angle)) if normal_rejection and not tiled else None
+    k = 3 if use_normals else 2
+
+    def finish(units: torch.Tensor, factor: torch.Tensor | None) -> torch.Tensor:
+        """AO from the valley sums, elementwise: 1 wherever the sums are 0."""
+        if factor is not None:
+            units = units * factor
+        occlusion = units / const(float(k * total_units)) * const(intensity)
+        ao = 1.0 - occlusion.clamp(0.0, 1.0)
+        return ao if factor is None else torch.where(factor > 0.5, ao, 1.0)
 
     if engine == "index":
         if kernel_scale is None:  # W / 1024, H / 768 as tensors: exact, and alive in a traced graph
@@ -403,8 +412,17 @@ def hdao(
                 factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile)
                 accepted = S.accepted_pixels(factor, tile)  # once, for the tiles and the blocks
                 active &= S.accepted_tiles(factor, tile, accepted)
-            units, blocks = S.valley_units_skipping(valley_engine, padded, active, pairs, reach, accept, reject,
-                                                    (h, w), accepted, tile, block)
+            factor_grid = None if factor is None else S.pad_to_whole_tiles(factor, tile, 1.0)
+
+            def finish_squares(units: torch.Tensor, at: tuple[torch.Tensor, ...], side: int) -> torch.Tensor:
+                """:func:`finish` of the sums (side, side, n) of the squares ``at``."""
+                if factor_grid is None:
+                    return finish(units, None)
+                return finish(units, S.squares(factor_grid, side)[at[0], at[1], :, at[2]].permute(1, 2, 0))
+
+            # The epilogue on the active tiles alone: AO is 1 wherever the sums are 0.
+            ao, blocks = S.valley_units_skipping(valley_engine, padded, active, pairs, reach, accept, reject,
+                                                 (h, w), accepted, tile, block, finish_squares, 1.0)
             block_size = block
             if return_stats:
                 tiles_computed = int(S.tiles_with_blocks(blocks, tile, block).sum())
@@ -414,13 +432,8 @@ def hdao(
             units = valley_engine(padded, pairs, reach, accept, reject)
             tiles_computed, blocks_computed, block_size = tiles_total, tiles_total, tile
 
-    if factor is not None:
-        units = units * factor
-    k = 3 if use_normals else 2
-    occlusion = units / const(float(k * total_units)) * const(intensity)
-    ao = 1.0 - occlusion.clamp(0.0, 1.0)
-    if factor is not None:
-        ao = torch.where(factor > 0.5, ao, 1.0)
+    if not tiled:
+        ao = finish(units, factor)
     ao = ao[:, None].to(depth.dtype)
     if return_stats:
         return ao, HDAOStats(tiles_total, tiles_computed, tile, engine, blocks_computed, block_size)

@@ -9,7 +9,7 @@ A tile or block is skipped only where its valley sums are exactly 0, so ``skip=T
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -26,7 +26,7 @@ from .hdao_engines import (
 )
 from .pattern import ValleyPairs
 
-__all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "active_tiles", "rejection_factor_on_tiles",
+__all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "pad_to_whole_tiles", "squares", "active_tiles", "rejection_factor_on_tiles",
            "accepted_pixels", "accepted_tiles", "valley_units_skipping", "tiles_with_blocks"]
 
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
@@ -39,12 +39,13 @@ TILE_SIZE = 32
 # in float32).
 _CHUNK_PIXELS = 1 << 16
 _CHUNK_PIXELS_GPU = 1 << 22
-# valley_units_skipping's chunks of tiles on the CPU: the block test and the whole tiles run on
-# each chunk, and the blocks left on it in chunks of _CHUNK_PIXELS. Calibrated on the 2-core CPU
-# against 64 Ki pixels: 256 Ki (4 MB of tile copies at reach 14) took 0.84-0.88 of the time on
-# the bench's noise tiles, where every tile runs whole, and 0.91-0.98 on its scattered tiles,
-# where a chunk gathers more blocks for each run of the engine.
-_TILE_CHUNK_PIXELS = 1 << 18
+# valley_units_skipping's chunks of tiles on the CPU: the tile copies and the block test run on
+# each chunk, and the engine on chunks of tiles to run whole, and of _CHUNK_PIXELS of blocks, in
+# between. Calibrated on the 2-core CPU at 1920x1080 (2026-12-17): against 256 Ki pixels, 128 Ki
+# (2 MB of tile copies at reach 14, which stay in cache beside the engine's temporaries) took
+# 0.91 of the time on the bench's noise tiles, where every tile runs whole, and 1.04 on its
+# scattered tiles; 64 Ki took 1.10 and 1.15.
+_TILE_CHUNK_PIXELS = 1 << 17
 # Side of the blocks that the block test (_blocks_test) splits active tiles into, and that the
 # pair loop then runs on. On the benchmark's scenes, 8x8 blocks leave the pair loop 0.1 of the
 # pixels where whole tiles leave it 0.3, and a block's apron copy stays a few per cent of its
@@ -184,13 +185,24 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
     return factor.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
 
 
+def pad_to_whole_tiles(x: torch.Tensor, tile: int = TILE_SIZE, value: float = 0.0) -> torch.Tensor:
+    """``x`` (B, H, W) padded on the right and bottom with ``value`` to whole tiles."""
+    b, h, w = x.shape
+    hb, wb = _block_grid(h, w, tile)
+    return F.pad(x, (0, wb * tile - w, 0, hb * tile - h), value=value)
+
+
+def squares(x: torch.Tensor, side: int) -> torch.Tensor:
+    """``x`` (B, H, W), H and W multiples of ``side``, as a view of squares (B, H / side, side,
+    W / side, side): pixel (y, x) of square (sy, sx) is ``[:, sy, y, sx, x]``."""
+    b, h, w = x.shape
+    return x.view(b, h // side, side, w // side, side)
+
+
 def accepted_pixels(factor: torch.Tensor, tile: int = TILE_SIZE) -> torch.Tensor:
     """The pixels the early-rejection test accepts (``f > 0.5``; the others output 1), tile by
     tile: (B, ceil(H / tile), ceil(W / tile), tile, tile), the padding past the image rejected."""
-    b, h, w = factor.shape
-    hb, wb = _block_grid(h, w, tile)
-    accepted = F.pad(factor, (0, wb * tile - w, 0, hb * tile - h), value=0.5) > 0.5
-    return accepted.view(b, hb, tile, wb, tile).permute(0, 1, 3, 2, 4)
+    return squares(pad_to_whole_tiles(factor, tile, 0.5) > 0.5, tile).permute(0, 1, 3, 2, 4)
 
 
 def accepted_tiles(factor: torch.Tensor, tile: int = TILE_SIZE,
@@ -295,10 +307,15 @@ def valley_units_skipping(
     accepted: torch.Tensor | None = None,
     tile: int = TILE_SIZE,
     block: int = BLOCK_SIZE,
+    finish: Callable[[torch.Tensor, tuple[torch.Tensor, ...], int], torch.Tensor] | None = None,
+    background: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The valley sums of the active tiles, in one pass over them: chunk by chunk, each tile is
-    copied out with its apron once, its blocks are tested (:func:`_blocks_test`), and ``engine``
-    runs on the tile whole where most of its blocks pass, else on the blocks that pass.
+    """The valley sums of the active tiles: chunk by chunk, each tile is copied out with its
+    apron and its blocks are tested (:func:`_blocks_test`); ``engine`` runs on the tile whole
+    where most of its blocks pass, else on the blocks that pass. Where every tile of a chunk runs
+    whole, it runs on the chunk's copies; the other whole tiles and the blocks are gathered over
+    the chunks and run in chunks of their own, copied again from the sources, so that no run of
+    the engine is small (its cost per operation is mostly fixed below a few 10**4 pixels).
 
     The block test: a valley pair at a centre ``c`` needs ``fl(c - a) > accept`` for both its
     texels ``a`` and ``b``, that is ``fl(c - max(a, b)) > accept`` (rounding is monotonic). A
@@ -334,16 +351,24 @@ def valley_units_skipping(
             None without the test.
         tile: the tile side; a multiple of ``block``.
         block: the block side.
+        finish: if given, what is written instead of the sums: ``finish(sums, at, side)`` of
+            the sums (side, side, n) of squares of ``side`` pixels (tiles or blocks) at ``at``
+            (batch, row, column, in squares of that side; :func:`squares`), elementwise. The
+            caller's epilogue then runs on the squares run alone.
+        background: what the tiles not run hold: ``finish`` of sums of 0 (0 without ``finish``).
 
     Returns:
-        The valley sums (B, H, W), 0 outside the blocks run, and the blocks run (B, hb * tile /
-        block, wb * tile / block): a superset of those that can hold a valley, False outside the
-        active tiles.
+        The valley sums (B, H, W), 0 outside the blocks run (or ``finish`` of them, and
+        ``background`` outside the active tiles), and the blocks run (B, hb * tile / block,
+        wb * tile / block): a superset of those that can hold a valley, False outside the active
+        tiles.
     """
     b, hb, wb = active.shape
     k, span, block_span = tile // block, tile + 2 * reach, block + 2 * reach
     device = active.device
-    units = padded[0].new_zeros(b, hb, wb, tile, tile)
+    h, w = size
+    # Written in place, tile by tile and block by block, in the image's layout.
+    units = padded[0].new_full((b, hb * tile, wb * tile), background)
     blocks_run = torch.zeros(b, hb, wb, k, k, dtype=torch.bool, device=device)
     index = active.nonzero().unbind(1)
     if index[0].numel():
@@ -361,6 +386,13 @@ def valley_units_skipping(
             sums = engine([t.permute(2, 0, 1) for t in sources], pairs, reach, accept, reject)
             return sums.permute(1, 2, 0).contiguous()
 
+        def write(sums: torch.Tensor, at: tuple[torch.Tensor, ...], side: int) -> None:
+            """Write the sums (side, side, n) of the squares ``at`` (batch, row, column) of that side."""
+            values = sums if finish is None else finish(sums, at, side)
+            squares(units, side)[at[0], at[1], :, at[2]] = values.permute(2, 0, 1)
+
+        whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
+        rest = []  # the blocks of the tiles not run whole, as (batch, block row, block column)
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             texels = []
@@ -372,28 +404,29 @@ def valley_units_skipping(
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
             found = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from)
             whole = found.sum((0, 1)) >= whole_from  # (n,)
-            count = whole.numel()
             whole_index = whole.nonzero()[:, 0]
-            if whole_index.numel() == count:  # (noise) every tile whole: no copy of the copies
-                out = run(texels)
+            if whole_index.numel() == whole.numel():  # (noise) every tile whole: run on the copies
+                write(run(texels), chunk, tile)
             else:
-                out = units.new_zeros(tile, tile, count)
-                if whole_index.numel():
-                    out[..., whole_index] = run([t[..., whole_index] for t in texels])
-            # The other tiles block by block, each block's apron cut out of its tile's.
-            rest = (found & ~whole).nonzero().unbind(1)  # (block row, block column, tile)
-            out_blocks = out.view(k, block, k, block, count)
-            for first in range(0, rest[0].numel(), blocks_per_chunk):
-                by, bx, n = (i[first : first + blocks_per_chunk] for i in rest)
-                # Cut from the sources (rows of block_span texels, NaN as it is: the engine does
-                # not mind it), then blocks innermost: twice as fast as from the tiles' copies.
-                at = (chunk[0][n], chunk[1][n] * k + by, chunk[2][n] * k + bx)
-                block_texels = [grid[at].permute(1, 2, 0).contiguous() for grid in blocked]
-                out_blocks[by, :, bx, :, n] = run(block_texels).permute(2, 0, 1)
-            units[chunk] = out.permute(2, 0, 1)
+                whole_tiles.append(tuple(i[whole_index] for i in chunk))
+            by, bx, n = (found & ~whole).nonzero().unbind(1)
+            rest.append((chunk[0][n], chunk[1][n] * k + by, chunk[2][n] * k + bx))
             blocks_run[chunk] = (found | whole).permute(2, 0, 1)
-    h, w = size
-    units = units.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
+        # The tiles to run whole of the chunks where some are not, and the blocks left, gathered
+        # over every chunk so that each run of the engine is a whole chunk (the engine's cost per
+        # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
+        # NaN as it is (the engine does not mind it). Blocks are cut as rows of block_span
+        # texels, twice as fast as out of the tiles' transposed copies.
+        for squares_at, views, side, per_run in ((whole_tiles, tiled, tile, per_chunk),
+                                                 (rest, blocked, block, blocks_per_chunk)):
+            if not squares_at:
+                continue
+            squares_at = [torch.cat(parts) for parts in zip(*squares_at)]
+            for first in range(0, squares_at[0].numel(), per_run):
+                at = tuple(i[first : first + per_run] for i in squares_at)
+                write(run([v[at].permute(1, 2, 0).contiguous() for v in views]), at, side)
+    if (h, w) != units.shape[1:]:
+        units = units[:, :h, :w].contiguous()
     return units, blocks_run.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
 
 
