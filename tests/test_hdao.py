@@ -199,6 +199,18 @@ def _tile_stage(z, kernel_scale):
     return S.active_tiles([z[:, 0]], pairs.reach, accept, reject, S.TILE_SIZE)
 
 
+@pytest.fixture(params=["strips", "tiles"])
+def block_test_path(request, monkeypatch):
+    """Skipping's block test on the sources in strips (every row of tiles with an active tile,
+    however small its strip) or on the tiles' copies (every tile)."""
+    if request.param == "strips":
+        monkeypatch.setattr(S, "_DENSE_ROWS", 0.0)
+        monkeypatch.setattr(S, "_STRIP_PIXELS", 0)
+    else:
+        monkeypatch.setattr(S, "_DENSE_ROWS", 2.0)
+    return request.param
+
+
 @pytest.mark.parametrize("deep", [False, True])
 @pytest.mark.parametrize("wall, ridge", _WALL_RIDGE)
 def test_apron_test_keeps_exactly_the_flat_tiles_that_can_hold_valleys(wall, ridge, deep):
@@ -227,7 +239,7 @@ def test_apron_test_keeps_exactly_the_flat_tiles_that_can_hold_valleys(wall, rid
 
 @pytest.mark.parametrize("wall, groove", [(10.0, 10.2), (10.0, 9.8), (10.0, 10.6)]
                          + [(_ACC32, g) for g in _ulps(2 * _ACC32, range(-2, 3))])
-def test_block_stage_keeps_exactly_the_blocks_of_a_groove(wall, groove):
+def test_block_stage_keeps_exactly_the_blocks_of_a_groove(wall, groove, block_test_path):
     """Skipping's block stage: a wall with one column deeper (a groove) or nearer (a ridge).
     Only the groove's pixels have texels nearer than themselves on both sides, so the 8x8 blocks
     computed are the groove's column of blocks exactly when fl(groove - wall) > accept in float32
@@ -260,7 +272,7 @@ def test_block_stage_keeps_exactly_the_blocks_of_a_groove(wall, groove):
     assert torch.equal(ao[..., 42:], torch.ones_like(ao[..., 42:]))
 
 
-def test_tiles_with_most_blocks_active_run_whole(fresh_seed):
+def test_tiles_with_most_blocks_active_run_whole(fresh_seed, block_test_path):
     """Camera-Z noise (valleys nearly everywhere) in two tiles of a wall, one with one 8x8 block
     left flat and one with two: at reach 8 (scale 1) a tile runs whole from 15 active blocks of
     16, so the first counts 16 blocks and the second its 14. Output: skip=False's bit for bit."""
@@ -277,7 +289,7 @@ def test_tiles_with_most_blocks_active_run_whole(fresh_seed):
     assert torch.equal(ao[..., 8:16, 8:16], torch.ones(1, 1, 8, 8))
 
 
-def test_block_stage_keeps_valleys_beside_nan():
+def test_block_stage_keeps_valleys_beside_nan(block_test_path):
     """A NaN texel next to a groove forms no valley in the pairs that read it, but the groove's
     other pairs still occlude: the block stage must not let the NaN hide them (a NaN-propagating
     quad minimum would). NaN and -inf centres form none. Output: skip=False's bit for bit, for
@@ -296,7 +308,7 @@ def test_block_stage_keeps_valleys_beside_nan():
 
 
 @pytest.mark.parametrize("with_normals", [False, True])
-def test_block_stage_on_random_patches_matches_skip_false(fresh_seed, with_normals):
+def test_block_stage_on_random_patches_matches_skip_false(fresh_seed, with_normals, block_test_path):
     """Random patches of random depth (some with noise, NaN or infinities) on a wall, at a
     non-integer scale, depth only and with normals and early rejection: some blocks skipped, some
     computed, and the output is skip=False's bit for bit, in float32 and float64."""

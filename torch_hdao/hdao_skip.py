@@ -51,6 +51,14 @@ _TILE_CHUNK_PIXELS = 1 << 17
 # pixels where whole tiles leave it 0.3, and a block's apron copy stays a few per cent of its
 # pair loop.
 BLOCK_SIZE = 8
+# valley_units_skipping tests the rows of tiles with at least this fraction of active tiles
+# (between their first and last) on the sources in strips, where the strips hold at least
+# _STRIP_PIXELS, and the other tiles on copies. On the 2-core CPU (2026-12-17, against copies
+# everywhere) the whole built-in scene at 1920x1080 took 0.77 of the time, its 30% columns 0.88;
+# the scattered and noise tiles stayed within the runs' noise (5%); strips from any size (no
+# _STRIP_PIXELS) took 1.15 on noise tiles at 512x512.
+_DENSE_ROWS = 0.75
+_STRIP_PIXELS = 1 << 15
 # Above this fraction of active tiles, rejection_factor_on_tiles computes the whole image: on the
 # 2-core CPU, the tiles' pass costs about what the whole image's does at three quarters of them.
 _WHOLE_IMAGE_FACTOR = 0.75
@@ -310,12 +318,18 @@ def valley_units_skipping(
     finish: Callable[[torch.Tensor, tuple[torch.Tensor, ...], int], torch.Tensor] | None = None,
     background: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The valley sums of the active tiles: chunk by chunk, each tile is copied out with its
-    apron and its blocks are tested (:func:`_blocks_test`); ``engine`` runs on the tile whole
-    where most of its blocks pass, else on the blocks that pass. Where every tile of a chunk runs
-    whole, it runs on the chunk's copies; the other whole tiles and the blocks are gathered over
-    the chunks and run in chunks of their own, copied again from the sources, so that no run of
-    the engine is small (its cost per operation is mostly fixed below a few 10**4 pixels).
+    """The valley sums of the active tiles: their blocks are tested, and ``engine`` runs on a
+    tile whole where most of its blocks pass, else on the blocks that pass.
+
+    The test runs on the sources themselves, strip by strip, along rows of tiles that are mostly
+    active (:func:`_dense_strips`: the built-in scene, where most tiles pass the tile stage and
+    few blocks the block test), and elsewhere chunk by chunk on copies of the active tiles with
+    their aprons (:func:`_blocks_test`), which gather scattered tiles into each operation. Where
+    every tile of a chunk runs whole (noise), the engine runs on the chunk's copies; the other
+    whole tiles and the blocks are gathered over the strips and chunks and run in chunks of
+    their own, copied again from the sources, so that no run of the engine is small (its cost
+    per operation is mostly fixed below a few 10**4 pixels). Both look at the blocks' top rows
+    first while that settles their tiles.
 
     The block test: a valley pair at a centre ``c`` needs ``fl(c - a) > accept`` for both its
     texels ``a`` and ``b``, that is ``fl(c - max(a, b)) > accept`` (rounding is monotonic). A
@@ -333,7 +347,7 @@ def valley_units_skipping(
     pixel's pair loop (the 2-core CPU), that is 13 of 16 blocks at reach 14, 15 at reach 8 and
     all 16 at reach 5 or less.
 
-    The tiles' copies hold NaN as -inf, which the test needs (a quad's minimum then leaves a NaN
+    The strips and the tiles' copies hold NaN as -inf, which the test needs (a quad's minimum then leaves a NaN
     out or is -inf, either of which passes) and the engine does not mind: a pair with a -inf
     operand has ``c - a`` of +inf, -inf or NaN, which no radius accepts, as it accepts no NaN.
     The blocks are cut from the sources themselves (NaN as it is). The sums are the same bits as
@@ -370,8 +384,7 @@ def valley_units_skipping(
     # Written in place, tile by tile and block by block, in the image's layout.
     units = padded[0].new_full((b, hb * tile, wb * tile), background)
     blocks_run = torch.zeros(b, hb, wb, k, k, dtype=torch.bool, device=device)
-    index = active.nonzero().unbind(1)
-    if index[0].numel():
+    if bool(active.any()):
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
         blocked = [_tile_aprons(grid, reach, block) for grid in padded]  # (B, hb * k, wb * k, span, span)
         whole_from = _whole_tile_from(reach, tile, block)
@@ -393,6 +406,50 @@ def valley_units_skipping(
 
         whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
         rest = []  # the blocks of the tiles not run whole, as (batch, block row, block column)
+
+        def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...]) -> torch.Tensor:
+            """Sort the tiles ``at`` by their blocks that pass, ``found`` (k, k, n): whole tiles
+            and blocks to run; returns which tiles run whole."""
+            whole = found.sum((0, 1)) >= whole_from  # (n,)
+            whole_tiles.append(tuple(i[whole] for i in at))
+            by, bx, n = (found & ~whole).nonzero().unbind(1)
+            rest.append((at[0][n], at[1][n] * k + by, at[2][n] * k + bx))
+            blocks_run[at] = (found | whole).permute(2, 0, 1)
+            return whole
+
+        # Rows of tiles most of whose tiles are active (between their first and last) are tested
+        # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
+        dense_rows, strips = _dense_strips(active, tile, _TILE_CHUNK_PIXELS if device.type == "cpu" else None)
+        accepted_image = None if accepted is None else accepted.permute(0, 1, 3, 2, 4).reshape(units.shape)
+        top_rows_first = True  # as _blocks_test, while that settles whole strips (noise)
+        for bi, y0, y1, x0, x1 in strips:
+            rows, cols = (y1 - y0) * tile, (x1 - x0) * tile
+            # NaN as -inf, as in the tiles' copies below.
+            regions = [torch.nan_to_num(grid[bi, y0 * tile : y1 * tile + 2 * reach, x0 * tile : x1 * tile + 2 * reach],
+                                        nan=-math.inf, posinf=math.inf, neginf=-math.inf) for grid in padded]
+            quad_min = [_quad_minima(region) for region in regions]
+            ty, tx = active[bi, y0:y1, x0:x1].nonzero().unbind(1)
+            on = ty * (x1 - x0) + tx  # the strip's active tiles, in row-major order
+
+            def strip_test(step: int) -> torch.Tensor:
+                """The blocks (k, k, n) of the strip's active tiles with a pixel that passes, of
+                every ``step``-th row."""
+                near = None
+                for region, q in zip(regions, quad_min):
+                    passed = _near_test(region, q, pairs, reach, accept, (rows, cols), step)
+                    near = passed if near is None else near.logical_or_(passed)
+                if accepted_image is not None:
+                    near &= accepted_image[bi, y0 * tile : y1 * tile : step, x0 * tile : x1 * tile]
+                found = near.view((y1 - y0) * k, block // step, (x1 - x0) * k, block).any(3).any(1)
+                return found.view(y1 - y0, k, x1 - x0, k).permute(1, 3, 0, 2).reshape(k, k, -1)[..., on]
+
+            found = strip_test(block) if top_rows_first else None
+            if found is None or not bool((found.sum((0, 1)) >= whole_from).all()):
+                found = strip_test(1)
+                top_rows_first = bool((found.sum((0, 1)) >= whole_from).all())
+            settle(found, (torch.full_like(ty, bi), ty + y0, tx + x0))
+
+        index = (active & ~dense_rows[..., None]).nonzero().unbind(1)
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             texels = []
@@ -403,15 +460,11 @@ def valley_units_skipping(
                 texels.append(t.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf))
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
             found = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from)
-            whole = found.sum((0, 1)) >= whole_from  # (n,)
-            whole_index = whole.nonzero()[:, 0]
-            if whole_index.numel() == whole.numel():  # (noise) every tile whole: run on the copies
+            if bool((found.sum((0, 1)) >= whole_from).all()):  # (noise) every tile whole: run on the copies
                 write(run(texels), chunk, tile)
+                blocks_run[chunk] = True
             else:
-                whole_tiles.append(tuple(i[whole_index] for i in chunk))
-            by, bx, n = (found & ~whole).nonzero().unbind(1)
-            rest.append((chunk[0][n], chunk[1][n] * k + by, chunk[2][n] * k + bx))
-            blocks_run[chunk] = (found | whole).permute(2, 0, 1)
+                settle(found, chunk)
         # The tiles to run whole of the chunks where some are not, and the blocks left, gathered
         # over every chunk so that each run of the engine is a whole chunk (the engine's cost per
         # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
@@ -447,7 +500,7 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
         for t, q in zip(texels, quad_min):
             if select is not None:
                 t, q = t[..., select], q[..., select]
-            passed = _near_test(t, q, pairs, reach, accept, tile, step)
+            passed = _near_test(t, q, pairs, reach, accept, (tile, tile), step)
             near = passed if near is None else near.logical_or_(passed)
         if accepted is not None:
             near &= (accepted if select is None else accepted[..., select])[::step]
@@ -464,6 +517,38 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
         near = test(select, 1).view(k, block, k, block, -1).any(3).any(1)
         found[..., rest] = near[..., rest] if select is None else near
     return found
+
+
+def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
+    """The rows of tiles that :func:`valley_units_skipping` tests on the sources, and their
+    strips: a row counts where at least ``_DENSE_ROWS`` of the tiles from its first active one
+    to its last are active; a strip is consecutive such rows of one image and the tile columns
+    spanning their active tiles, of at most ``pixels`` pixels (None: no limit) or one row.
+    Returns the rows (B, hb) and the strips as (batch, first row, end row, first column, end
+    column), in tiles."""
+    b, hb, wb = active.shape
+    rows = active.cpu()
+    columns = torch.arange(wb)
+    first = torch.where(rows, columns, wb).amin(2)
+    last = torch.where(rows, columns, -1).amax(2)
+    count = rows.sum(2)
+    dense = (count > 0) & (count >= _DENSE_ROWS * (last - first + 1))
+    strips = []
+    for bi, ty in dense.nonzero().tolist():
+        x0, x1 = int(first[bi, ty]), int(last[bi, ty]) + 1
+        if strips and strips[-1][0] == bi and strips[-1][2] == ty:
+            _, y0, _, s0, s1 = strips[-1]
+            u0, u1 = min(s0, x0), max(s1, x1)
+            if pixels is None or (ty + 1 - y0) * (u1 - u0) * tile * tile <= pixels:
+                strips[-1] = (bi, y0, ty + 1, u0, u1)
+                continue
+        strips.append((bi, ty, ty + 1, x0, x1))
+    # A small strip costs the test's fixed cost per operation for little work: its tiles go with
+    # the copies, which gather every tile of a chunk into each operation.
+    for bi, y0, y1, x0, x1 in strips:
+        if (y1 - y0) * (x1 - x0) * tile * tile < _STRIP_PIXELS:
+            dense[bi, y0:y1] = False
+    return dense.to(active.device), [s for s in strips if (s[2] - s[1]) * (s[4] - s[3]) * tile * tile >= _STRIP_PIXELS]
 
 
 def _whole_tile_from(reach: int, tile: int, block: int) -> int:
@@ -483,13 +568,14 @@ def _quad_minima(aprons: torch.Tensor) -> torch.Tensor:
 
 
 def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
-               tile: int, step: int = 1) -> torch.Tensor:
-    """:func:`_blocks_test`'s pixel test on (tile + 2 reach, tile + 2 reach, N) aprons, tiles
-    innermost, without NaN, and their :func:`_quad_minima`, on every ``step``-th row of the
-    tile; returns (tile / step, tile, N) bool."""
+               size: tuple[int, int], step: int = 1) -> torch.Tensor:
+    """:func:`_blocks_test`'s pixel test on (rows + 2 reach, columns + 2 reach, ...) aprons
+    without NaN (tiles innermost, or one strip of an image), and their :func:`_quad_minima`, on
+    every ``step``-th of the ``size = (rows, columns)``; returns (rows / step, columns, ...) bool."""
+    rows, cols = size
 
     def at(dx: int, dy: int) -> torch.Tensor:
-        return quad_min[reach + dy : reach + dy + tile : step, reach + dx : reach + dx + tile]
+        return quad_min[reach + dy : reach + dy + rows : step, reach + dx : reach + dx + cols]
 
     least, scratch = None, None
     for (mx, my), (tx, ty) in zip(pairs.main_quads, pairs.twin_quads):
@@ -498,7 +584,7 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
             scratch = torch.empty_like(least)
         else:
             torch.minimum(least, torch.maximum(at(mx, my), at(tx, ty), out=scratch), out=least)
-    centre = aprons[reach : reach + tile : step, reach : reach + tile]
+    centre = aprons[reach : reach + rows : step, reach : reach + cols]
     return (centre - least) > accept
 
 
