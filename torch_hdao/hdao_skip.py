@@ -421,7 +421,7 @@ def valley_units_skipping(
         # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
         dense_rows, strips = _dense_strips(active, tile, _TILE_CHUNK_PIXELS if device.type == "cpu" else None)
         accepted_image = None if accepted is None else accepted.permute(0, 1, 3, 2, 4).reshape(units.shape)
-        top_rows_first = True  # as _blocks_test, while that settles whole strips (noise)
+        strip_top_rows = True  # as _blocks_test, while that settles whole strips (noise)
         for bi, y0, y1, x0, x1 in strips:
             rows, cols = (y1 - y0) * tile, (x1 - x0) * tile
             # NaN as -inf, as in the tiles' copies below.
@@ -443,13 +443,14 @@ def valley_units_skipping(
                 found = near.view((y1 - y0) * k, block // step, (x1 - x0) * k, block).any(3).any(1)
                 return found.view(y1 - y0, k, x1 - x0, k).permute(1, 3, 0, 2).reshape(k, k, -1)[..., on]
 
-            found = strip_test(block) if top_rows_first else None
+            found = strip_test(block) if strip_top_rows else None
             if found is None or not bool((found.sum((0, 1)) >= whole_from).all()):
                 found = strip_test(1)
-                top_rows_first = bool((found.sum((0, 1)) >= whole_from).all())
+                strip_top_rows = bool((found.sum((0, 1)) >= whole_from).all())
             settle(found, (torch.full_like(ty, bi), ty + y0, tx + x0))
 
         index = (active & ~dense_rows[..., None]).nonzero().unbind(1)
+        tile_top_rows = True
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             texels = []
@@ -459,8 +460,11 @@ def valley_units_skipping(
                 # slower on the CPU).
                 texels.append(t.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf))
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
-            found = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from)
-            if bool((found.sum((0, 1)) >= whole_from).all()):  # (noise) every tile whole: run on the copies
+            found = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from, tile_top_rows)
+            whole = found.sum((0, 1)) >= whole_from
+            # The top rows settle a tile that runs whole, often: look at them first while most do.
+            tile_top_rows = 2 * int(whole.sum()) >= whole.numel()
+            if bool(whole.all()):  # (noise) every tile whole: run on the copies
                 write(run(texels), chunk, tile)
                 blocks_run[chunk] = True
             else:
@@ -484,14 +488,16 @@ def valley_units_skipping(
 
 
 def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
-                 accepted: torch.Tensor | None, tile: int, block: int, whole_from: int) -> torch.Tensor:
+                 accepted: torch.Tensor | None, tile: int, block: int, whole_from: int,
+                 top_rows_first: bool = True) -> torch.Tensor:
     """:func:`valley_units_skipping`'s block test on (span, span, n) tile copies without NaN:
     the blocks (block row, block column, n) that can hold a valley, all of a tile's where
     ``whole_from`` of them can (it then runs whole).
 
-    The test looks at each block's top row first: a pass there is a pass, and a tile with passes
-    in ``whole_from`` blocks is settled whatever its other rows hold; on noise, where nearly
-    every pixel passes, that is an eighth of the test. The other tiles get the whole test."""
+    With ``top_rows_first``, the test looks at each block's top row first: a pass there is a
+    pass, and a tile with passes in ``whole_from`` blocks is settled whatever its other rows
+    hold; on noise, where nearly every pixel passes, that is an eighth of the test. The other
+    tiles get the whole test."""
     k = tile // block
     quad_min = [_quad_minima(t) for t in texels]
 
@@ -506,6 +512,8 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
             near &= (accepted if select is None else accepted[..., select])[::step]
         return near
 
+    if not top_rows_first:
+        return test(None, 1).view(k, block, k, block, -1).any(3).any(1)
     found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, n)
     settled = found.sum((0, 1)) >= whole_from
     rest = (~settled).nonzero()[:, 0]
