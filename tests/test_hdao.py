@@ -202,12 +202,15 @@ def _tile_stage(z, kernel_scale):
 @pytest.fixture(params=["strips", "tiles"])
 def block_test_path(request, monkeypatch):
     """Skipping's block test on the sources in strips (every row of tiles with an active tile,
-    however small its strip) or on the tiles' copies (every tile)."""
+    however small its strip) or on the tiles' copies (every tile, two tiles a chunk: so that the
+    chunks where every tile runs whole and the others, and the test with and without its top-row
+    pass, come in one call)."""
     if request.param == "strips":
         monkeypatch.setattr(S, "_DENSE_ROWS", 0.0)
         monkeypatch.setattr(S, "_STRIP_PIXELS", 0)
     else:
         monkeypatch.setattr(S, "_DENSE_ROWS", 2.0)
+        monkeypatch.setattr(S, "_TILE_CHUNK_PIXELS", 2 * S.TILE_SIZE ** 2)
     return request.param
 
 
