@@ -529,34 +529,38 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
 
 def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
     """The rows of tiles that :func:`valley_units_skipping` tests on the sources, and their
-    strips: a row counts where at least ``_DENSE_ROWS`` of the tiles from its first active one
-    to its last are active; a strip is consecutive such rows of one image and the tile columns
-    spanning their active tiles, of at most ``pixels`` pixels (None: no limit) or one row.
+    strips: a strip is consecutive rows of tiles of one image and the tile columns spanning
+    their active tiles, at least ``_DENSE_ROWS`` of whose tiles are active, of at most
+    ``pixels`` pixels (None: no limit) or one row, and of at least ``_STRIP_PIXELS``.
     Returns the rows (B, hb) and the strips as (batch, first row, end row, first column, end
     column), in tiles."""
     b, hb, wb = active.shape
     rows = active.cpu()
     columns = torch.arange(wb)
-    first = torch.where(rows, columns, wb).amin(2)
-    last = torch.where(rows, columns, -1).amax(2)
-    count = rows.sum(2)
-    dense = (count > 0) & (count >= _DENSE_ROWS * (last - first + 1))
-    strips = []
-    for bi, ty in dense.nonzero().tolist():
-        x0, x1 = int(first[bi, ty]), int(last[bi, ty]) + 1
-        if strips and strips[-1][0] == bi and strips[-1][2] == ty:
-            _, y0, _, s0, s1 = strips[-1]
-            u0, u1 = min(s0, x0), max(s1, x1)
-            if pixels is None or (ty + 1 - y0) * (u1 - u0) * tile * tile <= pixels:
-                strips[-1] = (bi, y0, ty + 1, u0, u1)
+    first = torch.where(rows, columns, wb).amin(2).tolist()
+    last = torch.where(rows, columns, -1).amax(2).tolist()
+    count = rows.sum(2).tolist()
+    strips = []  # as (batch, first row, end row, first column, end column, active tiles)
+    for bi in range(b):
+        for ty in range(hb):
+            n, x0, x1 = count[bi][ty], first[bi][ty], last[bi][ty] + 1
+            if not n or n < _DENSE_ROWS * (x1 - x0):
                 continue
-        strips.append((bi, ty, ty + 1, x0, x1))
+            if strips and strips[-1][:1] == (bi,) and strips[-1][2] == ty:
+                _, y0, _, s0, s1, m = strips[-1]
+                u0, u1 = min(s0, x0), max(s1, x1)
+                area = (ty + 1 - y0) * (u1 - u0)
+                if m + n >= _DENSE_ROWS * area and (pixels is None or area * tile * tile <= pixels):
+                    strips[-1] = (bi, y0, ty + 1, u0, u1, m + n)
+                    continue
+            strips.append((bi, ty, ty + 1, x0, x1, n))
     # A small strip costs the test's fixed cost per operation for little work: its tiles go with
     # the copies, which gather every tile of a chunk into each operation.
-    for bi, y0, y1, x0, x1 in strips:
-        if (y1 - y0) * (x1 - x0) * tile * tile < _STRIP_PIXELS:
-            dense[bi, y0:y1] = False
-    return dense.to(active.device), [s for s in strips if (s[2] - s[1]) * (s[4] - s[3]) * tile * tile >= _STRIP_PIXELS]
+    strips = [s[:5] for s in strips if (s[2] - s[1]) * (s[4] - s[3]) * tile * tile >= _STRIP_PIXELS]
+    dense = torch.zeros(b, hb, dtype=torch.bool)
+    for bi, y0, y1, _, _ in strips:
+        dense[bi, y0:y1] = True
+    return dense.to(active.device), strips
 
 
 def _whole_tile_from(reach: int, tile: int, block: int) -> int:
