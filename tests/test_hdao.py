@@ -515,6 +515,43 @@ def test_groove_stated_occlusion():
         assert torch.equal(ao[:, x0 + 1 :], torch.ones_like(ao[:, x0 + 1 :]))
 
 
+@pytest.mark.parametrize("strip_pixels", [1, 700, 1 << 40])
+def test_rejection_factor_is_its_formula(monkeypatch, fresh_seed, strip_pixels):
+    """The early-rejection factor in whole-image passes or in the CPU's strips of rows (down to
+    one row a strip) against HDAO.md's formula in float64, loads clamped at the edges, NaN
+    normals voting nothing: within float32 rounding (pixels with a dot within 1e-5 of the angle,
+    where float32 may decide the other way, left out), and the strips the same bits as one
+    pass."""
+    from torch_hdao import hdao_engines as E
+    from torch_hdao.pattern import REJECTION_OFFSETS
+
+    g = torch.Generator().manual_seed(fresh_seed)
+    n = torch.nn.functional.normalize(torch.randn(2, 3, 37, 53, generator=g), dim=1)
+    n[:, :, 2:35, 5:48] = torch.tensor([0.0, 0.0, -1.0])[:, None, None]  # agreeing: f = 0.5 inside
+    n[torch.rand(n.shape, generator=g) < 0.01] = float("nan")
+    angle = torch.tensor(0.98)
+    monkeypatch.setattr(E, "_FACTOR_STRIP_PIXELS", strip_pixels)
+    got = E.rejection_factor(n, angle)
+    monkeypatch.setattr(E, "_FACTOR_STRIP_PIXELS", 1 << 40)
+    assert torch.equal(got, E.rejection_factor(n, angle))
+
+    n64, h, w = n.double(), 37, 53
+    ys, xs = torch.arange(h)[:, None], torch.arange(w)[None, :]
+
+    def load(dx, dy):
+        return n64[:, :, (ys + dy).clamp(0, h - 1), (xs + dx).clamp(0, w - 1)]
+
+    s, near_angle = torch.zeros(2, h, w, dtype=torch.float64), torch.zeros(2, h, w, dtype=torch.bool)
+    for px, py in REJECTION_OFFSETS:
+        dot = (load(px, py) * load(-(px + 1), -(py + 1))).sum(1)
+        s += torch.where(dot <= 0.98, 1 - dot.abs() / 4, 0.0)  # NaN compares false: no vote
+        near_angle |= (dot - 0.98).abs() < 1e-5
+    want = 0.5 + s / 4
+    assert torch.allclose(got.double()[~near_angle], want[~near_angle], rtol=0, atol=1e-6)
+    # The loads reach 9 texels.
+    assert bool((got[:, 11:26, 14:39] == 0.5).all()) and bool((got > 0.5).any())
+
+
 def test_early_rejection_skips_equal_normals():
     h, w, x0 = 64, 64, 20
     z = torch.full((h, w), 4.0, dtype=torch.float64)

@@ -78,21 +78,52 @@ def rejection_factor(normals: torch.Tensor, accept_angle: float | torch.Tensor) 
         ``f``, shape (B, H, W).
     """
     r = REJECTION_REACH
-    return rejection_factor_padded(pad_edge(normals, r, r, r, r), accept_angle)
+    padded = pad_edge(normals, r, r, r, r)
+    n, _, h, w = normals.shape
+    if normals.device.type != "cpu" or tracing() or n * h * w <= _FACTOR_STRIP_PIXELS:
+        return rejection_factor_padded(padded, accept_angle)
+    # On the CPU, rows of one image at a time: the temporaries stay in cache (as the shift
+    # engine's strips); each pixel's arithmetic is the same.
+    factor = normals.new_empty(n, h, w)
+    rows = max(1, _FACTOR_STRIP_PIXELS // w)
+    for b in range(n):
+        for y in range(0, h, rows):
+            strip = min(rows, h - y)
+            factor[b : b + 1, y : y + strip] = rejection_factor_padded(padded[b : b + 1, :, y : y + strip + 2 * r],
+                                                                       accept_angle)
+    return factor
+
+
+# What a strip of rejection_factor's CPU passes holds. On the 2-core CPU at 1920x1080 (2026-12-17)
+# strips of 2**17 pixels with in-place temporaries took 0.5-0.7 of the time of whole-image passes.
+_FACTOR_STRIP_PIXELS = 1 << 17
 
 
 def rejection_factor_padded(padded: torch.Tensor, accept_angle: float | torch.Tensor) -> torch.Tensor:
     """:func:`rejection_factor` of normals (N, 3, h + 2 r, w + 2 r) already padded by
-    ``r = REJECTION_REACH``; returns (N, h, w)."""
+    ``r = REJECTION_REACH``; returns (N, h, w).
+
+    ``dot <= accept_angle`` is False for NaN, so a pair with a NaN normal adds 0. Outside traced
+    graphs the temporaries are made once and written in place (the same operations)."""
     r = REJECTION_REACH
     h, w = padded.shape[2] - 2 * r, padded.shape[3] - 2 * r
     s = padded.new_zeros(padded.shape[0], h, w)
+    in_place = not tracing()
+    dot, term = (torch.empty_like(s), torch.empty_like(s)) if in_place else (None, None)
     for px, py in REJECTION_OFFSETS:
         mx, my = -(px + 1), -(py + 1)
         n1 = padded[:, :, r + py : r + py + h, r + px : r + px + w]
         n2 = padded[:, :, r + my : r + my + h, r + mx : r + mx + w]
-        dot = n1[:, 0] * n2[:, 0] + n1[:, 1] * n2[:, 1] + n1[:, 2] * n2[:, 2]
-        s = s + torch.where((dot > accept_angle) | torch.isnan(dot), 0.0, 1.0 - dot.abs() * 0.25)
+        if in_place:
+            torch.mul(n1[:, 0], n2[:, 0], out=dot)
+            dot.add_(torch.mul(n1[:, 1], n2[:, 1], out=term))
+            dot.add_(torch.mul(n1[:, 2], n2[:, 2], out=term))
+            # 1 - |dot| / 4 as |dot| * -0.25 + 1: the same rounding (the product's sign is exact).
+            weight = torch.abs(dot, out=term).mul_(-0.25).add_(1.0)
+            s.add_(torch.where(dot <= accept_angle, weight, 0.0))
+        else:
+            dot = n1[:, 0] * n2[:, 0] + n1[:, 1] * n2[:, 1] + n1[:, 2] * n2[:, 2]
+            s = s + torch.where(dot <= accept_angle, 1.0 - dot.abs() * 0.25, 0.0)
     return 0.5 + s * 0.25
 
 
