@@ -26,8 +26,9 @@ from .hdao_engines import (
 )
 from .pattern import ValleyPairs
 
-__all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "pad_to_whole_tiles", "squares", "active_tiles", "rejection_factor_on_tiles",
-           "accepted_pixels", "accepted_tiles", "valley_units_skipping", "tiles_with_blocks"]
+__all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "pad_to_whole_tiles", "squares", "active_tiles",
+           "rejection_factor_on_tiles", "accepted_pixels", "accepted_tiles", "valley_units_skipping",
+           "tiles_with_blocks"]
 
 # Side of the square tiles that skipping works on. 32 keeps a chunk of tiles in cache on the CPU
 # while the apron copied with each tile (reach 8 at the sample's scale) stays a small overhead.
@@ -122,7 +123,8 @@ def active_tiles(
         """Each block's largest and least texel, (B, hb * k, wb * k), NaN left out when ``nan``."""
         rows = x.reshape(b, hb * k, block, wb * tile)
         if nan:
-            below, above = (torch.nan_to_num(rows, nan=v, posinf=math.inf, neginf=-math.inf) for v in (-math.inf, math.inf))
+            below, above = (torch.nan_to_num(rows, nan=v, posinf=math.inf, neginf=-math.inf)
+                            for v in (-math.inf, math.inf))
         else:
             below = above = rows
         # Over the block's rows first, then its columns: on the CPU eight times faster than one
@@ -260,7 +262,7 @@ def _apron_test(grid: torch.Tensor, candidates: torch.Tensor, hi: torch.Tensor, 
     side = k + 2 * ring
     # Blocks beyond the image pass no test (their min is +inf, their max -inf).
     grown_hi = F.pad(block_hi, (ring, ring, ring, ring), value=-math.inf)
-    grown_lo = F.pad(block_lo, (ring, ring, ring, ring), value=-math.inf)
+    grown_lo = F.pad(block_lo, (ring, ring, ring, ring), value=math.inf)
 
     def around(x: torch.Tensor) -> torch.Tensor:  # (B, hb, wb, side, side): the blocks around each tile
         s0, s1, s2 = x.stride()
@@ -347,11 +349,11 @@ def valley_units_skipping(
     pixel's pair loop (the 2-core CPU), that is 13 of 16 blocks at reach 14, 15 at reach 8 and
     all 16 at reach 5 or less.
 
-    The strips and the tiles' copies hold NaN as -inf, which the test needs (a quad's minimum then leaves a NaN
-    out or is -inf, either of which passes) and the engine does not mind: a pair with a -inf
-    operand has ``c - a`` of +inf, -inf or NaN, which no radius accepts, as it accepts no NaN.
-    The blocks are cut from the sources themselves (NaN as it is). The sums are the same bits as
-    the engine's on the whole image.
+    The strips and the tiles' copies hold NaN as -inf, which the test needs (a quad's minimum
+    then leaves a NaN out or is -inf, either of which passes) and the engine does not mind: a
+    pair with a -inf operand has ``c - a`` of +inf, -inf or NaN, which no radius accepts, as it
+    accepts no NaN. The runs copied again from the sources hold NaN as it is. The sums are the
+    same bits as the engine's on the whole image.
 
     Args:
         engine: :func:`~torch_hdao.hdao_engines.valley_units_shift` or
@@ -407,15 +409,14 @@ def valley_units_skipping(
         whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
         rest = []  # the blocks of the tiles not run whole, as (batch, block row, block column)
 
-        def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...]) -> torch.Tensor:
-            """Sort the tiles ``at`` by their blocks that pass, ``found`` (k, k, n): whole tiles
-            and blocks to run; returns which tiles run whole."""
+        def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...]) -> None:
+            """Sort the tiles ``at`` by their blocks that pass, ``found`` (k, k, n), into tiles
+            to run whole and blocks to run."""
             whole = found.sum((0, 1)) >= whole_from  # (n,)
             whole_tiles.append(tuple(i[whole] for i in at))
             by, bx, n = (found & ~whole).nonzero().unbind(1)
             rest.append((at[0][n], at[1][n] * k + by, at[2][n] * k + bx))
             blocks_run[at] = (found | whole).permute(2, 0, 1)
-            return whole
 
         # Rows of tiles most of whose tiles are active (between their first and last) are tested
         # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
@@ -546,7 +547,7 @@ def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[
             n, x0, x1 = count[bi][ty], first[bi][ty], last[bi][ty] + 1
             if not n or n < _DENSE_ROWS * (x1 - x0):
                 continue
-            if strips and strips[-1][:1] == (bi,) and strips[-1][2] == ty:
+            if strips and strips[-1][0] == bi and strips[-1][2] == ty:
                 _, y0, _, s0, s1, m = strips[-1]
                 u0, u1 = min(s0, x0), max(s1, x1)
                 area = (ty + 1 - y0) * (u1 - u0)
@@ -582,8 +583,8 @@ def _quad_minima(aprons: torch.Tensor) -> torch.Tensor:
 def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
                size: tuple[int, int], step: int = 1) -> torch.Tensor:
     """:func:`_blocks_test`'s pixel test on (rows + 2 reach, columns + 2 reach, ...) aprons
-    without NaN (tiles innermost, or one strip of an image), and their :func:`_quad_minima`, on
-    every ``step``-th of the ``size = (rows, columns)``; returns (rows / step, columns, ...) bool."""
+    without NaN (tiles innermost, or one strip of an image), ``size = (rows, columns)``, and their
+    :func:`_quad_minima`, on every ``step``-th row; returns (rows / step, columns, ...) bool."""
     rows, cols = size
 
     def at(dx: int, dy: int) -> torch.Tensor:
