@@ -356,8 +356,10 @@ def test_tile_stage_is_its_definition_texel_by_texel(monkeypatch, fresh_seed, dt
     z[torch.rand(z.shape, generator=g) < 0.001] = float("nan")
     reach, tile = 11, S.TILE_SIZE
     accept, reject = torch.tensor(0.00312, dtype=dtype), torch.tensor(0.43, dtype=dtype)
-    texel_tiles = []
-    texel_test = S._texel_test
+    flat_tiles, texel_tiles = [], []
+    apron_test, texel_test = S._apron_test, S._texel_test
+    monkeypatch.setattr(S, "_apron_test", lambda grid, flat, *a: flat_tiles.append(int(flat.sum()))
+                        or apron_test(grid, flat, *a))
     monkeypatch.setattr(S, "_texel_test", lambda aprons, index, *a: texel_tiles.append(index[0].numel())
                         or texel_test(aprons, index, *a))
     active = S.active_tiles([z], reach, accept, reject, tile)
@@ -370,9 +372,9 @@ def test_tile_stage_is_its_definition_texel_by_texel(monkeypatch, fresh_seed, dt
     aprons = S._tile_aprons(grid, reach, tile)  # (B, hb, wb, span, span)
     want = (((hi - aprons) > accept) & ((lo - aprons) < reject)).flatten(3).any(3)
     assert torch.equal(active, want)
-    flat = int(((hi - lo)[..., 0, 0] <= accept).sum())
-    # Some flat tiles were decided texel by texel, and some by the block bounds.
-    assert 0 < sum(texel_tiles) < flat
+    # Of the flat tiles the bounds stage left, some were decided texel by texel, some by the
+    # block bounds.
+    assert 0 < sum(texel_tiles) < sum(flat_tiles)
 
 
 def test_apron_test_drops_tiles_beside_sky_and_nan():
