@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # A short device call after gpu_first.sh ran out of time: the GPU tests it left (KEEP, a pytest
-# -k expression; all without it; WORKERS processes), the skip sweep (Triton on the bench's skipping scenes, the shift engine on the
-# scattered tiles), and Nsight Compute on hdao_sources with normals. Carry `.whl`.
+# -k expression; all without it; WORKERS processes), the skip sweep (Triton on the bench's
+# skipping scenes, the shift engine on the scattered tiles), and Nsight Compute on hdao_sources
+# with normals (NCU_S=0: none). Carry `.whl`.
 set -u
 . "$(dirname "$0")/gpu_env.sh"
 nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"; date -u | tee -a "$OUT/gpu.txt"
