@@ -182,9 +182,11 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
 _CPU_GRAIN = 32768
 # What a strip of the CPU shift engine's whole-image passes holds (valley_units_shift).
 # Calibrated on the 2-core CPU: strips of 2**16 to 2**18 pixels ran 2.2 to 2.6 times faster than
-# whole 1920x1080 images, the largest the fastest at batch 4 of 640x480 (its temporaries, 1 MB
-# each, stay in cache).
-_CPU_STRIP_PIXELS = 1 << 18
+# whole 1920x1080 images (session 15). Since the loop's temporaries are written in place, 2**17
+# (512 KB each) is the fastest: 2026-12-17, skip=False on the built-in scene, best of 5, against
+# 2**18: 0.86 of the time at 1920x1080, 0.92 at 512x512 and at batch 4 of 640x480; 2**16 took
+# 1.13-1.16.
+_CPU_STRIP_PIXELS = 1 << 17
 # Windows up to this many elements go two gather locations an operation, larger ones one: on the
 # 2-core CPU two won below half the grain and lost above it, where their eight-window
 # temporaries outgrow the cache.
