@@ -277,7 +277,14 @@ def _valley_indicator(nearest: torch.Tensor, farthest: torch.Tensor, accept: Sca
     comparisons would then differ for operands that close to a radius.
     """
     margin = torch.minimum(nearest.sub_(accept), torch.sub(reject, farthest, out=farthest), out=nearest)
-    return margin.gt_(0)
+    return margin.gt_(_zero(margin.dtype))
+
+
+@functools.lru_cache(maxsize=8)
+def _zero(dtype: torch.dtype) -> torch.Tensor:
+    """A CPU 0-d zero of ``dtype``, made once: against a Python 0 every comparison first makes a
+    tensor of it (2 us of a strip's 6)."""
+    return torch.zeros((), dtype=dtype)
 
 
 def valley_units_shift(
