@@ -404,7 +404,9 @@ def valley_units_skipping(
         def write(sums: torch.Tensor, at: tuple[torch.Tensor, ...], side: int) -> None:
             """Write the sums (side, side, n) of the squares ``at`` (batch, row, column) of that side."""
             values = sums if finish is None else finish(sums, at, side)
-            squares(units, side)[at[0], at[1], :, at[2]] = values.permute(2, 0, 1)
+            # Squares outermost first: the scattered write then reads its source in order (on
+            # the CPU a third of the time of reading it with the squares innermost).
+            squares(units, side)[at[0], at[1], :, at[2]] = values.permute(2, 0, 1).contiguous()
 
         whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
         rest = []  # the blocks of the tiles not run whole, as (batch, block row, block column)
