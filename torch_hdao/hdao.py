@@ -383,13 +383,14 @@ def hdao(
     factor = E.rejection_factor(n, const(accept_angle)) if normal_rejection and not tiled else None
     k = 3 if use_normals else 2
 
-    def finish(units: torch.Tensor, factor: torch.Tensor | None) -> torch.Tensor:
-        """AO from the valley sums, elementwise: 1 wherever the sums are 0."""
-        if factor is not None:
-            units = units * factor
+    def finish(units: torch.Tensor, rejection: torch.Tensor | None) -> torch.Tensor:
+        """AO from the valley sums and the early-rejection factor, elementwise: 1 wherever the
+        sums are 0."""
+        if rejection is not None:
+            units = units * rejection
         occlusion = units / const(float(k * total_units)) * const(intensity)
         ao = 1.0 - occlusion.clamp(0.0, 1.0)
-        return ao if factor is None else torch.where(factor > 0.5, ao, 1.0)
+        return ao if rejection is None else torch.where(rejection > 0.5, ao, 1.0)
 
     if engine == "index":
         if kernel_scale is None:  # W / 1024, H / 768 as tensors: exact, and alive in a traced graph
@@ -410,15 +411,16 @@ def hdao(
             accepted = None
             if normal_rejection:
                 factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile)
-                accepted = S.accepted_pixels(factor, tile)  # once, for the tiles and the blocks
+                # Padded once (rejected past the image), for the tiles, the blocks and the epilogue.
+                factor = S.pad_to_whole_tiles(factor, tile, 0.5)
+                accepted = S.accepted_pixels(factor, tile)
                 active &= S.accepted_tiles(factor, tile, accepted)
-            factor_grid = None if factor is None else S.pad_to_whole_tiles(factor, tile, 1.0)
 
             def finish_squares(units: torch.Tensor, at: tuple[torch.Tensor, ...], side: int) -> torch.Tensor:
                 """:func:`finish` of the sums (side, side, n) of the squares ``at``."""
-                if factor_grid is None:
+                if factor is None:
                     return finish(units, None)
-                return finish(units, S.squares(factor_grid, side)[at[0], at[1], :, at[2]].permute(1, 2, 0))
+                return finish(units, S.squares(factor, side)[at[0], at[1], :, at[2]].permute(1, 2, 0))
 
             # The epilogue on the active tiles alone: AO is 1 wherever the sums are 0.
             ao, blocks = S.valley_units_skipping(valley_engine, padded, active, pairs, reach, accept, reject,

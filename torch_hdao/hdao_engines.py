@@ -12,7 +12,7 @@ edge replication, which is the spec's clamp-to-edge addressing.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -82,15 +82,11 @@ def rejection_factor(normals: torch.Tensor, accept_angle: float | torch.Tensor) 
     n, _, h, w = normals.shape
     if normals.device.type != "cpu" or tracing() or n * h * w <= _FACTOR_STRIP_PIXELS:
         return rejection_factor_padded(padded, accept_angle)
-    # On the CPU, rows of one image at a time: the temporaries stay in cache (as the shift
-    # engine's strips); each pixel's arithmetic is the same.
+    # On the CPU, strip by strip: the temporaries stay in cache (as the shift engine's strips);
+    # each pixel's arithmetic is the same.
     factor = normals.new_empty(n, h, w)
-    rows = max(1, _FACTOR_STRIP_PIXELS // w)
-    for b in range(n):
-        for y in range(0, h, rows):
-            strip = min(rows, h - y)
-            factor[b : b + 1, y : y + strip] = rejection_factor_padded(padded[b : b + 1, :, y : y + strip + 2 * r],
-                                                                       accept_angle)
+    for images, rows in _cpu_strips(n, h, w, _FACTOR_STRIP_PIXELS):
+        factor[images, rows] = rejection_factor_padded(padded[images, :, rows.start : rows.stop + 2 * r], accept_angle)
     return factor
 
 
@@ -313,16 +309,23 @@ def valley_units_shift(
     units = torch.zeros(n, h, w, dtype=first.dtype, device=first.device)
     if first.device.type != "cpu" or tracing() or n * h * w <= _CPU_STRIP_PIXELS:
         return _shift_sums(sources, pairs, reach, accept, reject, units, _window, (1, 2), h, w)
-    # Rows of one image, or whole images: either way each strip of ``units`` is contiguous.
-    rows = max(1, min(h, _CPU_STRIP_PIXELS // w))  # (w >= 1: the image is larger than a strip)
-    images = max(1, _CPU_STRIP_PIXELS // (rows * w)) if rows == h else 1
+    for images, rows in _cpu_strips(n, h, w, _CPU_STRIP_PIXELS):
+        # The strip's sources: its rows and ``reach`` rows either side (views, no copy).
+        halo = slice(rows.start, rows.stop + 2 * reach)
+        _shift_sums([src[images, halo] for src in sources], pairs, reach, accept, reject, units[images, rows],
+                    _window, (1, 2), rows.stop - rows.start, w)
+    return units
+
+
+def _cpu_strips(n: int, h: int, w: int, pixels: int) -> Iterator[tuple[slice, slice]]:
+    """The strips of at most ``pixels`` pixels (or one row) that CPU passes over (N, H, W)
+    images run in, as (images, rows) slices: rows of one image, or whole images of a batch;
+    either way each strip of an (N, H, W) tensor is contiguous."""
+    rows = max(1, min(h, pixels // max(w, 1)))
+    images = max(1, pixels // (rows * max(w, 1))) if rows == h else 1
     for b in range(0, n, images):
         for y in range(0, h, rows):
-            strip = min(rows, h - y)
-            # The strip's sources: its rows and ``reach`` rows either side (views, no copy).
-            _shift_sums([src[b : b + images, y : y + strip + 2 * reach] for src in sources], pairs, reach, accept,
-                        reject, units[b : b + images, y : y + strip], _window, (1, 2), strip, w)
-    return units
+            yield slice(b, b + images), slice(y, min(y + rows, h))
 
 
 def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,

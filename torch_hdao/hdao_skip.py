@@ -196,9 +196,12 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
 
 
 def pad_to_whole_tiles(x: torch.Tensor, tile: int = TILE_SIZE, value: float = 0.0) -> torch.Tensor:
-    """``x`` (B, H, W) padded on the right and bottom with ``value`` to whole tiles."""
+    """``x`` (B, H, W) padded on the right and bottom with ``value`` to whole tiles (``x``
+    itself where it is whole tiles already)."""
     b, h, w = x.shape
     hb, wb = _block_grid(h, w, tile)
+    if (hb * tile, wb * tile) == (h, w):
+        return x
     return F.pad(x, (0, wb * tile - w, 0, hb * tile - h), value=value)
 
 
@@ -434,15 +437,12 @@ def valley_units_skipping(
             ty, tx = active[bi, y0:y1, x0:x1].nonzero().unbind(1)
             on = ty * (x1 - x0) + tx  # the strip's active tiles, in row-major order
 
+            accepted_strip = None if accepted_image is None else accepted_image[bi, y0 * tile : y1 * tile, x0 * tile : x1 * tile]
+
             def strip_test(step: int) -> torch.Tensor:
                 """The blocks (k, k, n) of the strip's active tiles with a pixel that passes, of
                 every ``step``-th row."""
-                near = None
-                for region, q in zip(regions, quad_min):
-                    passed = _near_test(region, q, pairs, reach, accept, (rows, cols), step)
-                    near = passed if near is None else near.logical_or_(passed)
-                if accepted_image is not None:
-                    near &= accepted_image[bi, y0 * tile : y1 * tile : step, x0 * tile : x1 * tile]
+                near = _pixels_pass(regions, quad_min, pairs, reach, accept, accepted_strip, (rows, cols), step)
                 found = near.view((y1 - y0) * k, block // step, (x1 - x0) * k, block).any(3).any(1)
                 return found.view(y1 - y0, k, x1 - x0, k).permute(1, 3, 0, 2).reshape(k, k, -1)[..., on]
 
@@ -505,15 +505,10 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
     quad_min = [_quad_minima(t) for t in texels]
 
     def test(select: torch.Tensor | None, step: int) -> torch.Tensor:
-        near = None
-        for t, q in zip(texels, quad_min):
-            if select is not None:
-                t, q = t[..., select], q[..., select]
-            passed = _near_test(t, q, pairs, reach, accept, (tile, tile), step)
-            near = passed if near is None else near.logical_or_(passed)
-        if accepted is not None:
-            near &= (accepted if select is None else accepted[..., select])[::step]
-        return near
+        if select is None:
+            return _pixels_pass(texels, quad_min, pairs, reach, accept, accepted, (tile, tile), step)
+        return _pixels_pass([t[..., select] for t in texels], [q[..., select] for q in quad_min], pairs, reach,
+                            accept, None if accepted is None else accepted[..., select], (tile, tile), step)
 
     if not top_rows_first:
         return test(None, 1).view(k, block, k, block, -1).any(3).any(1)
@@ -528,6 +523,20 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
         near = test(select, 1).view(k, block, k, block, -1).any(3).any(1)
         found[..., rest] = near[..., rest] if select is None else near
     return found
+
+
+def _pixels_pass(aprons: list[torch.Tensor], quad_min: list[torch.Tensor], pairs: ValleyPairs, reach: int,
+                 accept: Scalar, accepted: torch.Tensor | None, size: tuple[int, int], step: int) -> torch.Tensor:
+    """The block test's pixels that pass (:func:`_near_test`) in one of the sources' ``aprons``
+    (their :func:`_quad_minima` beside), and that the early-rejection test accepts where
+    ``accepted`` (``size``, ...) is given, on every ``step``-th row."""
+    near = None
+    for a, q in zip(aprons, quad_min):
+        passed = _near_test(a, q, pairs, reach, accept, size, step)
+        near = passed if near is None else near.logical_or_(passed)
+    if accepted is not None:
+        near &= accepted[::step]
+    return near
 
 
 def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
