@@ -195,9 +195,9 @@ def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_st
     """The gather locations ``size`` (1 or 2) at a time, as :func:`_quad_sums` reads them from a
     source with these strides. Per group: its main quads' first top-left texel, the step from it
     to the second (in elements, not negative: the quad with the smaller offset comes first) and
-    the number of quads; the same for the twin quads but the number; whether the twin quads come
-    in the other order; and the group's weights (four a location) as a tensor in
-    ``[location][dy][dx]`` order of the main quads' texels.
+    the number of quads; the twin quads' top-left texels in the main quads' order; and the
+    group's weights (four a location) as a tensor in ``[location][dy][dx]`` order of the main
+    quads' texels.
     :func:`~torch_hdao.pattern.valley_pairs` makes the four pairs of a location from its main
     quad's component ``(dx, dy)`` and its twin quad's ``(1 - dx, 1 - dy)``."""
     weights = [[0] * 4 for _ in pairs.main_quads]
@@ -212,12 +212,10 @@ def _quad_groups(pairs: ValleyPairs, dtype: torch.dtype, row_stride: int, col_st
     for first in range(0, len(pairs.main_quads), size):
         locations = list(range(first, min(first + size, len(pairs.main_quads))))
         mains = sorted(locations, key=lambda g: offset(pairs.main_quads[g]))
-        twins = sorted(locations, key=lambda g: offset(pairs.twin_quads[g]))
         main_step = offset(pairs.main_quads[mains[-1]]) - offset(pairs.main_quads[mains[0]])
-        twin_step = offset(pairs.twin_quads[twins[-1]]) - offset(pairs.twin_quads[twins[0]])
         group_weights = torch.tensor([units for g in mains for units in weights[g]], dtype=dtype)
-        groups.append((pairs.main_quads[mains[0]], main_step, len(mains), pairs.twin_quads[twins[0]], twin_step,
-                       twins != mains, group_weights))
+        groups.append((pairs.main_quads[mains[0]], main_step, len(mains),
+                       tuple(pairs.twin_quads[g] for g in mains), group_weights))
     return tuple(groups)
 
 
@@ -230,12 +228,26 @@ def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reac
     A quad's four windows are one strided view of the source, and so are two quads' eight (the
     step between the quads is one more stride), so each operation runs over four or eight
     windows: above torch's parallel grain for a window of a quarter or an eighth of it. The twin
-    quads' differences are point-mirrored (one flip, over the locations too where the twin quads
-    come in the other order) to line up with the main quads'. Every pair's arithmetic is the
-    one-by-one loop's, and the weighted sum over the group's pairs adds integers of
-    ``WEIGHT_UNITS`` (exact in any order), so the sums are the same bits.
+    quads are read point-mirrored, to line up with the main quads, from ``mirrored``: the source
+    four times, each copy shifted by the texel its plane's twin lies from the quad's top-left
+    (strides cannot be negative). That is four copies of the source a call, where mirroring each
+    location's differences took one of four windows a location (on the 2-core CPU, 13% of a call
+    at 256x256). Every pair's arithmetic is the one-by-one loop's, and the weighted sum over the
+    group's pairs adds integers of ``WEIGHT_UNITS`` (exact in any order), so the sums are the
+    same bits.
     """
-    row_stride, col_stride = src.stride(yx_dims[0]), src.stride(yx_dims[1])
+    row_dim, col_dim = yx_dims
+    row_stride, col_stride = src.stride(row_dim), src.stride(col_dim)
+
+    def shifted(dy: int, dx: int) -> torch.Tensor:  # src[p + (1 - dy, 1 - dx)], one texel short a side
+        index = [slice(None)] * src.dim()
+        index[row_dim] = slice(1 - dy, src.shape[row_dim] - dy)
+        index[col_dim] = slice(1 - dx, src.shape[col_dim] - dx)
+        return src[tuple(index)]
+
+    # mirrored[dy, dx] at the window of a twin quad's top-left is its texel (1 - dx, 1 - dy).
+    planes = [shifted(dy, dx) for dy in (0, 1) for dx in (0, 1)]
+    mirrored = torch.stack(planes).view(2, 2, *planes[0].shape)
 
     def quads(xy: tuple[int, int], step: int, count: int) -> torch.Tensor:
         # (count, 2, 2, *window): [q, dy, dx] is the window of texel (x + dx, y + dy) of quad q
@@ -243,20 +255,26 @@ def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reac
         return top_left.as_strided((count, 2, 2, *top_left.shape),
                                    (step, row_stride, col_stride, *top_left.stride()), top_left.storage_offset())
 
+    def twin_quad(xy: tuple[int, int]) -> torch.Tensor:
+        # (2, 2, *window): [dy, dx] is the window of texel (x + 1 - dx, y + 1 - dy)
+        top_left = window(mirrored[0, 0], reach, xy[0], xy[1], h, w)
+        return top_left.as_strided((2, 2, *top_left.shape), (*mirrored.stride()[:2], *top_left.stride()),
+                                   top_left.storage_offset())
+
     flat_units = units.view(-1)
     size = 2 if units.numel() <= _TWO_LOCATIONS_UP_TO else 1
     buffers: dict[int, tuple[torch.Tensor, ...]] = {}
-    for main_xy, main_step, count, twin_xy, twin_step, reversed_twins, weights in _quad_groups(
-            pairs, units.dtype, row_stride, col_stride, size):
+    for main_xy, main_step, count, twins_xy, weights in _quad_groups(pairs, units.dtype, row_stride, col_stride,
+                                                                     size):
         if count not in buffers:
             to_main = units.new_empty((count, 2, 2, *units.shape))
             buffers[count] = (to_main, torch.empty_like(to_main), torch.empty_like(to_main))
         to_main, to_twin, nearest = buffers[count]
         torch.sub(centre, quads(main_xy, main_step, count), out=to_main)
-        torch.sub(centre, quads(twin_xy, twin_step, count), out=to_twin)
-        twin = to_twin.flip(0, 1, 2) if reversed_twins else to_twin.flip(1, 2)
-        torch.minimum(to_main, twin, out=nearest)
-        farthest = torch.maximum(to_main, twin, out=to_main)
+        for q, twin_xy in enumerate(twins_xy):
+            torch.sub(centre, twin_quad(twin_xy), out=to_twin[q])
+        torch.minimum(to_main, to_twin, out=nearest)
+        farthest = torch.maximum(to_main, to_twin, out=to_main)
         valley = _valley_indicator(nearest, farthest, accept, reject)
         flat_units.addmv_(valley.view(4 * count, -1).t(), weights)
 
