@@ -1,7 +1,7 @@
 """Compile the HDAO row kernel for the H100 (sm_90) on a machine without a GPU, with Triton's own
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
-    python scripts/compile_report.py [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes] [--branches]
+    python scripts/compile_report.py [--sources] [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes] [--branches]
     python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag). The launch is
@@ -49,6 +49,10 @@ def main():
                     help="also list the forward branches over 50 instructions (index, target, instructions skipped)")
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
     ap.add_argument("--ttgir", type=Path, default=None, help="write Triton's GPU IR (the layouts) to this file")
+    ap.add_argument("--sources", action="store_true",
+                    help="hdao_sources (camera Z, the block bounds, the rejection factors) instead of hdao_rows")
+    ap.add_argument("--sources-rows", type=int, default=TK.HDAO_SOURCES_ROWS,
+                    help="with --sources: HDAO_SOURCES_ROWS, the rows of a program a step (1, 2, 4 or 8)")
     ap.add_argument("--pcf", action="store_true",
                     help="pcf_fused instead: the Gaussian (--pcf-size) with skipping and a depth bias, the module's layout")
     ap.add_argument("--pcf-vector", type=int, default=TK.PCF_VECTOR,
@@ -61,12 +65,13 @@ def main():
     args = ap.parse_args()
     TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
         0 if args.pcf_no_inside else args.pcf_inside
+    TK.HDAO_SOURCES_ROWS = args.sources_rows
     if args.maxnreg is not None:
         TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
     if args.pcf:
         kernel, constexprs, types, divisible, options = pcf_kernel(args.pcf_size)
     else:
-        kernel, constexprs, types, divisible, options = rows_kernel(args)
+        kernel, constexprs, types, divisible, options = rows_kernel(args, "hdao_sources" if args.sources else "hdao_rows")
     names = kernel.arg_names
     signature = {n: "constexpr" if n in constexprs else types[n] for n in names}
     attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in divisible}
@@ -82,7 +87,8 @@ def main():
         sass = subprocess.run([tool, "-sass", f.name], capture_output=True, text=True, check=True).stdout
     regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
-    what = f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, vector {args.pcf_vector}" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+    what = "hdao_sources, " if args.sources else ""
+    what += f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, vector {args.pcf_vector}" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
     print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")
@@ -147,15 +153,15 @@ def as_launched(prepared: tuple, tensors: tuple):
     return kernel, constexprs, signature, tuple(divisible), options
 
 
-def rows_kernel(args):
-    """hdao_rows as ``hdao`` launches it at 1920x1080 with skipping, on contiguous float32 depth
+def rows_kernel(args, name: str = "hdao_rows"):
+    """hdao_rows (or ``name``) as ``hdao`` launches it at 1920x1080 with skipping, on contiguous float32 depth
     (and normals), with the module's settings as the flags set them."""
     TK.HDAO_ROWS_WARPS, TK.HDAO_KEYS, TK.HDAO_ADDMAX = args.warps, args.keys, TK.HDAO_ADDMAX and not args.no_addmax
     depth = torch.rand(1, 1, 1080, 1920)
     normals = torch.randn(1, 3, 1080, 1920) if args.normals else None
     return _captured(lambda: hdao_module.hdao(depth, normals=normals, near=0.1, far=100.0, rings=args.rings,
                                               engine="triton", skip=True,
-                                              precision="reduced" if args.reduced else "exact"), "hdao_rows")
+                                              precision="reduced" if args.reduced else "exact"), name)
 
 
 def pcf_kernel(size: int = 8):

@@ -1,7 +1,7 @@
 """Issue 7's targets on CUDA, with the baselines in the same run (median of CUDA-event timings,
 ``torch_hdao.bench.measure``).
 
-    python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip,reduced] [--exact-apron]
+    python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip,reduced,sources] [--exact-apron]
         [--pcf-layouts 128:0:4,128:8:4]
 
 ``--sweep`` first times the Triton engine's build variants (tile or row-strip kernel, inline-asm
@@ -191,6 +191,8 @@ def main():
 
     assert torch.equal(hdao(d1, engine="triton", **kw), want)
     assert torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n)
+    if "sources" in parts:
+        sources_part(add, d1, n1, d8, kw, want, want_n, rows)
     if "hdao" in parts:
         hdao_part(add, d1, n1, d8, kw, rows)
     if "baselines" in parts:
@@ -232,6 +234,27 @@ def hdao_part(add, d1, n1, d8, kw, rows):
     rows.append({"case": "kernels ring4 depth b1 skip=False", "kernels_us": kernel_times(lambda: hdao(d1, engine="triton", skip=False, **kw))})
     rows.append({"case": "kernels ring4 normals b1 skip=True", "kernels_us": kernel_times(lambda: hdao(d1, normals=n1, engine="triton", **kw))})
     print(rows[-2], rows[-1], flush=True)
+
+
+def sources_part(add, d1, n1, d8, kw, want, want_n, rows):
+    """hdao_sources' rows a step (HDAO_SOURCES_ROWS): 8 (v10, the bounds reduced over the
+    program's 8 x 128 texels) against the module's default, in the same run: exactness, kernel
+    times, calls and CUDA graphs, depth only, with normals and at batch 8."""
+    default = TK.HDAO_SOURCES_ROWS
+    for rows_a_step in dict.fromkeys((8, default)):
+        TK.HDAO_SOURCES_ROWS = rows_a_step
+        tag = f"sources rows {rows_a_step}"
+        exact = (torch.equal(hdao(d1, engine="triton", **kw), want),
+                 torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n))
+        for name, fn, reps in [("depth b1", lambda: hdao(d1, engine="triton", **kw), 50),
+                               ("normals b1", lambda: hdao(d1, normals=n1, engine="triton", **kw), 50),
+                               ("depth b8", lambda: hdao(d8, engine="triton", **kw), 20)]:
+            add(f"hdao ring4 {name} triton skip=True, {tag}", fn, reps)
+            us = graph_time(fn)
+            rows.append({"case": f"hdao ring4 {name} skip=True, {tag}, as a CUDA graph", "exact": exact,
+                         "us": None if us is None else round(us, 1), "kernels_us": kernel_times(fn)})
+            print(rows[-1], flush=True)
+    TK.HDAO_SOURCES_ROWS = default
 
 
 def reduced_part(add, d1, n1, d8, kw, rows):

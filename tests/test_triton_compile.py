@@ -66,10 +66,12 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     bounds = layout == "rows" and TK.HDAO_BOUNDS
     shift, nsy, nsx = TK._bounds_grid(plan) if bounds else (0, 1, 1)
     factors = layout == "rows" and TK.HDAO_FACTORS and reject  # the rejection factors from hdao_sources
-    _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources, PER_BATCH=False,
-                             BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
-                             REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale),
-             {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
+    compiled = _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources,
+                                        PER_BATCH=False, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift,
+                                        FACTORS=factors, REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale,
+                                        RB=TK.HDAO_SOURCES_ROWS),
+                        {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
+    assert _stack_bytes(compiled) <= 256
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)
     if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)

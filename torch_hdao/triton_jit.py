@@ -19,7 +19,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                  SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
                  KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
                  SHIFT: tl.constexpr = 0, FACTORS: tl.constexpr = False, REJECT_PAIRS: tl.constexpr = None,
-                 QSCALE: tl.constexpr = 0.0):
+                 QSCALE: tl.constexpr = 0.0, RB: tl.constexpr = 8):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
     # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
@@ -33,45 +33,59 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # reduced test's 2**k, 0 for the exact one): also each texel's quantised key with the one
     # below it, as two 16-bit lanes of a word (_packed_keys), at packed_offset; the block
     # bounds are then those of the values the keys quantise (_quantised).
+    # A program's BY (= 8) rows go RB at a time, the blocks' bounds gathered over them texel by
+    # texel (_gather_bounds) and reduced over each block's 8 columns at the end: with RB = 1 the
+    # reduction never crosses a warp (no shared memory, no barrier) and a thread holds one texel
+    # a row rather than eight (the H100's Triton 3.6 gave the one-pass form with normals 188
+    # registers; TRITON_NOTES.md).
     b = tl.program_id(2)
-    py = tl.program_id(1) * BY + tl.arange(0, BY)[:, None] - SHIFT
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
-    m = (py >= 0) & (py < HP) & (px >= 0) & (px < WP)
-    y = tl.minimum(tl.maximum(py - R, 0), H - 1)  # clamp-to-edge addressing
     if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
         near_far = tl.load(consts_ptr + 3 * b)
         span = tl.load(consts_ptr + 3 * b + 1)
         near = tl.load(consts_ptr + 3 * b + 2)
-    for k in tl.static_range(V):
-        x = tl.minimum(tl.maximum(px - R + k, 0), W - 1)
-        d = tl.load(depth_ptr + b * sd_b + y * sd_y + x * sd_x).to(tl.float32)
-        z = _camera_z(d, near_far, span, near, CONVENTION)
-        dst = out_ptr + b * plane + k * copy_stride + py * WP + px
-        tl.store(dst, _stored(z, KEYS), mask=m)
-        bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)  # only copy 0 writes them
-        if QSCALE != 0.0:  # (the row kernels read one copy: V is 1)
-            y1 = tl.minimum(tl.maximum(py + 1 - R, 0), H - 1)
-            d1 = tl.load(depth_ptr + b * sd_b + y1 * sd_y + x * sd_x).to(tl.float32)
-            z1 = _camera_z(d1, near_far, span, near, CONVENTION)
-            packed = out_ptr + packed_offset + b * plane + py * WP + px
-            tl.store(packed, _packed_keys(z, z1, QSCALE), mask=m)
-        if k == 0:
-            if write_bounds != 0:
-                _write_bounds(bounds, _quantised(z, QSCALE), m, BY, BX, NSY, NSX, KEYS)
-            if FACTORS:
-                f = _rejection(normal_ptr + b * sn_b, py - R, px - R, H, W, sn_c, sn_y, sn_x, accept_angle,
-                               REJECT_PAIRS)
-                tl.store(out_ptr + factor_offset + b * plane + py * WP + px, f, mask=m)
-        if SOURCES == 2:
-            nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
-            zn = z + nz * normal_scale
-            tl.store(dst + source_stride, _stored(zn, KEYS), mask=m)
-            if QSCALE != 0.0:
-                nz1 = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y1 * sn_y + x * sn_x).to(tl.float32)
-                tl.store(packed + copy_stride, _packed_keys(zn, z1 + nz1 * normal_scale, QSCALE), mask=m)
+    least, greatest = _bound_sentinels(KEYS)
+    bound_type = tl.int32 if KEYS else tl.float32
+    lo = tl.full((BX,), least, bound_type)  # the bounds of the first source, then of the second
+    hi = tl.full((BX,), greatest, bound_type)
+    lo_n = tl.full((BX,), least, bound_type)
+    hi_n = tl.full((BX,), greatest, bound_type)
+    bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)  # only copy 0 writes them
+    for r0 in range(0, BY, RB):
+        py = tl.program_id(1) * BY + r0 + tl.arange(0, RB)[:, None] - SHIFT
+        m = (py >= 0) & (py < HP) & (px >= 0) & (px < WP)
+        y = tl.minimum(tl.maximum(py - R, 0), H - 1)  # clamp-to-edge addressing
+        for k in tl.static_range(V):
+            x = tl.minimum(tl.maximum(px - R + k, 0), W - 1)
+            d = tl.load(depth_ptr + b * sd_b + y * sd_y + x * sd_x).to(tl.float32)
+            z = _camera_z(d, near_far, span, near, CONVENTION)
+            dst = out_ptr + b * plane + k * copy_stride + py * WP + px
+            tl.store(dst, _stored(z, KEYS), mask=m)
+            if QSCALE != 0.0:  # (the row kernels read one copy: V is 1)
+                y1 = tl.minimum(tl.maximum(py + 1 - R, 0), H - 1)
+                d1 = tl.load(depth_ptr + b * sd_b + y1 * sd_y + x * sd_x).to(tl.float32)
+                z1 = _camera_z(d1, near_far, span, near, CONVENTION)
+                packed = out_ptr + packed_offset + b * plane + py * WP + px
+                tl.store(packed, _packed_keys(z, z1, QSCALE), mask=m)
             if k == 0:
-                if write_bounds != 0:
-                    _write_bounds(bounds + bounds_source, _quantised(zn, QSCALE), m, BY, BX, NSY, NSX, KEYS)
+                lo, hi = _gather_bounds(lo, hi, _quantised(z, QSCALE), m, KEYS)
+                if FACTORS:
+                    f = _rejection(normal_ptr + b * sn_b, py - R, px - R, H, W, sn_c, sn_y, sn_x, accept_angle,
+                                   REJECT_PAIRS)
+                    tl.store(out_ptr + factor_offset + b * plane + py * WP + px, f, mask=m)
+            if SOURCES == 2:
+                nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
+                zn = z + nz * normal_scale
+                tl.store(dst + source_stride, _stored(zn, KEYS), mask=m)
+                if QSCALE != 0.0:
+                    nz1 = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y1 * sn_y + x * sn_x).to(tl.float32)
+                    tl.store(packed + copy_stride, _packed_keys(zn, z1 + nz1 * normal_scale, QSCALE), mask=m)
+                if k == 0:
+                    lo_n, hi_n = _gather_bounds(lo_n, hi_n, _quantised(zn, QSCALE), m, KEYS)
+    if write_bounds != 0:
+        _write_bounds(bounds, lo, hi, BX, NSY, NSX, KEYS)
+        if SOURCES == 2:
+            _write_bounds(bounds + bounds_source, lo_n, hi_n, BX, NSY, NSX, KEYS)
 
 
 @triton.jit
@@ -107,19 +121,25 @@ def _packed_keys(z0, z1, QSCALE: tl.constexpr):
 
 
 @triton.jit
-def _write_bounds(bounds_ptr, z, m, BY: tl.constexpr, BX: tl.constexpr, NSY: tl.constexpr, NSX: tl.constexpr,
-                  KEYS: tl.constexpr):
-    # This program's BY x BX texels as BX / 8 blocks of BY x 8 (BY = 8): each block's least and
-    # greatest value, NaN and texels outside the padded map left out, at (block row, block
-    # column) of the NSY x NSX lows, then of the highs. A block with no such value gets the
-    # sentinels, which read back as NaN (keys) or +-inf (floats): they make no tile active.
+def _gather_bounds(lo, hi, z, m, KEYS: tl.constexpr):
+    # lo and hi (BX,) lowered and raised to the least and greatest of each column of z (RB, BX),
+    # NaN and texels outside the padded map (~m) left out; as keys with KEYS.
     ok = m & (z == z)
     v = _key(z) if KEYS else z
     least, greatest = _bound_sentinels(KEYS)
-    lo = tl.where(ok, v, least)
-    hi = tl.where(ok, v, greatest)
-    lo = tl.min(tl.min(tl.reshape(lo, (BY, BX // 8, 8)), axis=2), axis=0)
-    hi = tl.max(tl.max(tl.reshape(hi, (BY, BX // 8, 8)), axis=2), axis=0)
+    lo = tl.minimum(lo, tl.min(tl.where(ok, v, least), axis=0))
+    hi = tl.maximum(hi, tl.max(tl.where(ok, v, greatest), axis=0))
+    return lo, hi
+
+
+@triton.jit
+def _write_bounds(bounds_ptr, lo, hi, BX: tl.constexpr, NSY: tl.constexpr, NSX: tl.constexpr, KEYS: tl.constexpr):
+    # The bounds of this program's BX / 8 blocks of 8 x 8 texels, from their columns' (BX,)
+    # (_gather_bounds), at (block row, block column) of the NSY x NSX lows, then of the highs. A
+    # block with no value holds the sentinels, which read back as NaN (keys) or +-inf (floats):
+    # they make no tile active.
+    lo = tl.min(tl.reshape(lo, (BX // 8, 8)), axis=1)
+    hi = tl.max(tl.reshape(hi, (BX // 8, 8)), axis=1)
     if KEYS:
         lo = lo.to(tl.float32, bitcast=True)
         hi = hi.to(tl.float32, bitcast=True)

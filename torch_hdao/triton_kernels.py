@@ -251,17 +251,25 @@ HDAO_FACTORS = True
 # The key test's twin subtraction and max as one VIADDMNMX.U32 (sm_90): four instructions a pair
 # and pixel instead of five, the same integer arithmetic (session 8; SASS checked here, untimed).
 HDAO_ADDMAX = True
+# hdao_sources' rows a step: 1, each of a program's 8 rows on its own, the blocks' bounds gathered
+# over the rows texel by texel; or 8, the program's 8 x 128 texels at once, the bounds reduced
+# over them (v10). On the H100's Triton 3.6 (compiled here, scripts/compile_report.py --sources)
+# the one-pass form took 40 registers and 800 SASS instructions depth only (84 shuffles, 32
+# shared stores, 11 barriers) and 188 registers and 2368 instructions with normals; it ran 18.1
+# and 116.0 us on the H100 (session 15), against 5.0 us without the bounds.
+HDAO_SOURCES_ROWS = 1
 
 
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
-    block bounds, rejection factors from hdao_sources, the fused add-max of the key test)."""
+    block bounds, rejection factors from hdao_sources, the fused add-max of the key test,
+    hdao_sources' rows a step)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
-        HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows
+        HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS
 
 
 @functools.lru_cache(maxsize=64)
@@ -273,7 +281,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
     factors, add-max); ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax = build
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows = build
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -303,7 +311,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
-                        REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, num_warps=4, enable_fp_fusion=False)
+                        REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, num_warps=4,
+                        enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
