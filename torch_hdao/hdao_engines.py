@@ -131,6 +131,17 @@ def _window_last(src: torch.Tensor, reach: int, dx: int, dy: int, h: int, w: int
     return src[reach + dy : reach + dy + h, reach + dx : reach + dx + w]
 
 
+def shifted_views(base: torch.Tensor, extent: int) -> torch.Tensor:
+    """``base`` (a view) shifted by each of the first ``extent`` element offsets in its storage,
+    as one view: ``views[o]`` is ``base`` moved ``o`` elements on, which for a window of a
+    source is the window ``o // row_stride`` rows and ``o % row_stride`` columns (in column
+    strides) further on. Every shift used must lie within the source, and the last must be one.
+    Indexing it costs a third of slicing the window out (0.8 against 2.7 us on the 2-core CPU),
+    which for a few 10**4 elements is what an operation on the window costs. Not for traced
+    graphs (exports keep plain slices)."""
+    return base.as_strided((extent, *base.shape), (1, *base.stride()), base.storage_offset())
+
+
 def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, reject: Scalar,
                 units: torch.Tensor, window: Callable[..., torch.Tensor], yx_dims: tuple[int, int], h: int,
                 w: int) -> torch.Tensor:
@@ -153,8 +164,18 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
         if by_quads:
             _quad_sums(src, centre, pairs, reach, accept, reject, units, window, yx_dims, h, w)
             continue
+        if tracing():
+            def at(dx: int, dy: int, src: torch.Tensor = src) -> torch.Tensor:
+                return window(src, reach, dx, dy, h, w)
+        else:
+            # The windows as shifts of the top-left one (shifted_views): a third of the cost.
+            row_stride, col_stride = src.stride(yx_dims[0]), src.stride(yx_dims[1])
+            views = shifted_views(window(src, reach, -reach, -reach, h, w), 2 * reach * (row_stride + col_stride) + 1)
+
+            def at(dx: int, dy: int, views: torch.Tensor = views) -> torch.Tensor:
+                return views[(reach + dy) * row_stride + (reach + dx) * col_stride]
         for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
-            main, twin = window(src, reach, mdx, mdy, h, w), window(src, reach, tdx, tdy, h, w)
+            main, twin = at(mdx, mdy), at(tdx, tdy)
             if buffers is None:
                 to_main, to_twin = centre - main, centre - twin
                 # min/max pick one of the two differences exactly (and propagate NaN), so this is

@@ -22,6 +22,7 @@ from .hdao_engines import (
     pad_edge,
     rejection_factor,
     rejection_factor_padded,
+    shifted_views,
     valley_units_shift,
 )
 from .pattern import ValleyPairs
@@ -63,6 +64,11 @@ _STRIP_PIXELS = 1 << 15
 # Above this fraction of active tiles, rejection_factor_on_tiles computes the whole image: on the
 # 2-core CPU, the tiles' pass costs about what the whole image's does at three quarters of them.
 _WHOLE_IMAGE_FACTOR = 0.75
+# valley_units_skipping runs the whole tiles with the blocks, as their blocks, where that copies at
+# most this many apron values more than a run of the tiles would: a run of the engine costs about
+# 0.4 ms of fixed cost on the 2-core CPU (20 operations a gather location pair, below torch's
+# parallel grain), an apron value copied about 1 ns.
+_WHOLE_AS_BLOCKS_VALUES = 1 << 18
 
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
@@ -477,6 +483,15 @@ def valley_units_skipping(
         # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
         # NaN as it is (the engine does not mind it). Blocks are cut as rows of block_span
         # texels, twice as fast as out of the tiles' transposed copies.
+        if whole_tiles and rest:
+            bi, ty, tx = (torch.cat(parts) for parts in zip(*whole_tiles))
+            if (k * k * block_span ** 2 - span ** 2) * bi.numel() <= _WHOLE_AS_BLOCKS_VALUES:
+                # Too few whole tiles to pay for a run of their own: their blocks join the others'.
+                by, bx = (i.flatten() for i in torch.meshgrid(torch.arange(k, device=device),
+                                                             torch.arange(k, device=device), indexing="ij"))
+                rest.append((bi.repeat_interleave(k * k), (ty[:, None] * k + by).flatten(),
+                             (tx[:, None] * k + bx).flatten()))
+                whole_tiles = []
         for squares_at, views, side, per_run in ((whole_tiles, tiled, tile, per_chunk),
                                                  (rest, blocked, block, blocks_per_chunk)):
             if not squares_at:
@@ -597,17 +612,18 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
     without NaN (tiles innermost, or one strip of an image), ``size = (rows, columns)``, and their
     :func:`_quad_minima`, on every ``step``-th row; returns (rows / step, columns, ...) bool."""
     rows, cols = size
-
-    def at(dx: int, dy: int) -> torch.Tensor:
-        return quad_min[reach + dy : reach + dy + rows : step, reach + dx : reach + dx + cols]
+    row_stride, col_stride = quad_min.stride(0), quad_min.stride(1)
+    offsets = [[(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in quads]
+               for quads in (pairs.main_quads, pairs.twin_quads)]
+    windows = shifted_views(quad_min[0 : rows : step, 0:cols], max(max(o) for o in offsets) + 1)
 
     least, scratch = None, None
-    for (mx, my), (tx, ty) in zip(pairs.main_quads, pairs.twin_quads):
+    for main, twin in zip(*offsets):
         if least is None:
-            least = torch.maximum(at(mx, my), at(tx, ty))
+            least = torch.maximum(windows[main], windows[twin])
             scratch = torch.empty_like(least)
         else:
-            torch.minimum(least, torch.maximum(at(mx, my), at(tx, ty), out=scratch), out=least)
+            torch.minimum(least, torch.maximum(windows[main], windows[twin], out=scratch), out=least)
     centre = aprons[reach : reach + rows : step, reach : reach + cols]
     return (centre - least) > accept
 
