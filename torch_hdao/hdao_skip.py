@@ -61,6 +61,10 @@ BLOCK_SIZE = 8
 # _STRIP_PIXELS) took 1.15 on noise tiles at 512x512.
 _DENSE_ROWS = 0.75
 _STRIP_PIXELS = 1 << 15
+# The gather locations the block test's top-row pass looks at (_blocks_test): ring 1's two. On
+# noise nearly every pixel passes on any of them; elsewhere the pass mostly settles nothing, and
+# on the first two it costs a tenth of what it did on all twenty.
+_TOP_ROW_LOCATIONS = 2
 # Above this fraction of active tiles, rejection_factor_on_tiles computes the whole image: on the
 # 2-core CPU, the tiles' pass costs about what the whole image's does at three quarters of them.
 _WHOLE_IMAGE_FACTOR = 0.75
@@ -447,8 +451,9 @@ def valley_units_skipping(
 
             def strip_test(step: int) -> torch.Tensor:
                 """The blocks (k, k, n) of the strip's active tiles with a pixel that passes, of
-                every ``step``-th row."""
-                near = _pixels_pass(regions, quad_min, pairs, reach, accept, accepted_strip, (rows, cols), step)
+                every ``step``-th row (and, for the top rows, of the first gather locations)."""
+                near = _pixels_pass(regions, quad_min, pairs, reach, accept, accepted_strip, (rows, cols), step,
+                                    _TOP_ROW_LOCATIONS if step > 1 else None)
                 found = near.view((y1 - y0) * k, block // step, (x1 - x0) * k, block).any(3).any(1)
                 return found.view(y1 - y0, k, x1 - x0, k).permute(1, 3, 0, 2).reshape(k, k, -1)[..., on]
 
@@ -512,18 +517,21 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
     the blocks (block row, block column, n) that can hold a valley, all of a tile's where
     ``whole_from`` of them can (it then runs whole).
 
-    With ``top_rows_first``, the test looks at each block's top row first: a pass there is a
-    pass, and a tile with passes in ``whole_from`` blocks is settled whatever its other rows
-    hold; on noise, where nearly every pixel passes, that is an eighth of the test. The other
-    tiles get the whole test."""
+    With ``top_rows_first``, the test looks at each block's top row first, on the first
+    ``_TOP_ROW_LOCATIONS`` gather locations: a pass there is a pass (the least over some
+    locations is at least the least over all), and a tile with passes in ``whole_from`` blocks is
+    settled whatever its other rows hold; on noise, where nearly every pixel passes, that is an
+    eighth of the rows on a tenth of the locations. The other tiles get the whole test."""
     k = tile // block
     quad_min = [_quad_minima(t) for t in texels]
 
     def test(select: torch.Tensor | None, step: int) -> torch.Tensor:
+        locations = _TOP_ROW_LOCATIONS if step > 1 else None
         if select is None:
-            return _pixels_pass(texels, quad_min, pairs, reach, accept, accepted, (tile, tile), step)
+            return _pixels_pass(texels, quad_min, pairs, reach, accept, accepted, (tile, tile), step, locations)
         return _pixels_pass([t[..., select] for t in texels], [q[..., select] for q in quad_min], pairs, reach,
-                            accept, None if accepted is None else accepted[..., select], (tile, tile), step)
+                            accept, None if accepted is None else accepted[..., select], (tile, tile), step,
+                            locations)
 
     if not top_rows_first:
         return test(None, 1).view(k, block, k, block, -1).any(3).any(1)
@@ -541,13 +549,15 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
 
 
 def _pixels_pass(aprons: list[torch.Tensor], quad_min: list[torch.Tensor], pairs: ValleyPairs, reach: int,
-                 accept: Scalar, accepted: torch.Tensor | None, size: tuple[int, int], step: int) -> torch.Tensor:
-    """The block test's pixels that pass (:func:`_near_test`) in one of the sources' ``aprons``
-    (their :func:`_quad_minima` beside), and that the early-rejection test accepts where
-    ``accepted`` (``size``, ...) is given, on every ``step``-th row."""
+                 accept: Scalar, accepted: torch.Tensor | None, size: tuple[int, int], step: int,
+                 locations: int | None = None) -> torch.Tensor:
+    """The block test's pixels that pass (:func:`_near_test`, on the first ``locations`` gather
+    locations: all without it) in one of the sources' ``aprons`` (their :func:`_quad_minima`
+    beside), and that the early-rejection test accepts where ``accepted`` (``size``, ...) is
+    given, on every ``step``-th row."""
     near = None
     for a, q in zip(aprons, quad_min):
-        passed = _near_test(a, q, pairs, reach, accept, size, step)
+        passed = _near_test(a, q, pairs, reach, accept, size, step, locations)
         near = passed if near is None else near.logical_or_(passed)
     if accepted is not None:
         near &= accepted[::step]
@@ -607,13 +617,14 @@ def _quad_minima(aprons: torch.Tensor) -> torch.Tensor:
 
 
 def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
-               size: tuple[int, int], step: int = 1) -> torch.Tensor:
+               size: tuple[int, int], step: int = 1, locations: int | None = None) -> torch.Tensor:
     """:func:`_blocks_test`'s pixel test on (rows + 2 reach, columns + 2 reach, ...) aprons
     without NaN (tiles innermost, or one strip of an image), ``size = (rows, columns)``, and their
-    :func:`_quad_minima`, on every ``step``-th row; returns (rows / step, columns, ...) bool."""
+    :func:`_quad_minima`, on every ``step``-th row, over the first ``locations`` gather locations
+    (all without it: a pass on some is a pass on all); returns (rows / step, columns, ...) bool."""
     rows, cols = size
     row_stride, col_stride = quad_min.stride(0), quad_min.stride(1)
-    offsets = [[(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in quads]
+    offsets = [[(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in quads[:locations]]
                for quads in (pairs.main_quads, pairs.twin_quads)]
     windows = shifted_views(quad_min[0 : rows : step, 0:cols], max(max(o) for o in offsets) + 1)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 __all__ = [
     "GATHER_LOCATIONS",
@@ -96,7 +96,7 @@ class ValleyPairs:
     twin_quads: tuple[tuple[int, int], ...]
     total_units: int
 
-    @property
+    @cached_property  # (an engine reads it on every call: 160 offsets, ~80 us to go through)
     def reach(self) -> int:
         return max(max(abs(dx), abs(dy)) for dx, dy in self.main + self.twin)
 
