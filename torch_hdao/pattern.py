@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import lru_cache
 
 __all__ = [
     "GATHER_LOCATIONS",
@@ -95,10 +95,9 @@ class ValleyPairs:
     main_quads: tuple[tuple[int, int], ...]
     twin_quads: tuple[tuple[int, int], ...]
     total_units: int
-
-    @cached_property  # (an engine reads it on every call: 160 offsets, ~80 us to go through)
-    def reach(self) -> int:
-        return max(max(abs(dx), abs(dy)) for dx, dy in self.main + self.twin)
+    # A field, not a property: an engine reads it on every call, and going through the 160
+    # offsets took ~80 us there.
+    reach: int
 
     def __len__(self) -> int:
         return len(self.main)
@@ -138,4 +137,5 @@ def valley_pairs(rings: int, kernel_scale: tuple[float, float]) -> ValleyPairs:
     return ValleyPairs(
         tuple(main), tuple(twin), tuple(units), tuple(gidx), tuple(comp),
         tuple(main_quads), tuple(twin_quads), total_units,
+        max(max(abs(dx), abs(dy)) for dx, dy in main + twin),
     )
