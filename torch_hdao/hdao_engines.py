@@ -270,17 +270,20 @@ def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reac
     planes = [shifted(dy, dx) for dy in (0, 1) for dx in (0, 1)]
     mirrored = torch.stack(planes).view(2, 2, *planes[0].shape)
 
+    # Each view in one as_strided from the centre's (one operation, where slicing a window out
+    # takes two or three).
     def quads(xy: tuple[int, int], step: int, count: int) -> torch.Tensor:
         # (count, 2, 2, *window): [q, dy, dx] is the window of texel (x + dx, y + dy) of quad q
-        top_left = window(src, reach, xy[0], xy[1], h, w)
-        return top_left.as_strided((count, 2, 2, *top_left.shape),
-                                   (step, row_stride, col_stride, *top_left.stride()), top_left.storage_offset())
+        return src.as_strided((count, 2, 2, *centre.shape), (step, row_stride, col_stride, *centre.stride()),
+                              centre.storage_offset() + xy[1] * row_stride + xy[0] * col_stride)
+
+    mirrored_rows, mirrored_cols = mirrored.stride(2 + row_dim), mirrored.stride(2 + col_dim)
+    mirrored_centre = window(mirrored[0, 0], reach, 0, 0, h, w)
 
     def twin_quad(xy: tuple[int, int]) -> torch.Tensor:
         # (2, 2, *window): [dy, dx] is the window of texel (x + 1 - dx, y + 1 - dy)
-        top_left = window(mirrored[0, 0], reach, xy[0], xy[1], h, w)
-        return top_left.as_strided((2, 2, *top_left.shape), (*mirrored.stride()[:2], *top_left.stride()),
-                                   top_left.storage_offset())
+        return mirrored.as_strided((2, 2, *centre.shape), (*mirrored.stride()[:2], *mirrored_centre.stride()),
+                                   mirrored_centre.storage_offset() + xy[1] * mirrored_rows + xy[0] * mirrored_cols)
 
     flat_units = units.view(-1)
     size = 2 if units.numel() <= _TWO_LOCATIONS_UP_TO else 1

@@ -69,9 +69,10 @@ _TOP_ROW_LOCATIONS = 2
 # 2-core CPU, the tiles' pass costs about what the whole image's does at three quarters of them.
 _WHOLE_IMAGE_FACTOR = 0.75
 # valley_units_skipping runs the whole tiles with the blocks, as their blocks, where that copies at
-# most this many apron values more than a run of the tiles would: a run of the engine costs about
-# 0.4 ms of fixed cost on the 2-core CPU (20 operations a gather location pair, below torch's
-# parallel grain), an apron value copied about 1 ns.
+# most this many apron values more than a run of the tiles would. On the 2-core CPU a run of the
+# engine costs about 0.4 ms whatever its size (some 120 operations: an 85 x 85 image took 1.06 ms,
+# where a 256 x 256 one took 4.7), and an apron value copied 1/50 of a pixel's pair loop
+# (_whole_tile_from), ~1.4 ns: 2**18 of them are about a run.
 _WHOLE_AS_BLOCKS_VALUES = 1 << 18
 
 
