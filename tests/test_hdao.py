@@ -396,14 +396,20 @@ def _linear(z):
     return z[None, None].double()
 
 
-@pytest.mark.parametrize("whole_image_above", [0.0, 1.0])
-def test_rejection_factor_on_tiles_is_the_whole_images(monkeypatch, fresh_seed, whole_image_above):
+@pytest.mark.parametrize("whole_image_above, bands", [(0.0, "tiles"), (1.0, "tiles"), (1.0, "bands"),
+                                                      (1.0, "row bands")])
+def test_rejection_factor_on_tiles_is_the_whole_images(monkeypatch, fresh_seed, whole_image_above, bands):
     """Skipping computes the early-rejection factor on the tiles that can hold a valley only:
     there it is the whole image's bit for bit (edges clamped as the image's, NaN normals
-    included), elsewhere 1; above a fraction of active tiles it is the whole image's everywhere."""
+    included), elsewhere 1; above a fraction of active tiles it is the whole image's everywhere.
+    Tile by tile, and in bands of rows of tiles computed as images (one band an image, or one a
+    row of tiles), whose inactive tiles are 1 too."""
     from torch_hdao import hdao_engines as E
 
     monkeypatch.setattr(S, "_WHOLE_IMAGE_FACTOR", whole_image_above)
+    monkeypatch.setattr(S, "_band_pays", lambda band, active: bands != "tiles")
+    if bands == "row bands":
+        monkeypatch.setattr(S, "_FACTOR_BAND_PIXELS", 1)
     g = torch.Generator().manual_seed(fresh_seed)
     n = torch.nn.functional.normalize(torch.randn(2, 3, 70, 100, generator=g), dim=1)
     n[:, :, 10:40, 20:60] = torch.tensor([0.0, 0.0, -1.0])[:, None, None]

@@ -68,6 +68,9 @@ _TOP_ROW_LOCATIONS = 2
 # Above this fraction of active tiles, rejection_factor_on_tiles computes the whole image: on the
 # 2-core CPU, the tiles' pass costs about what the whole image's does at three quarters of them.
 _WHOLE_IMAGE_FACTOR = 0.75
+# rejection_factor_on_tiles' bands hold at most this many pixels (or one row of tiles): as the
+# whole image's strips (hdao_engines._FACTOR_STRIP_PIXELS), their temporaries stay in cache.
+_FACTOR_BAND_PIXELS = 1 << 17
 # valley_units_skipping runs the whole tiles with the blocks, as their blocks, where that copies at
 # most this many apron values more than a run of the tiles would. On the 2-core CPU a run of the
 # engine costs about 0.4 ms whatever its size (some 120 operations: an 85 x 85 image took 1.06 ms,
@@ -173,9 +176,10 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
     active tiles only, 1.0 elsewhere: outside them the sums are 0 and the output is 1 whatever
     the factor, and with a factor of 1 the epilogue gives 1 there too. Inside, each pixel's value
     is the whole image's, bit for bit (the same texels, clamped at the image's edges, and the
-    same operations). Where most tiles are active, the whole image's pass is the cheaper (each
-    tile copies its apron, and its rows are a tile wide): above ``_WHOLE_IMAGE_FACTOR`` of the
-    tiles it computes the factor everywhere.
+    same operations). A tile copies its apron and its rows are a tile wide, so where active
+    tiles are dense the image's pass is the cheaper: above ``_WHOLE_IMAGE_FACTOR`` of the tiles
+    it computes the factor everywhere, and elsewhere on bands of rows of tiles where that costs
+    less than their active tiles (:func:`_factor_bands`; their inactive tiles are set to 1).
 
     Args:
         normals: camera-space normals in the working dtype, (B, 3, H, W).
@@ -189,12 +193,25 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
     r = REJECTION_REACH
     b, _, h, w = normals.shape
     hb, wb = active.shape[1:]
-    index = active.nonzero().unbind(1)
-    if index[0].numel() > _WHOLE_IMAGE_FACTOR * active.numel():
+    if int(active.sum()) > _WHOLE_IMAGE_FACTOR * active.numel():
         return rejection_factor(normals, accept_angle)
     factor = normals.new_ones(b, hb, wb, tile, tile)
+    padded = pad_edge(normals, r, wb * tile - w + r, r, hb * tile - h + r)
+    # Bands of rows of tiles where their active tiles are dense enough (_factor_bands) are computed
+    # as images, whose rows are as long as the band's: a tile's rows are a tile wide, and each
+    # copies its apron.
+    bands = _factor_bands(active, tile)
+    for bi, y0, y1, x0, x1 in bands:
+        rows, cols = (y1 - y0) * tile, (x1 - x0) * tile
+        band = rejection_factor_padded(padded[bi : bi + 1, :, y0 * tile : y0 * tile + rows + 2 * r,
+                                              x0 * tile : x0 * tile + cols + 2 * r], accept_angle)
+        band = band.view(y1 - y0, tile, x1 - x0, tile).permute(0, 2, 1, 3)
+        factor[bi, y0:y1, x0:x1] = band.masked_fill(~active[bi, y0:y1, x0:x1, None, None], 1.0)
+    rest = active.clone()
+    for bi, y0, y1, x0, x1 in bands:
+        rest[bi, y0:y1, x0:x1] = False
+    index = rest.nonzero().unbind(1)
     if index[0].numel():
-        padded = pad_edge(normals, r, wb * tile - w + r, r, hb * tile - h + r)
         s0, s1, s2, s3 = padded.stride()
         span = tile + 2 * r
         aprons = padded.as_strided((b, hb, wb, 3, span, span), (s0, tile * s2, tile * s3, s1, s2, s3),
@@ -204,6 +221,42 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
             chunk = tuple(i[start : start + per_chunk] for i in index)
             factor[chunk] = rejection_factor_padded(aprons[chunk], accept_angle)
     return factor.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
+
+
+def _factor_bands(active: torch.Tensor, tile: int) -> list[tuple[int, ...]]:
+    """:func:`rejection_factor_on_tiles`' bands, as (batch, first row, end row, first column, end
+    column) in tiles: consecutive rows of tiles of one image and the columns spanning their
+    active tiles, of at most ``_FACTOR_BAND_PIXELS`` pixels (or one row), where computing the
+    band as an image costs less than its active tiles one by one (_band_pays)."""
+    rows = active.cpu()
+    columns = torch.arange(active.shape[2])
+    first = torch.where(rows, columns, active.shape[2]).amin(2).tolist()
+    last = torch.where(rows, columns, -1).amax(2).tolist()
+    count = rows.sum(2).tolist()
+    area = tile * tile
+    bands: list[tuple[int, ...]] = []  # with their active tiles last
+    for bi in range(active.shape[0]):
+        for ty in range(active.shape[1]):
+            n, x0, x1 = count[bi][ty], first[bi][ty], last[bi][ty] + 1
+            if not n:
+                continue
+            if bands and bands[-1][0] == bi and bands[-1][2] == ty:
+                _, y0, _, s0, s1, m = bands[-1]
+                u0, u1 = min(s0, x0), max(s1, x1)
+                tiles = (ty + 1 - y0) * (u1 - u0)
+                if tiles * area <= _FACTOR_BAND_PIXELS and _band_pays(tiles * area, (m + n) * area):
+                    bands[-1] = (bi, y0, ty + 1, u0, u1, m + n)
+                    continue
+            bands.append((bi, ty, ty + 1, x0, x1, n))
+    return [band[:5] for band in bands if _band_pays((band[2] - band[1]) * (band[4] - band[3]) * area, band[5] * area)]
+
+
+def _band_pays(band_pixels: int, active_pixels: int) -> bool:
+    """Whether a band of ``band_pixels`` computed as an image costs less than its
+    ``active_pixels`` computed tile by tile. On the 2-core CPU (2026-12-17) a pixel of a tile
+    cost 3.7 of a band's (22 against 6 ns at 512x512), and a band ~150 us of its own (its ~40
+    operations), that is 25,000 of its pixels."""
+    return 25_000 + band_pixels <= 3.7 * active_pixels
 
 
 def pad_to_whole_tiles(x: torch.Tensor, tile: int = TILE_SIZE, value: float = 0.0) -> torch.Tensor:
