@@ -372,16 +372,14 @@ def _scene(h: int, w: int, seed: int) -> scenes.Scene:
 
 def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> list[Config]:
     """HDAO with and without skipping against the active fraction of tiles (same inputs): depth
-    only on the columns, scattered-tiles and noise-tiles scenes and the built-in scene, and the
-    built-in scene with its normals, where the early-rejection test leaves about a quarter of the
-    tiles active."""
+    only on the columns, scattered-tiles and noise-tiles scenes, and the built-in scene with its
+    normals, where the early-rejection test leaves about a quarter of the tiles active."""
     configs = []
     for b, h, w in shapes:
         scenes_ = [("active_fraction", active_fraction_depth(f, h, w), None) for f in (0.1, 0.3, 0.5, 1.0)]
         scenes_.append(("scattered_tiles", scattered_tiles_depth(0.3, h, w), None))
         scenes_.append(("noise_tiles", noise_tiles_depth(0.3, h, w), None))
         scene = _scene(h, w, 0)
-        scenes_.append(("scene", scene.depth, None))
         scenes_.append(("normals", scene.depth, scene.normals))
         for sweep, depth, normals in scenes_:
             d = depth.to(device).float().expand(b, 1, h, w).contiguous()
@@ -400,7 +398,7 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
 
 # The skipping sweep's scenes, as the summary names them.
 SKIP_SCENES = {"active_fraction": "columns", "scattered_tiles": "scattered tiles", "noise_tiles": "noise tiles",
-               "scene": "built-in scene", "normals": "with normals"}
+               "normals": "with normals"}
 
 
 def _shapes(text: str) -> list[tuple[int, int, int]]:
@@ -755,7 +753,7 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     if sw:
         out += ["**Skipping against the active fraction** (HDAO ring 4, engine auto; scene: the built-in scene "
                 "in the leftmost columns or in scattered 32x32 tiles, or camera-Z noise in scattered tiles, a wall "
-                "elsewhere, depth only; or the whole built-in scene, depth only and with its normals)", "",
+                "elsewhere, depth only; or the whole built-in scene with its normals)", "",
                 "| shape | scene | active tiles | pixels computed | skip=True ms | skip=False ms | ratio |",
                 "|---|---|---|---|---|---|---|"]
         for shape, sweep, frac in sorted({(tuple(r["shape"]), r["sweep"], r["active_fraction"]) for r in sw}):
