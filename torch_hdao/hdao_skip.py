@@ -224,31 +224,11 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
 
 
 def _factor_bands(active: torch.Tensor, tile: int) -> list[tuple[int, ...]]:
-    """:func:`rejection_factor_on_tiles`' bands, as (batch, first row, end row, first column, end
-    column) in tiles: consecutive rows of tiles of one image and the columns spanning their
-    active tiles, of at most ``_FACTOR_BAND_PIXELS`` pixels (or one row), where computing the
-    band as an image costs less than its active tiles one by one (_band_pays)."""
-    rows = active.cpu()
-    columns = torch.arange(active.shape[2])
-    first = torch.where(rows, columns, active.shape[2]).amin(2).tolist()
-    last = torch.where(rows, columns, -1).amax(2).tolist()
-    count = rows.sum(2).tolist()
+    """:func:`rejection_factor_on_tiles`' bands of rows (:func:`_row_bands`), of at most
+    ``_FACTOR_BAND_PIXELS`` pixels (or one row), where computing the band as an image costs less
+    than its active tiles one by one (:func:`_band_pays`)."""
     area = tile * tile
-    bands: list[tuple[int, ...]] = []  # with their active tiles last
-    for bi in range(active.shape[0]):
-        for ty in range(active.shape[1]):
-            n, x0, x1 = count[bi][ty], first[bi][ty], last[bi][ty] + 1
-            if not n:
-                continue
-            if bands and bands[-1][0] == bi and bands[-1][2] == ty:
-                _, y0, _, s0, s1, m = bands[-1]
-                u0, u1 = min(s0, x0), max(s1, x1)
-                tiles = (ty + 1 - y0) * (u1 - u0)
-                if tiles * area <= _FACTOR_BAND_PIXELS and _band_pays(tiles * area, (m + n) * area):
-                    bands[-1] = (bi, y0, ty + 1, u0, u1, m + n)
-                    continue
-            bands.append((bi, ty, ty + 1, x0, x1, n))
-    return [band[:5] for band in bands if _band_pays((band[2] - band[1]) * (band[4] - band[3]) * area, band[5] * area)]
+    return _row_bands(active, area, _FACTOR_BAND_PIXELS, lambda tiles, count: _band_pays(tiles * area, count * area))
 
 
 def _band_pays(band_pixels: int, active_pixels: int) -> bool:
@@ -620,38 +600,47 @@ def _pixels_pass(aprons: list[torch.Tensor], quad_min: list[torch.Tensor], pairs
 
 def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
     """The rows of tiles that :func:`valley_units_skipping` tests on the sources, and their
-    strips: a strip is consecutive rows of tiles of one image and the tile columns spanning
-    their active tiles, at least ``_DENSE_ROWS`` of whose tiles are active, of at most
-    ``pixels`` pixels (None: no limit) or one row, and of at least ``_STRIP_PIXELS``.
-    Returns the rows (B, hb) and the strips as (batch, first row, end row, first column, end
-    column), in tiles."""
-    b, hb, wb = active.shape
-    rows = active.cpu()
-    columns = torch.arange(wb)
-    first = torch.where(rows, columns, wb).amin(2).tolist()
-    last = torch.where(rows, columns, -1).amax(2).tolist()
-    count = rows.sum(2).tolist()
-    strips = []  # as (batch, first row, end row, first column, end column, active tiles)
-    for bi in range(b):
-        for ty in range(hb):
-            n, x0, x1 = count[bi][ty], first[bi][ty], last[bi][ty] + 1
-            if not n or n < _DENSE_ROWS * (x1 - x0):
-                continue
-            if strips and strips[-1][0] == bi and strips[-1][2] == ty:
-                _, y0, _, s0, s1, m = strips[-1]
-                u0, u1 = min(s0, x0), max(s1, x1)
-                area = (ty + 1 - y0) * (u1 - u0)
-                if m + n >= _DENSE_ROWS * area and (pixels is None or area * tile * tile <= pixels):
-                    strips[-1] = (bi, y0, ty + 1, u0, u1, m + n)
-                    continue
-            strips.append((bi, ty, ty + 1, x0, x1, n))
+    strips: bands of rows (:func:`_row_bands`) at least ``_DENSE_ROWS`` of whose tiles are
+    active, of at most ``pixels`` pixels (None: no limit) or one row, and of at least
+    ``_STRIP_PIXELS``. Returns the rows (B, hb) and the strips as (batch, first row, end row,
+    first column, end column), in tiles."""
+    strips = _row_bands(active, tile * tile, pixels, lambda area, count: count >= _DENSE_ROWS * area)
     # A small strip costs the test's fixed cost per operation for little work: its tiles go with
     # the copies, which gather every tile of a chunk into each operation.
-    strips = [s[:5] for s in strips if (s[2] - s[1]) * (s[4] - s[3]) * tile * tile >= _STRIP_PIXELS]
-    dense = torch.zeros(b, hb, dtype=torch.bool)
+    strips = [s for s in strips if (s[2] - s[1]) * (s[4] - s[3]) * tile * tile >= _STRIP_PIXELS]
+    dense = torch.zeros(active.shape[:2], dtype=torch.bool)
     for bi, y0, y1, _, _ in strips:
         dense[bi, y0:y1] = True
     return dense.to(active.device), strips
+
+
+def _row_bands(active: torch.Tensor, tile_pixels: int, pixels: int | None,
+               dense: Callable[[int, int], bool]) -> list[tuple[int, ...]]:
+    """Bands of consecutive rows of tiles of one image, each spanning the columns of its rows'
+    active tiles (so it holds every active tile of its rows), as (batch, first row, end row,
+    first column, end column) in tiles. A row joins the band above it where the joined band is
+    ``dense(tiles, active tiles)`` and of at most ``pixels`` pixels (None: no limit; a tile is
+    ``tile_pixels``); the bands returned are those that are dense."""
+    rows = active.cpu()
+    columns = torch.arange(active.shape[2])
+    first = torch.where(rows, columns, active.shape[2]).amin(2).tolist()
+    last = torch.where(rows, columns, -1).amax(2).tolist()
+    count = rows.sum(2).tolist()
+    bands: list[tuple[int, ...]] = []  # with their active tiles last
+    for bi in range(active.shape[0]):
+        for ty in range(active.shape[1]):
+            n, x0, x1 = count[bi][ty], first[bi][ty], last[bi][ty] + 1
+            if not n:
+                continue
+            if bands and bands[-1][0] == bi and bands[-1][2] == ty:
+                _, y0, _, s0, s1, m = bands[-1]
+                u0, u1 = min(s0, x0), max(s1, x1)
+                area = (ty + 1 - y0) * (u1 - u0)
+                if dense(area, m + n) and (pixels is None or area * tile_pixels <= pixels):
+                    bands[-1] = (bi, y0, ty + 1, u0, u1, m + n)
+                    continue
+            bands.append((bi, ty, ty + 1, x0, x1, n))
+    return [band[:5] for band in bands if dense((band[2] - band[1]) * (band[4] - band[3]), band[5])]
 
 
 def _whole_tile_from(reach: int, tile: int, block: int) -> int:
