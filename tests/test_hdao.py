@@ -423,6 +423,9 @@ def test_rejection_factor_on_tiles_is_the_whole_images(monkeypatch, fresh_seed, 
     outside = want if whole_image_above == 0.0 else torch.ones_like(want)
     assert torch.equal(got[~inside].nan_to_num(-1.0), outside[~inside].nan_to_num(-1.0))
     assert torch.equal(S.accepted_tiles(got) & active, S.accepted_tiles(want) & active)
+    # In whole tiles (as hdao takes it): the same, and 0.5 past the image.
+    whole = S.rejection_factor_on_tiles(n, active, torch.tensor(0.98), beyond=0.5)
+    assert torch.equal(whole.nan_to_num(-1.0), S.pad_to_whole_tiles(got, 32, 0.5).nan_to_num(-1.0))
 
 
 def test_skipping_in_small_chunks_matches_skip_false(monkeypatch, fresh_seed):

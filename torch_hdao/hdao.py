@@ -410,9 +410,8 @@ def hdao(
             active = S.active_tiles(sources, reach, accept, reject, tile, padded)
             accepted = None
             if normal_rejection:
-                factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile)
-                # Padded once (rejected past the image), for the tiles, the blocks and the epilogue.
-                factor = S.pad_to_whole_tiles(factor, tile, 0.5)
+                # In whole tiles (rejected past the image), for the tiles, the blocks and the epilogue.
+                factor = S.rejection_factor_on_tiles(n, active, const(accept_angle), tile, beyond=0.5)
                 accepted = S.accepted_pixels(factor, tile)
                 active &= S.accepted_tiles(factor, tile, accepted)
 

@@ -171,7 +171,7 @@ def active_tiles(
 
 
 def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accept_angle: Scalar,
-                              tile: int = TILE_SIZE) -> torch.Tensor:
+                              tile: int = TILE_SIZE, beyond: float | None = None) -> torch.Tensor:
     """The early-rejection factor (:func:`~torch_hdao.hdao_engines.rejection_factor`) on the
     active tiles only, 1.0 elsewhere: outside them the sums are 0 and the output is 1 whatever
     the factor, and with a factor of 1 the epilogue gives 1 there too. Inside, each pixel's value
@@ -186,15 +186,18 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
         active: the tiles (B, hb, wb) to compute it on.
         accept_angle: as for ``rejection_factor``.
         tile: the tile side.
+        beyond: None, or the value of the pixels past the image when the factor is returned in
+            whole tiles (as :func:`pad_to_whole_tiles` would pad it, without the copy).
 
     Returns:
-        The factor (B, H, W).
+        The factor (B, H, W), or (B, hb * tile, wb * tile) with ``beyond``.
     """
     r = REJECTION_REACH
     b, _, h, w = normals.shape
     hb, wb = active.shape[1:]
     if int(active.sum()) > _WHOLE_IMAGE_FACTOR * active.numel():
-        return rejection_factor(normals, accept_angle)
+        factor = rejection_factor(normals, accept_angle)
+        return factor if beyond is None else pad_to_whole_tiles(factor, tile, beyond)
     factor = normals.new_ones(b, hb, wb, tile, tile)
     padded = pad_edge(normals, r, wb * tile - w + r, r, hb * tile - h + r)
     # Bands of rows of tiles where their active tiles are dense enough (_factor_bands) are computed
@@ -220,7 +223,12 @@ def rejection_factor_on_tiles(normals: torch.Tensor, active: torch.Tensor, accep
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
             factor[chunk] = rejection_factor_padded(aprons[chunk], accept_angle)
-    return factor.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)[:, :h, :w]
+    factor = factor.permute(0, 1, 3, 2, 4).reshape(b, hb * tile, wb * tile)
+    if beyond is None:
+        return factor[:, :h, :w]
+    factor[:, h:] = beyond
+    factor[:, :, w:] = beyond
+    return factor
 
 
 def _factor_bands(active: torch.Tensor, tile: int) -> list[tuple[int, ...]]:
