@@ -199,18 +199,47 @@ def _tile_stage(z, kernel_scale):
     return S.active_tiles([z[:, 0]], pairs.reach, accept, reject, S.TILE_SIZE)
 
 
-@pytest.fixture(params=["strips", "tiles"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_pixel_list_matches_shift_engine(fresh_seed, dtype):
+    """valley_units_at on random pixels (in random order, some repeated, in chunks of 7) of two
+    sources of random depth with NaN and infinities, at a non-integer scale: the shift engine's
+    sums at those pixels, bit for bit; and no pixel at all gives no sums."""
+    from torch_hdao import hdao_engines as E
+
+    g = torch.Generator().manual_seed(fresh_seed)
+    pairs = valley_pairs(4, (1.37, 0.81))
+    reach = pairs.reach
+    sources = [E.pad_edge(5 + 0.3 * torch.rand(2, 40, 53, generator=g, dtype=dtype), reach, reach, reach, reach)
+               for _ in range(2)]
+    holes = torch.rand(sources[0].shape, generator=g)
+    sources[0][holes < 0.01] = float("nan")
+    sources[1][holes > 0.99] = float("inf")
+    accept, reject = torch.tensor(0.00312, dtype=dtype), torch.tensor(0.43, dtype=dtype)
+    want = E.valley_units_shift(sources, pairs, reach, accept, reject)
+    assert (want > 0).any() and (want == 0).any()
+    b, y, x = (torch.randint(0, n, (300,), generator=g) for n in (2, 40, 53))
+    _, hp, wp = sources[0].shape
+    at = (b * hp + y + reach) * wp + x + reach
+    got = E.valley_units_at([s.contiguous() for s in sources], at, pairs, accept, reject, chunk=7)
+    assert got.dtype == dtype
+    assert torch.equal(got, want[b, y, x])
+    assert E.valley_units_at(sources, at[:0], pairs, accept, reject).shape == (0,)
+
+
+@pytest.fixture(params=["strips", "tiles", "strips, blocks run", "tiles, blocks run"])
 def block_test_path(request, monkeypatch):
     """Skipping's block test on the sources in strips (every row of tiles with an active tile,
     however small its strip) or on the tiles' copies (every tile, two tiles a chunk: so that the
     chunks where every tile runs whole and the others, and the test with and without its top-row
-    pass, come in one call)."""
-    if request.param == "strips":
+    pass, come in one call); the blocks left run pixel by pixel (the pixels that pass, as on
+    these small scenes by default) or, with "blocks run", as blocks."""
+    if request.param.startswith("strips"):
         monkeypatch.setattr(S, "_DENSE_ROWS", 0.0)
         monkeypatch.setattr(S, "_STRIP_PIXELS", 0)
     else:
         monkeypatch.setattr(S, "_DENSE_ROWS", 2.0)
         monkeypatch.setattr(S, "_TILE_CHUNK_PIXELS", 2 * S.TILE_SIZE ** 2)
+    monkeypatch.setattr(S, "_PIXELS_ALONE", 0 if request.param.endswith("blocks run") else 1 << 40)
     return request.param
 
 

@@ -415,15 +415,9 @@ def hdao(
                 accepted = S.accepted_pixels(factor, tile)
                 active &= S.accepted_tiles(factor, tile, accepted)
 
-            def finish_squares(units: torch.Tensor, at: tuple[torch.Tensor, ...], side: int) -> torch.Tensor:
-                """:func:`finish` of the sums (side, side, n) of the squares ``at``."""
-                if factor is None:
-                    return finish(units, None)
-                return finish(units, S.squares(factor, side)[at[0], at[1], :, at[2]].permute(1, 2, 0))
-
             # The epilogue on the active tiles alone: AO is 1 wherever the sums are 0.
             ao, blocks = S.valley_units_skipping(valley_engine, padded, active, pairs, reach, accept, reject,
-                                                 (h, w), accepted, tile, block, finish_squares, 1.0)
+                                                 (h, w), accepted, tile, block, finish, factor, 1.0)
             block_size = block
             if return_stats:
                 tiles_computed = int(S.tiles_with_blocks(blocks, tile, block).sum())

@@ -23,6 +23,7 @@ from .hdao_engines import (
     rejection_factor,
     rejection_factor_padded,
     shifted_views,
+    valley_units_at,
     valley_units_shift,
 )
 from .pattern import ValleyPairs
@@ -77,6 +78,16 @@ _FACTOR_BAND_PIXELS = 1 << 17
 # where a 256 x 256 one took 4.7), and an apron value copied 1/50 of a pixel's pair loop
 # (_whole_tile_from), ~1.4 ns: 2**18 of them are about a run.
 _WHOLE_AS_BLOCKS_VALUES = 1 << 18
+# Where the blocks left to run hold at most _PIXELS_ALONE pixels, their pixels that pass the block
+# test run alone (hdao_engines.valley_units_at), with the whole tiles' where those hold at most
+# _WHOLE_ALONE_PIXELS; each chunk of them runs _PIXEL_CHUNK pixels at most (about 40 B a pair and
+# pixel of temporaries: 13 MB at ring 4 on the CPU). On the 2-core CPU (2026-12-17) a pixel run
+# alone cost 150-230 ns, twice its share of a block run where the blocks are many (1080p) but
+# less where they are few; and on the built-in scene a third of the blocks' pixels pass.
+_PIXELS_ALONE = 1 << 13
+_WHOLE_ALONE_PIXELS = 1 << 11
+_PIXEL_CHUNK = 1 << 12
+_PIXEL_CHUNK_GPU = 1 << 16
 
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
@@ -372,7 +383,8 @@ def valley_units_skipping(
     accepted: torch.Tensor | None = None,
     tile: int = TILE_SIZE,
     block: int = BLOCK_SIZE,
-    finish: Callable[[torch.Tensor, tuple[torch.Tensor, ...], int], torch.Tensor] | None = None,
+    finish: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor] | None = None,
+    factor: torch.Tensor | None = None,
     background: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The valley sums of the active tiles: their blocks are tested, and ``engine`` runs on a
@@ -385,7 +397,10 @@ def valley_units_skipping(
     every tile of a chunk runs whole (noise), the engine runs on the chunk's copies; the other
     whole tiles and the blocks are gathered over the strips and chunks and run in chunks of
     their own, copied again from the sources, so that no run of the engine is small (its cost
-    per operation is mostly fixed below a few 10**4 pixels). Both look at the blocks' top rows
+    per operation is mostly fixed below a few 10**4 pixels). Where the blocks left hold at most
+    ``_PIXELS_ALONE`` pixels, their pixels that pass the test run alone instead
+    (:func:`~torch_hdao.hdao_engines.valley_units_at`, the same arithmetic): on the built-in
+    scene at 256x256, a third of the blocks' pixels. Both look at the blocks' top rows
     first while that settles their tiles.
 
     The block test: a valley pair at a centre ``c`` needs ``fl(c - a) > accept`` for both its
@@ -422,10 +437,11 @@ def valley_units_skipping(
             None without the test.
         tile: the tile side; a multiple of ``block``.
         block: the block side.
-        finish: if given, what is written instead of the sums: ``finish(sums, at, side)`` of
-            the sums (side, side, n) of squares of ``side`` pixels (tiles or blocks) at ``at``
-            (batch, row, column, in squares of that side; :func:`squares`), elementwise. The
-            caller's epilogue then runs on the squares run alone.
+        finish: if given, what is written instead of the sums: ``finish(sums, f)``, elementwise,
+            with ``f`` the pixels' ``factor`` (or None). The caller's epilogue then runs on the
+            pixels computed alone.
+        factor: the early-rejection factor in whole tiles, (B, hb * tile, wb * tile), for
+            ``finish``; or None.
         background: what the tiles not run hold: ``finish`` of sums of 0 (0 without ``finish``).
 
     Returns:
@@ -458,22 +474,30 @@ def valley_units_skipping(
 
         def write(sums: torch.Tensor, at: tuple[torch.Tensor, ...], side: int) -> None:
             """Write the sums (side, side, n) of the squares ``at`` (batch, row, column) of that side."""
-            values = sums if finish is None else finish(sums, at, side)
+            if finish is not None:
+                rejection = None if factor is None else squares(factor, side)[at[0], at[1], :, at[2]].permute(1, 2, 0)
+                sums = finish(sums, rejection)
             # Squares outermost first: the scattered write then reads its source in order (on
             # the CPU a third of the time of reading it with the squares innermost).
-            squares(units, side)[at[0], at[1], :, at[2]] = values.permute(2, 0, 1).contiguous()
+            squares(units, side)[at[0], at[1], :, at[2]] = sums.permute(2, 0, 1).contiguous()
 
         whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
         rest = []  # the blocks of the tiles not run whole, as (batch, block row, block column)
 
-        def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...]) -> None:
+        passing = []  # per settle: its tiles' pixels that pass, for the pixels run alone (below)
+
+        def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...], near: torch.Tensor | None,
+                   tested: torch.Tensor | None = None) -> None:
             """Sort the tiles ``at`` by their blocks that pass, ``found`` (k, k, n), into tiles
-            to run whole and blocks to run."""
+            to run whole and blocks to run; ``near`` (m, tile, tile) are the pixels that pass of
+            the tiles ``tested`` (None: all), every tile that does not run whole among them."""
             whole = found.sum((0, 1)) >= whole_from  # (n,)
             whole_tiles.append(tuple(i[whole] for i in at))
             by, bx, n = (found & ~whole).nonzero().unbind(1)
             rest.append((at[0][n], at[1][n] * k + by, at[2][n] * k + bx))
             blocks_run[at] = (found | whole).permute(2, 0, 1)
+            if n.numel():
+                passing.append((near, tested, at, whole))
 
         # Rows of tiles most of whose tiles are active (between their first and last) are tested
         # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
@@ -491,19 +515,22 @@ def valley_units_skipping(
 
             accepted_strip = None if accepted_image is None else accepted_image[bi, y0 * tile : y1 * tile, x0 * tile : x1 * tile]
 
-            def strip_test(step: int) -> torch.Tensor:
-                """The blocks (k, k, n) of the strip's active tiles with a pixel that passes, of
-                every ``step``-th row (and, for the top rows, of the first gather locations)."""
+            def strip_test(step: int) -> tuple[torch.Tensor, torch.Tensor]:
+                """The strip's pixels that pass, of every ``step``-th row (and, for the top rows,
+                of the first gather locations), and the blocks (k, k, n) of its active tiles with
+                one."""
                 near = _pixels_pass(regions, quad_min, pairs, reach, accept, accepted_strip, (rows, cols), step,
                                     _TOP_ROW_LOCATIONS if step > 1 else None)
                 found = near.view((y1 - y0) * k, block // step, (x1 - x0) * k, block).any(3).any(1)
-                return found.view(y1 - y0, k, x1 - x0, k).permute(1, 3, 0, 2).reshape(k, k, -1)[..., on]
+                return near, found.view(y1 - y0, k, x1 - x0, k).permute(1, 3, 0, 2).reshape(k, k, -1)[..., on]
 
-            found = strip_test(block) if strip_top_rows else None
+            found = strip_test(block)[1] if strip_top_rows else None
+            near = None
             if found is None or not bool((found.sum((0, 1)) >= whole_from).all()):
-                found = strip_test(1)
+                near, found = strip_test(1)
                 strip_top_rows = bool((found.sum((0, 1)) >= whole_from).all())
-            settle(found, (torch.full_like(ty, bi), ty + y0, tx + x0))
+                near = near.view(y1 - y0, tile, x1 - x0, tile).permute(0, 2, 1, 3)[ty, tx]  # (n, tile, tile)
+            settle(found, (torch.full_like(ty, bi), ty + y0, tx + x0), near)
 
         index = (active & ~dense_rows[..., None]).nonzero().unbind(1)
         tile_top_rows = True
@@ -516,7 +543,8 @@ def valley_units_skipping(
                 # slower on the CPU).
                 texels.append(t.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf))
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
-            found = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from, tile_top_rows)
+            found, near, tested = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from,
+                                               tile_top_rows)
             whole = found.sum((0, 1)) >= whole_from
             # The top rows settle a tile that runs whole, often: look at them first while most do.
             tile_top_rows = 2 * int(whole.sum()) >= whole.numel()
@@ -524,15 +552,32 @@ def valley_units_skipping(
                 write(run(texels), chunk, tile)
                 blocks_run[chunk] = True
             else:
-                settle(found, chunk)
+                settle(found, chunk, None if near is None else near.permute(2, 0, 1), tested)
         # The tiles to run whole of the chunks where some are not, and the blocks left, gathered
         # over every chunk so that each run of the engine is a whole chunk (the engine's cost per
         # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
         # NaN as it is (the engine does not mind it). Blocks are cut as rows of block_span
         # texels, twice as fast as out of the tiles' transposed copies.
-        if whole_tiles and rest:
+        # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
+        # engine's cost on so few blocks is mostly its fixed cost per operation.
+        pixels = []  # as (batch, row, column)
+        if 0 < sum(int(r[0].numel()) for r in rest) * block * block <= _PIXELS_ALONE:
+            rest = []
+            for near, tested, at, whole in passing:
+                alone = ~whole if tested is None else ~whole[tested]
+                j, py, px = near[alone].nonzero().unbind(1)  # tile by tile, row by row: in cache
+                t = (alone.nonzero()[:, 0] if tested is None else tested[alone])[j]
+                pixels.append((at[0][t], at[1][t] * tile + py, at[2][t] * tile + px))
+        if whole_tiles and (rest or pixels):
             bi, ty, tx = (torch.cat(parts) for parts in zip(*whole_tiles))
-            if (k * k * block_span ** 2 - span ** 2) * bi.numel() <= _WHOLE_AS_BLOCKS_VALUES:
+            if pixels and bi.numel() * tile * tile <= _WHOLE_ALONE_PIXELS:
+                # Too few whole tiles to pay for a run of their own: their pixels run alone too.
+                py, px = (i.flatten() for i in torch.meshgrid(torch.arange(tile, device=device),
+                                                             torch.arange(tile, device=device), indexing="ij"))
+                pixels.append((bi.repeat_interleave(tile * tile), (ty[:, None] * tile + py).flatten(),
+                               (tx[:, None] * tile + px).flatten()))
+                whole_tiles = []
+            elif rest and (k * k * block_span ** 2 - span ** 2) * bi.numel() <= _WHOLE_AS_BLOCKS_VALUES:
                 # Too few whole tiles to pay for a run of their own: their blocks join the others'.
                 by, bx = (i.flatten() for i in torch.meshgrid(torch.arange(k, device=device),
                                                              torch.arange(k, device=device), indexing="ij"))
@@ -547,6 +592,15 @@ def valley_units_skipping(
             for first in range(0, squares_at[0].numel(), per_run):
                 at = tuple(i[first : first + per_run] for i in squares_at)
                 write(run([v[at].permute(1, 2, 0).contiguous() for v in views]), at, side)
+        if pixels:
+            bi, py, px = (torch.cat(parts) for parts in zip(*pixels))
+            hp, wp = padded[0].shape[1:]
+            sums = valley_units_at(padded, (bi * hp + py + reach) * wp + px + reach, pairs, accept, reject,
+                                   _PIXEL_CHUNK if device.type == "cpu" else _PIXEL_CHUNK_GPU)
+            flat = (bi * units.shape[1] + py) * units.shape[2] + px
+            if finish is not None:
+                sums = finish(sums, None if factor is None else factor.reshape(-1)[flat])
+            units.view(-1)[flat] = sums
     if (h, w) != units.shape[1:]:
         units = units[:, :h, :w].contiguous()
     return units, blocks_run.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
@@ -554,10 +608,12 @@ def valley_units_skipping(
 
 def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
                  accepted: torch.Tensor | None, tile: int, block: int, whole_from: int,
-                 top_rows_first: bool = True) -> torch.Tensor:
+                 top_rows_first: bool = True) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
     """:func:`valley_units_skipping`'s block test on (span, span, n) tile copies without NaN:
     the blocks (block row, block column, n) that can hold a valley, all of a tile's where
-    ``whole_from`` of them can (it then runs whole).
+    ``whole_from`` of them can (it then runs whole); and the pixels that pass (tile, tile, m) of
+    the tiles ``tested`` (m,) (None: all n), which hold every tile that does not run whole (both
+    None where the top rows settle every tile).
 
     With ``top_rows_first``, the test looks at each block's top row first, on the first
     ``_TOP_ROW_LOCATIONS`` gather locations: a pass there is a pass (the least over some
@@ -576,18 +632,21 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
                             locations)
 
     if not top_rows_first:
-        return test(None, 1).view(k, block, k, block, -1).any(3).any(1)
+        near = test(None, 1)
+        return near.view(k, block, k, block, -1).any(3).any(1), near, None
     found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, n)
     settled = found.sum((0, 1)) >= whole_from
     rest = (~settled).nonzero()[:, 0]
     found[:, :, settled] = True
-    if rest.numel():
-        # The whole test where the top rows leave it open; on all the tiles when that is most of
-        # them (no copies of the tiles to test).
-        select = None if 2 * rest.numel() > found.shape[-1] else rest
-        near = test(select, 1).view(k, block, k, block, -1).any(3).any(1)
-        found[..., rest] = near[..., rest] if select is None else near
-    return found
+    if not rest.numel():
+        return found, None, None
+    # The whole test where the top rows leave it open; on all the tiles when that is most of
+    # them (no copies of the tiles to test).
+    select = None if 2 * rest.numel() > found.shape[-1] else rest
+    near = test(select, 1)
+    blocks = near.view(k, block, k, block, -1).any(3).any(1)
+    found[..., rest] = blocks[..., rest] if select is None else blocks
+    return found, near, select
 
 
 def _pixels_pass(aprons: list[torch.Tensor], quad_min: list[torch.Tensor], pairs: ValleyPairs, reach: int,
