@@ -486,11 +486,12 @@ def valley_units_skipping(
 
         passing = []  # per settle: its tiles' pixels that pass, for the pixels run alone (below)
 
-        def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...], near: torch.Tensor | None,
-                   tested: torch.Tensor | None = None) -> None:
+        def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...],
+                   near: Callable[[], torch.Tensor] | None, tested: torch.Tensor | None = None) -> None:
             """Sort the tiles ``at`` by their blocks that pass, ``found`` (k, k, n), into tiles
-            to run whole and blocks to run; ``near`` (m, tile, tile) are the pixels that pass of
-            the tiles ``tested`` (None: all), every tile that does not run whole among them."""
+            to run whole and blocks to run; ``near()`` gives the pixels that pass (m, tile, tile)
+            of the tiles ``tested`` (None: all), every tile that does not run whole among them
+            (made only if the pixels run alone)."""
             whole = found.sum((0, 1)) >= whole_from  # (n,)
             whole_tiles.append(tuple(i[whole] for i in at))
             by, bx, n = (found & ~whole).nonzero().unbind(1)
@@ -529,7 +530,8 @@ def valley_units_skipping(
             if found is None or not bool((found.sum((0, 1)) >= whole_from).all()):
                 near, found = strip_test(1)
                 strip_top_rows = bool((found.sum((0, 1)) >= whole_from).all())
-                near = near.view(y1 - y0, tile, x1 - x0, tile).permute(0, 2, 1, 3)[ty, tx]  # (n, tile, tile)
+                tiles = near.view(y1 - y0, tile, x1 - x0, tile).permute(0, 2, 1, 3)
+                near = lambda tiles=tiles, ty=ty, tx=tx: tiles[ty, tx]
             settle(found, (torch.full_like(ty, bi), ty + y0, tx + x0), near)
 
         index = (active & ~dense_rows[..., None]).nonzero().unbind(1)
@@ -552,7 +554,7 @@ def valley_units_skipping(
                 write(run(texels), chunk, tile)
                 blocks_run[chunk] = True
             else:
-                settle(found, chunk, None if near is None else near.permute(2, 0, 1), tested)
+                settle(found, chunk, None if near is None else lambda near=near: near.permute(2, 0, 1), tested)
         # The tiles to run whole of the chunks where some are not, and the blocks left, gathered
         # over every chunk so that each run of the engine is a whole chunk (the engine's cost per
         # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
@@ -565,7 +567,7 @@ def valley_units_skipping(
             rest = []
             for near, tested, at, whole in passing:
                 alone = ~whole if tested is None else ~whole[tested]
-                j, py, px = near[alone].nonzero().unbind(1)  # tile by tile, row by row: in cache
+                j, py, px = near()[alone].nonzero().unbind(1)  # tile by tile, row by row: in cache
                 t = (alone.nonzero()[:, 0] if tested is None else tested[alone])[j]
                 pixels.append((at[0][t], at[1][t] * tile + py, at[2][t] * tile + px))
         if whole_tiles and (rest or pixels):
