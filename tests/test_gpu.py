@@ -54,6 +54,23 @@ def test_reduced_precision_equals_its_definition(hw, batch, with_normals):
     assert bool((want <= exact.cpu()).all()) and (want < 1).any()
 
 
+@pytest.mark.parametrize("pixels_alone", [0, 1 << 40])
+def test_torch_engines_skip_on_cuda_equals_skip_false(monkeypatch, pixels_alone):
+    """The torch engines with skipping on CUDA (the tile and block tests, whole tiles, and the
+    blocks left run as blocks or their passing pixels alone): skip=False's bits, depth only and
+    with normals."""
+    from torch_hdao import hdao_skip as S
+
+    monkeypatch.setattr(S, "_PIXELS_ALONE", pixels_alone)
+    depth, normals, s = _scene(300, 410, seed=3, batch=2)
+    for engine in ("shift", "unfold"):
+        for nrm in (None, normals):
+            kw = dict(near=s.near, far=s.far, engine=engine)
+            want = hdao(depth, normals=nrm, skip=False, **kw)
+            assert torch.equal(hdao(depth, normals=nrm, **kw), want), (engine, nrm is None)
+            assert (want < 1).any()
+
+
 def test_triton_equals_shift_on_noise_and_odd_inputs():
     g = torch.Generator().manual_seed(5)
     # Uniform noise in camera Z: valleys everywhere, every pair's comparison exercised.
