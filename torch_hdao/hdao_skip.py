@@ -487,11 +487,11 @@ def valley_units_skipping(
         passing = []  # per settle: its tiles' pixels that pass, for the pixels run alone (below)
 
         def settle(found: torch.Tensor, at: tuple[torch.Tensor, ...],
-                   near: Callable[[], torch.Tensor] | None, tested: torch.Tensor | None = None) -> None:
+                   near: Callable[[torch.Tensor], torch.Tensor] | None, tested: torch.Tensor | None = None) -> None:
             """Sort the tiles ``at`` by their blocks that pass, ``found`` (k, k, n), into tiles
-            to run whole and blocks to run; ``near()`` gives the pixels that pass (m, tile, tile)
-            of the tiles ``tested`` (None: all), every tile that does not run whole among them
-            (made only if the pixels run alone)."""
+            to run whole and blocks to run; ``near(keep)`` gives the pixels that pass (m, tile,
+            tile) of the tiles ``tested`` (None: all) that ``keep`` (bool, over them) keeps, and
+            ``tested`` holds every tile that does not run whole (made only if pixels run alone)."""
             whole = found.sum((0, 1)) >= whole_from  # (n,)
             whole_tiles.append(tuple(i[whole] for i in at))
             by, bx, n = (found & ~whole).nonzero().unbind(1)
@@ -531,7 +531,7 @@ def valley_units_skipping(
                 near, found = strip_test(1)
                 strip_top_rows = bool((found.sum((0, 1)) >= whole_from).all())
                 tiles = near.view(y1 - y0, tile, x1 - x0, tile).permute(0, 2, 1, 3)
-                near = lambda tiles=tiles, ty=ty, tx=tx: tiles[ty, tx]
+                near = lambda keep, tiles=tiles, ty=ty, tx=tx: tiles[ty[keep], tx[keep]]
             settle(found, (torch.full_like(ty, bi), ty + y0, tx + x0), near)
 
         index = (active & ~dense_rows[..., None]).nonzero().unbind(1)
@@ -554,7 +554,8 @@ def valley_units_skipping(
                 write(run(texels), chunk, tile)
                 blocks_run[chunk] = True
             else:
-                settle(found, chunk, None if near is None else lambda near=near: near.permute(2, 0, 1), tested)
+                settle(found, chunk, None if near is None else lambda keep, near=near: near[..., keep].permute(2, 0, 1),
+                       tested)
         # The tiles to run whole of the chunks where some are not, and the blocks left, gathered
         # over every chunk so that each run of the engine is a whole chunk (the engine's cost per
         # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
@@ -567,7 +568,7 @@ def valley_units_skipping(
             rest = []
             for near, tested, at, whole in passing:
                 alone = ~whole if tested is None else ~whole[tested]
-                j, py, px = near()[alone].nonzero().unbind(1)  # tile by tile, row by row: in cache
+                j, py, px = near(alone).nonzero().unbind(1)  # tile by tile, row by row: in cache
                 t = (alone.nonzero()[:, 0] if tested is None else tested[alone])[j]
                 pixels.append((at[0][t], at[1][t] * tile + py, at[2][t] * tile + px))
         if whole_tiles and (rest or pixels):
