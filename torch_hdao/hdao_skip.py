@@ -81,9 +81,11 @@ _WHOLE_AS_BLOCKS_VALUES = 1 << 18
 # Where the blocks left to run hold at most _PIXELS_ALONE pixels, their pixels that pass the block
 # test run alone (hdao_engines.valley_units_at), with the whole tiles' where those hold at most
 # _WHOLE_ALONE_PIXELS; each chunk of them runs _PIXEL_CHUNK pixels at most (about 40 B a pair and
-# pixel of temporaries: 13 MB at ring 4 on the CPU). On the 2-core CPU (2026-12-17) a pixel run
-# alone cost 150-230 ns, twice its share of a block run where the blocks are many (1080p) but
-# less where they are few; and on the built-in scene a third of the blocks' pixels pass.
+# pixel of temporaries: 13 MB at ring 4 on the CPU). Set by hand on the 2-core CPU (2026-12-17):
+# a pixel run alone cost 150-230 ns, against about 120 ns as its share of a run of many blocks
+# and more in a run of few, and on the built-in scene a third of the blocks' pixels pass; at
+# 256x256 it leaves 114 blocks (7296 pixels), where their pixels alone took 0.85-0.9 of the time
+# (BENCHMARKS.md, session 18), at 512x512 335 (21440), where they were slower (a timing script).
 _PIXELS_ALONE = 1 << 13
 _WHOLE_ALONE_PIXELS = 1 << 11
 _PIXEL_CHUNK = 1 << 12
