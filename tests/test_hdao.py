@@ -321,6 +321,23 @@ def test_tiles_with_most_blocks_active_run_whole(fresh_seed, block_test_path):
     assert torch.equal(ao[..., 8:16, 8:16], torch.ones(1, 1, 8, 8))
 
 
+@pytest.mark.parametrize("slope", [0.01, -0.01, 0.3])
+def test_block_stage_drops_slopes_where_quads_share_rows(slope, block_test_path):
+    """At kernel scale 0.5 on y the pattern's y offset -1 is -0.5 texel, and four gather
+    locations' main and twin quads share their rows (floor(o + 0.5) = floor(-o - 0.5)): their
+    quads' minima would both lie in the row nearer the viewer and pass on a slope across the
+    rows. A tilted plane (no valley anywhere) must still be dropped whole by the block stage, as
+    at any other scale; output all 1, skip=False's bits."""
+    pairs = valley_pairs(4, (0.375, 0.5))
+    assert sum(m[1] == t[1] for m, t in zip(pairs.main_quads, pairs.twin_quads)) == 4
+    y = torch.arange(64, dtype=torch.float32)[:, None]
+    z = (10.0 + slope * y).expand(64, 96)[None, None].contiguous()
+    kw = dict(convention="linear", kernel_scale=(0.375, 0.5))
+    ao, stats = hdao(z, return_stats=True, **kw)
+    assert stats.blocks_computed == 0 and stats.tiles_computed == 0
+    assert torch.equal(ao, torch.ones_like(ao)) and torch.equal(ao, hdao(z, skip=False, **kw))
+
+
 def test_block_stage_keeps_valleys_beside_nan(block_test_path):
     """A NaN texel next to a groove forms no valley in the pairs that read it, but the groove's
     other pairs still occlude: the block stage must not let the NaN hide them (a NaN-propagating

@@ -412,7 +412,9 @@ def valley_units_skipping(
     where ``fl(c - least) <= accept``, every pair of the pixel fails and its sums are exactly 0.
     That is two operations per gather location against the pair loop's nine per pair, and it
     drops what the tile bounds keep: slopes and convex shapes, where each pair has one texel
-    behind the centre. With early rejection, a block counts only if one of its pixels has
+    behind the centre. (Where the two quads share their rows, the quads' minima would pass on
+    slopes; there the rows' minima bound the pairs, row with row: :func:`_near_test`.) With
+    early rejection, a block counts only if one of its pixels has
     ``f > 0.5`` (the others output 1).
 
     A block copies an apron of ``block + 2 reach`` a side with its pixels (20 values a pixel for
@@ -738,18 +740,39 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
     :func:`_quad_minima`, on every ``step``-th row, over the first ``locations`` gather locations
     (all without it: a pass on some is a pass on all); returns (rows / step, columns, ...) bool."""
     rows, cols = size
-    row_stride, col_stride = quad_min.stride(0), quad_min.stride(1)
-    offsets = [[(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in quads[:locations]]
-               for quads in (pairs.main_quads, pairs.twin_quads)]
-    windows = shifted_views(quad_min[0 : rows : step, 0:cols], max(max(o) for o in offsets) + 1)
+    located = list(zip(pairs.main_quads, pairs.twin_quads))[:locations]
+    # Where a location's main and twin quads share their rows, as where the pattern's y offset
+    # is -0.5 texel (floor(o + 0.5) = floor(-o - 0.5); its x offsets are never negative), both
+    # quads' minima lie in the row nearer the viewer, and along a slope across those rows they
+    # pass with the centre between them: on the built-in scene at 384x384 (kernel scale 0.5 on
+    # y) they passed 0.55 of the pixels. Their texels pair up row by row (main row dy with twin
+    # row 1 - dy), so the minima of each row's two texels, paired so, bound them there instead
+    # (0.05 passed).
+    quads = [(m, t) for m, t in located if m[1] != t[1]]
+    least = None
+    if quads:
+        row_stride, col_stride = quad_min.stride(0), quad_min.stride(1)
+        offsets = [[(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in side] for side in zip(*quads)]
+        windows = shifted_views(quad_min[0 : rows : step, 0:cols], max(max(o) for o in offsets) + 1)
+        scratch = None
+        for main, twin in zip(*offsets):
+            if least is None:
+                least = torch.maximum(windows[main], windows[twin])
+                scratch = torch.empty_like(least)
+            else:
+                torch.minimum(least, torch.maximum(windows[main], windows[twin], out=scratch), out=least)
+    row_min = None  # each texel's minimum with its right neighbour, made where needed
 
-    least, scratch = None, None
-    for main, twin in zip(*offsets):
-        if least is None:
-            least = torch.maximum(windows[main], windows[twin])
-            scratch = torch.empty_like(least)
-        else:
-            torch.minimum(least, torch.maximum(windows[main], windows[twin], out=scratch), out=least)
+    def row_pair(dx: int, dy: int) -> torch.Tensor:
+        return row_min[reach + dy : reach + dy + rows : step, reach + dx : reach + dx + cols]
+
+    for (mx, my), (tx, ty) in located:
+        if my != ty:
+            continue
+        row_min = torch.minimum(aprons[:, :-1], aprons[:, 1:]) if row_min is None else row_min
+        bound = torch.minimum(torch.maximum(row_pair(mx, my), row_pair(tx, ty + 1)),
+                              torch.maximum(row_pair(mx, my + 1), row_pair(tx, ty)))
+        least = bound if least is None else torch.minimum(least, bound)
     centre = aprons[reach : reach + rows : step, reach : reach + cols]
     return (centre - least) > accept
 
