@@ -560,11 +560,6 @@ def valley_units_skipping(
             else:
                 settle(found, chunk, None if near is None else lambda keep, near=near: near[..., keep].permute(2, 0, 1),
                        tested)
-        # The tiles to run whole of the chunks where some are not, and the blocks left, gathered
-        # over every chunk so that each run of the engine is a whole chunk (the engine's cost per
-        # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
-        # NaN as it is (the engine does not mind it). Blocks are cut as rows of block_span
-        # texels, twice as fast as out of the tiles' transposed copies.
         # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
         # engine's cost on so few blocks is mostly its fixed cost per operation.
         pixels = []  # as (batch, row, column)
@@ -575,21 +570,20 @@ def valley_units_skipping(
                 j, py, px = near(alone).nonzero().unbind(1)  # tile by tile, row by row: in cache
                 t = (alone.nonzero()[:, 0] if tested is None else tested[alone])[j]
                 pixels.append((at[0][t], at[1][t] * tile + py, at[2][t] * tile + px))
+        # The tiles to run whole of the chunks where some are not, and the blocks left, gathered
+        # over every chunk so that each run of the engine is a whole chunk (the engine's cost per
+        # operation is mostly fixed below a few 10**4 pixels): copied again from the sources,
+        # NaN as it is (the engine does not mind it). Blocks are cut as rows of block_span
+        # texels, twice as fast as out of the tiles' transposed copies.
         if whole_tiles and (rest or pixels):
             bi, ty, tx = (torch.cat(parts) for parts in zip(*whole_tiles))
             if pixels and bi.numel() * tile * tile <= _WHOLE_ALONE_PIXELS:
                 # Too few whole tiles to pay for a run of their own: their pixels run alone too.
-                py, px = (i.flatten() for i in torch.meshgrid(torch.arange(tile, device=device),
-                                                             torch.arange(tile, device=device), indexing="ij"))
-                pixels.append((bi.repeat_interleave(tile * tile), (ty[:, None] * tile + py).flatten(),
-                               (tx[:, None] * tile + px).flatten()))
+                pixels.append(_cells((bi, ty, tx), tile))
                 whole_tiles = []
             elif rest and (k * k * block_span ** 2 - span ** 2) * bi.numel() <= _WHOLE_AS_BLOCKS_VALUES:
                 # Too few whole tiles to pay for a run of their own: their blocks join the others'.
-                by, bx = (i.flatten() for i in torch.meshgrid(torch.arange(k, device=device),
-                                                             torch.arange(k, device=device), indexing="ij"))
-                rest.append((bi.repeat_interleave(k * k), (ty[:, None] * k + by).flatten(),
-                             (tx[:, None] * k + bx).flatten()))
+                rest.append(_cells((bi, ty, tx), k))
                 whole_tiles = []
         for squares_at, views, side, per_run in ((whole_tiles, tiled, tile, per_chunk),
                                                  (rest, blocked, block, blocks_per_chunk)):
@@ -611,6 +605,16 @@ def valley_units_skipping(
     if (h, w) != units.shape[1:]:
         units = units[:, :h, :w].contiguous()
     return units, blocks_run.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
+
+
+def _cells(at: tuple[torch.Tensor, ...], count: int) -> tuple[torch.Tensor, ...]:
+    """The cells (batch, row, column) of the squares ``at`` (batch, row, column) of ``count``
+    cells a side (a tile's blocks or pixels), square by square, row by row."""
+    bi, sy, sx = at
+    cy, cx = (i.flatten() for i in torch.meshgrid(torch.arange(count, device=bi.device),
+                                                 torch.arange(count, device=bi.device), indexing="ij"))
+    return (bi.repeat_interleave(count * count), (sy[:, None] * count + cy).flatten(),
+            (sx[:, None] * count + cx).flatten())
 
 
 def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
