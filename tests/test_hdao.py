@@ -226,21 +226,112 @@ def test_pixel_list_matches_shift_engine(fresh_seed, dtype):
     assert E.valley_units_at(sources, at[:0], pairs, accept, reject).shape == (0,)
 
 
-@pytest.fixture(params=["strips", "tiles", "strips, blocks run", "tiles, blocks run"])
+def _force_pair_test(monkeypatch):
+    """Skipping's pair test before every run of the engine on copies, whatever a sample says."""
+    monkeypatch.setattr(S, "_PAIR_TEST_PIXELS", 0)
+    monkeypatch.setattr(S, "_PAIR_TEST_UP_TO", 2.0)
+
+
+@pytest.fixture(params=["strips", "tiles", "strips, blocks run", "tiles, blocks run", "strips, pair test",
+                        "tiles, pair test"])
 def block_test_path(request, monkeypatch):
     """Skipping's block test on the sources in strips (every row of tiles with an active tile,
     however small its strip) or on the tiles' copies (every tile, two tiles a chunk: so that the
     chunks where every tile runs whole and the others, and the test with and without its top-row
     pass, come in one call); the blocks left run pixel by pixel (the pixels that pass, as on
-    these small scenes by default) or, with "blocks run", as blocks."""
+    these small scenes by default) or, with "blocks run", as blocks, and with "pair test" as
+    blocks after the pair test (which these small scenes are below by default)."""
     if request.param.startswith("strips"):
         monkeypatch.setattr(S, "_DENSE_ROWS", 0.0)
         monkeypatch.setattr(S, "_STRIP_PIXELS", 0)
     else:
         monkeypatch.setattr(S, "_DENSE_ROWS", 2.0)
         monkeypatch.setattr(S, "_TILE_CHUNK_PIXELS", 2 * S.TILE_SIZE ** 2)
-    monkeypatch.setattr(S, "_PIXELS_ALONE", 0 if request.param.endswith("blocks run") else 1 << 40)
+    monkeypatch.setattr(S, "_PIXELS_ALONE", 1 << 40 if request.param in ("strips", "tiles") else 0)
+    if request.param.endswith("pair test"):
+        _force_pair_test(monkeypatch)
     return request.param
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_pair_test_is_its_definition(fresh_seed, dtype):
+    """The pair test against its definition, pair by pair: a pixel of the copies passes exactly
+    when some pattern pair (main texel a, twin texel b) of some source has fl(c - a) > accept and
+    fl(c - b) > accept, in the copies' dtype; random depth near the accept radius (so that both
+    answers come often), with +inf and -inf, at a non-integer scale and at one where gather
+    locations read the same texels; and the pattern read in two parts gives the same."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    for scale in ((1.37, 0.81), (0.25, 0.3)):
+        pairs = valley_pairs(4, scale)
+        reach, side, n = pairs.reach, 8, 5
+        span = side + 2 * reach
+        copies = [5 + 0.01 * torch.rand(span, span, n, generator=g, dtype=dtype) for _ in range(2)]
+        holes = torch.rand(copies[0].shape, generator=g)
+        copies[0][holes < 0.02] = math.inf
+        copies[1][holes > 0.98] = -math.inf
+        accept = torch.tensor(0.00312, dtype=dtype)
+        want = torch.zeros(side, side, n, dtype=torch.bool)
+        for src in copies:
+            centre = src[reach : reach + side, reach : reach + side]
+            for (ax, ay), (bx, by) in zip(pairs.main, pairs.twin):
+                a = src[reach + ay : reach + ay + side, reach + ax : reach + ax + side]
+                b = src[reach + by : reach + by + side, reach + bx : reach + bx + side]
+                want |= ((centre - a) > accept) & ((centre - b) > accept)
+        assert want.any() and not want.all()
+        assert torch.equal(S._pairs_pass(copies, pairs, reach, accept, side), want)
+        parts = S._pairs_pass(copies, pairs, reach, accept, side, 0, 5) | S._pairs_pass(copies, pairs, reach, accept,
+                                                                                        side, 5)
+        assert torch.equal(parts, want)
+
+
+@pytest.mark.parametrize("scene", ["spheres", "dome"])
+@pytest.mark.parametrize("path", ["strips", "tiles"])
+@pytest.mark.parametrize("with_normals", [False, True])
+def test_pair_test_drops_convex_slopes(monkeypatch, fresh_seed, scene, path, with_normals):
+    """Steep convex slopes, where the quads' minima pass: spheres in front of a wall (valleys only
+    where two spheres or a sphere and the wall meet), or a dome towards the viewer with a groove
+    in it (the block test runs its outer tiles whole, and the pair test turns them into the
+    groove's blocks). The pair test computes fewer blocks, and the output is skip=False's bit for
+    bit, with NaN holes, in float32 and float64, with normals and early rejection too."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    h, w = 96, 128
+    yy, xx = torch.arange(h, dtype=torch.float64)[:, None], torch.arange(w, dtype=torch.float64)[None, :]
+    if scene == "spheres":
+        z = torch.full((h, w), 10.0, dtype=torch.float64)
+        for _ in range(6):
+            cy, cx, r = (float(v) for v in torch.rand(3, generator=g, dtype=torch.float64))
+            bulge = torch.sqrt((1 - ((yy - h * cy) ** 2 + (xx - w * cx) ** 2) / (10 + 30 * r) ** 2).clamp(min=0))
+            z = torch.minimum(z, 10.0 - 2.0 * bulge)
+    else:
+        z = 8.0 + 3e-4 * (1 + torch.rand((), generator=g, dtype=torch.float64)) * ((yy - 48) ** 2 + (xx - 64) ** 2)
+        z[10:20, 100] += 0.05
+    z = z[None, None].clone()
+    z[torch.rand(z.shape, generator=g) < 0.002] = math.nan
+    normals = torch.nn.functional.normalize(torch.randn(1, 3, h, w, generator=g, dtype=torch.float64), dim=1)
+    normals[..., : h // 2, :] = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)[:, None, None]
+    monkeypatch.setattr(S, "_PIXELS_ALONE", 0)
+    monkeypatch.setattr(S, "_WHOLE_AS_BLOCKS_VALUES", -1)  # the whole tiles run as tiles
+    if path == "tiles":
+        monkeypatch.setattr(S, "_DENSE_ROWS", 2.0)
+    tested_sides = []
+    pairs_pass = S._pairs_pass
+    monkeypatch.setattr(S, "_pairs_pass", lambda copies, pairs, reach, accept, side, *a:
+                        tested_sides.append(side) or pairs_pass(copies, pairs, reach, accept, side, *a))
+    kw = dict(convention="linear", kernel_scale=(1.0, 1.0))
+    for dtype in (torch.float32, torch.float64):
+        d, n = z.to(dtype), normals.to(dtype) if with_normals else None
+        want = hdao(d, normals=n, skip=False, **kw)
+        _, without = hdao(d, normals=n, return_stats=True, **kw)
+        assert not tested_sides
+        with monkeypatch.context() as m:
+            _force_pair_test(m)
+            ao, stats = hdao(d, normals=n, return_stats=True, **kw)
+        assert torch.equal(ao, want)
+        assert 0 < stats.blocks_computed < without.blocks_computed
+        assert (ao < 1).any()
+        if scene == "dome":
+            assert S.TILE_SIZE in tested_sides
+        tested_sides.clear()
 
 
 @pytest.mark.parametrize("deep", [False, True])
@@ -307,7 +398,8 @@ def test_block_stage_keeps_exactly_the_blocks_of_a_groove(wall, groove, block_te
 def test_tiles_with_most_blocks_active_run_whole(fresh_seed, block_test_path):
     """Camera-Z noise (valleys nearly everywhere) in two tiles of a wall, one with one 8x8 block
     left flat and one with two: at reach 8 (scale 1) a tile runs whole from 15 active blocks of
-    16, so the first counts 16 blocks and the second its 14. Output: skip=False's bit for bit."""
+    16, so the first counts 16 blocks and the second its 14 (the pair test, tighter, may drop a
+    noise block more). Output: skip=False's bit for bit."""
     g = torch.Generator().manual_seed(fresh_seed)
     z = torch.full((1, 1, 64, 96), 5.0)
     z[..., :32, :32] += 0.1 * torch.rand(32, 32, generator=g)
@@ -316,7 +408,11 @@ def test_tiles_with_most_blocks_active_run_whole(fresh_seed, block_test_path):
     z[..., 40:48, 72:88] = 5.0
     kw = dict(convention="linear", kernel_scale=(1.0, 1.0))
     ao, stats = hdao(z, return_stats=True, **kw)
-    assert stats.tiles_computed == 2 and stats.blocks_computed == 16 + 14
+    assert stats.tiles_computed == 2
+    if block_test_path.endswith("pair test"):
+        assert 2 * 14 <= stats.blocks_computed <= 16 + 14
+    else:
+        assert stats.blocks_computed == 16 + 14
     assert torch.equal(ao, hdao(z, skip=False, **kw))
     assert torch.equal(ao[..., 8:16, 8:16], torch.ones(1, 1, 8, 8))
 

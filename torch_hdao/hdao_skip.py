@@ -8,6 +8,7 @@ A tile or block is skipped only where its valley sums are exactly 0, so ``skip=T
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 
@@ -91,6 +92,24 @@ _WHOLE_ALONE_PIXELS = 1 << 11
 _PIXEL_CHUNK = 1 << 12
 _PIXEL_CHUNK_GPU = 1 << 16
 
+# The pair test (_pairs_pass) before a run of the engine on copies of tiles or blocks (on the CPU;
+# untimed on a GPU, where each of its operations is a launch). It costs about a quarter of the
+# engine on the same squares (2 operations a pair against 9; measured 0.16-0.34 of it in chunks
+# of 128 Ki pixels, more in small ones), so it runs only where a sample of _PAIR_SAMPLE squares
+# shows that it leaves at most _PAIR_TEST_UP_TO of their work, and only on at least
+# _PAIR_TEST_PIXELS pixels of squares (below that its fixed cost per operation, ~160 of them,
+# outweighs what it can save). The sample is tested on its first _PAIR_SAMPLE_PAIRS pairs first
+# (ring 1 and part of ring 2): a pass on some is a pass on all, so where most squares pass there
+# (the built-in scene, noise) the rest of the sample's pairs are not read. On the 2-core CPU
+# (2026-12-17, a timing script, skip=True / skip=False): spheres on a wall, where the quads'
+# minima pass on the slopes and the pair test drops four blocks in five, 0.50-0.62 -> 0.39-0.46 at
+# 640x480 and 0.59-0.63 -> 0.57-0.60 at 1920x1080; the built-in scene, its normals, the scattered
+# and the noise tiles within the runs' noise (the sample says no).
+_PAIR_TEST = True
+_PAIR_TEST_PIXELS = 1 << 15
+_PAIR_SAMPLE = 32
+_PAIR_SAMPLE_PAIRS = 16
+_PAIR_TEST_UP_TO = 0.6
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
     return math.ceil(h / tile), math.ceil(w / tile)
@@ -403,7 +422,10 @@ def valley_units_skipping(
     ``_PIXELS_ALONE`` pixels, their pixels that pass the test run alone instead
     (:func:`~torch_hdao.hdao_engines.valley_units_at`, the same arithmetic): on the built-in
     scene at 256x256, a third of the blocks' pixels. Both look at the blocks' top rows
-    first while that settles their tiles.
+    first while that settles their tiles. On the CPU, before a run on copies, the pair test
+    (:func:`_pairs_pass`: the same bound with each pair's own texels) drops the squares where
+    no pair has both texels near enough, if a sample shows it pays (``_PAIR_TEST``): on convex
+    slopes, where the quads' minima pass.
 
     The block test: a valley pair at a centre ``c`` needs ``fl(c - a) > accept`` for both its
     texels ``a`` and ``b``, that is ``fl(c - max(a, b)) > accept`` (rounding is monotonic). A
@@ -560,6 +582,58 @@ def valley_units_skipping(
             else:
                 settle(found, chunk, None if near is None else lambda keep, near=near: near[..., keep].permute(2, 0, 1),
                        tested)
+
+        def pays_to_test(squares_at: list[torch.Tensor], views: list[torch.Tensor], side: int) -> bool:
+            """Whether the pair test leaves few enough of these squares' work to pay for itself,
+            judged on a sample of them (see _PAIR_TEST)."""
+            n = squares_at[0].numel()
+            if n * side * side < _PAIR_TEST_PIXELS:
+                return False
+            pick = torch.linspace(0, n - 1, min(n, _PAIR_SAMPLE), device=device).round().long()
+            at = tuple(i[pick] for i in squares_at)
+            copies = [v[at].permute(1, 2, 0).contiguous().nan_to_num_(nan=math.inf, posinf=math.inf, neginf=-math.inf)
+                      for v in views]
+
+            def survival(passed: torch.Tensor) -> float:  # the share of the squares' work left (a
+                # tile that stays whole keeps all of it, one that turns into blocks their share)
+                if side == block:
+                    return float(passed.view(side * side, -1).any(0).float().mean())
+                found = passed.view(k, block, k, block, -1).any(3).any(1).sum((0, 1))
+                return float(torch.where(found >= whole_from, k * k, found).float().mean() / (k * k))
+
+            passed = _pairs_pass(copies, pairs, reach, accept, side, 0, _PAIR_SAMPLE_PAIRS)
+            if survival(passed) >= _PAIR_TEST_UP_TO:
+                return False
+            passed |= _pairs_pass(copies, pairs, reach, accept, side, _PAIR_SAMPLE_PAIRS)
+            return survival(passed) < _PAIR_TEST_UP_TO
+
+        def pairs_pass(copies: list[torch.Tensor], at: tuple[torch.Tensor, ...],
+                       side: int) -> tuple[list[torch.Tensor], tuple[torch.Tensor, ...]]:
+            """The squares ``at`` of these copies (span, span, n) with a pixel that passes
+            :func:`_pairs_pass` (and is accepted by the early rejection), and their copies, NaN
+            now +inf; the others come off ``blocks_run``. A tile left with fewer than
+            ``whole_from`` such blocks comes off too, and those blocks go to ``tested_blocks``."""
+            for c in copies:
+                # NaN as +inf: a pair with either is no valley, and +inf leaves no NaN in the minima.
+                c.nan_to_num_(nan=math.inf, posinf=math.inf, neginf=-math.inf)
+            passed = _pairs_pass(copies, pairs, reach, accept, side)
+            if accepted_image is not None:
+                passed &= squares(accepted_image, side)[at[0], at[1], :, at[2]].permute(1, 2, 0)
+            if side == block:
+                keep = passed.view(side * side, -1).any(0)
+                dropped = tuple(i[~keep] for i in at)
+                blocks_run[dropped[0], dropped[1] // k, dropped[2] // k, dropped[1] % k, dropped[2] % k] = False
+            else:
+                found = passed.view(k, block, k, block, -1).any(3).any(1)  # (k, k, n)
+                keep = found.sum((0, 1)) >= whole_from
+                blocks_run[at] = (found | keep).permute(2, 0, 1)
+                by, bx, j = (found & ~keep).nonzero().unbind(1)
+                if j.numel():
+                    tested_blocks.append((at[0][j], at[1][j] * k + by, at[2][j] * k + bx))
+            if bool(keep.all()):
+                return copies, at
+            return [c[..., keep] for c in copies], tuple(i[keep] for i in at)
+
         # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
         # engine's cost on so few blocks is mostly its fixed cost per operation.
         pixels = []  # as (batch, row, column)
@@ -585,14 +659,22 @@ def valley_units_skipping(
                 # Too few whole tiles to pay for a run of their own: their blocks join the others'.
                 rest.append(_cells((bi, ty, tx), k))
                 whole_tiles = []
-        for squares_at, views, side, per_run in ((whole_tiles, tiled, tile, per_chunk),
-                                                 (rest, blocked, block, blocks_per_chunk)):
+        tested_blocks = []  # the blocks of the tiles that the pair test took off the whole tiles
+        for squares_at, views, side, per_run, untested in ((whole_tiles, tiled, tile, per_chunk, True),
+                                                           (rest, blocked, block, blocks_per_chunk, True),
+                                                           (tested_blocks, blocked, block, blocks_per_chunk, False)):
             if not squares_at:
                 continue
             squares_at = [torch.cat(parts) for parts in zip(*squares_at)]
+            pair_test = untested and device.type == "cpu" and _PAIR_TEST and pays_to_test(squares_at, views, side)
             for first in range(0, squares_at[0].numel(), per_run):
                 at = tuple(i[first : first + per_run] for i in squares_at)
-                write(run([v[at].permute(1, 2, 0).contiguous() for v in views]), at, side)
+                copies = [v[at].permute(1, 2, 0).contiguous() for v in views]
+                if pair_test:
+                    copies, at = pairs_pass(copies, at, side)
+                    if not at[0].numel():
+                        continue
+                write(run(copies), at, side)
         if pixels:
             bi, py, px = (torch.cat(parts) for parts in zip(*pixels))
             hp, wp = padded[0].shape[1:]
@@ -605,6 +687,40 @@ def valley_units_skipping(
     if (h, w) != units.shape[1:]:
         units = units[:, :h, :w].contiguous()
     return units, blocks_run.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
+
+
+
+
+def _pairs_pass(copies: list[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, side: int,
+                first: int = 0, end: int | None = None) -> torch.Tensor:
+    """The pixels (side, side, n) of ``copies`` ((side + 2 reach, side + 2 reach, n) each, no
+    NaN) that have, in some source, a pair both of whose texels are nearer than the centre by
+    more than ``accept``: ``fl(c - max(a, b)) > accept`` (rounding is monotonic), the block
+    test's bound with each pair's own texels instead of its quads' least."""
+    passed = None
+    texel_pairs = _texel_pairs(pairs)[first:end]
+    for src in copies:
+        rs, cs = src.stride(0), src.stride(1)
+        views = shifted_views(src[0:side, 0:side], 2 * reach * (rs + cs) + 1)
+        least = scratch = None
+        for (ax, ay), (bx, by) in texel_pairs:
+            a = views[(reach + ay) * rs + (reach + ax) * cs]
+            b = views[(reach + by) * rs + (reach + bx) * cs]
+            if least is None:
+                least = torch.maximum(a, b)
+                scratch = torch.empty_like(least)
+            else:
+                torch.minimum(least, torch.maximum(a, b, out=scratch), out=least)
+        p = (src[reach : reach + side, reach : reach + side] - least) > accept
+        passed = p if passed is None else passed.logical_or_(p)
+    return passed
+
+
+@functools.lru_cache(maxsize=64)
+def _texel_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
+    """The pattern's pairs of texel offsets, each once, in either order (at small kernel scales
+    several gather locations read the same texels)."""
+    return tuple(dict.fromkeys((min(m, t), max(m, t)) for m, t in zip(pairs.main, pairs.twin)))
 
 
 def _cells(at: tuple[torch.Tensor, ...], count: int) -> tuple[torch.Tensor, ...]:
