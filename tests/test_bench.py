@@ -156,6 +156,30 @@ def test_noise_tiles_scene_keeps_its_tiles_whole():
     assert (ao < 1).mean(dtype=torch.float32) > 0.5 * stats.computed_fraction
 
 
+def test_spheres_scene_has_few_valleys_on_its_slopes(monkeypatch):
+    """The sweep's spheres scene: spheres in front of the wall, every one of them nearer than it
+    (camera Z at most the wall's, a tenth less at a sphere's centre); the tile stage keeps their
+    tiles, few of whose pixels are occluded (the creases); and with the pair test on (forced at
+    this small size) the blocks computed are fewer, the output bit-identical."""
+    from torch_hdao import hdao_skip as S
+    from torch_hdao.depth import camera_z
+
+    d = bench.spheres_depth(0.07, 192, 320).float()
+    s = bench._scene(192, 320, 0)
+    z = camera_z(d.double(), s.near, s.far)
+    wall = float(z.max())
+    assert float(z.min()) == pytest.approx(0.9 * wall, rel=0.02) and (z < wall).float().mean() > 0.05
+    ao, stats = hdao(d, return_stats=True)
+    assert torch.equal(ao, hdao(d, skip=False))
+    assert 0.0 < float((ao < 1).float().mean()) < 0.25 * stats.computed_fraction
+    monkeypatch.setattr(S, "_PAIR_TEST_PIXELS", 0)
+    monkeypatch.setattr(S, "_PAIR_TEST_UP_TO", 2.0)
+    monkeypatch.setattr(S, "_PIXELS_ALONE", 0)
+    ao_tested, tested = hdao(d, return_stats=True)
+    assert torch.equal(ao_tested, ao)
+    assert tested.blocks_computed < stats.blocks_computed
+
+
 def test_warm_shares_deal_each_compile_once():
     """--jobs: every configuration that compiles goes to exactly one worker, the longest first and
     to the least loaded; configurations that compile nothing go to none."""

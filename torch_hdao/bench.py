@@ -357,6 +357,30 @@ def noise_tiles_depth(probability: float, h: int, w: int, seed: int = 0) -> torc
     return torch.where(tiles.repeat_interleave(32, 0).repeat_interleave(32, 1)[:h, :w], noise, wall)
 
 
+def spheres_depth(count: float, h: int, w: int, seed: int = 0) -> torch.Tensor:
+    """NDC depth (1, 1, H, W): the built-in scene's median wall with spheres in front of it, ``count``
+    a tile (at least one), centred at random, of radius 12 to 32 pixels, each bulging a tenth of
+    the wall's camera Z towards the viewer (where two overlap, the nearer counts). Steep convex
+    slopes, where a quad's least texel is nearer than the texels that pair up, and few valleys
+    (the creases where spheres overlap or meet the wall). At ``count=0.07`` the tile stage keeps
+    0.22 of the tiles at 256x256, 0.37-0.40 at 640x480 and 512x512 and 0.51 at 1920x1080 (the
+    apron grows with the kernel scale, the spheres do not); the block stage leaves a fraction of
+    those."""
+    s = _scene(h, w, seed)
+    wall = torch.full_like(s.depth, float(s.depth[s.hit].median()))
+    wall_z = camera_z(wall, s.near, s.far)
+    z = wall_z
+    g = torch.Generator().manual_seed(seed)
+    yy = torch.arange(h, dtype=z.dtype)[:, None]
+    xx = torch.arange(w, dtype=z.dtype)[None, :]
+    for _ in range(max(1, round(count * -(-h // 32) * -(-w // 32)))):
+        cy, cx, radius = (float(v) for v in torch.rand(3, generator=g, dtype=z.dtype))
+        cy, cx, radius = h * cy, w * cx, 12 + 20 * radius
+        inside = ((yy - cy) ** 2 + (xx - cx) ** 2) / radius**2
+        z = torch.minimum(z, wall_z * (1 - 0.1 * torch.sqrt((1 - inside).clamp(min=0))))
+    return depth_buffer(z, s.near, s.far)
+
+
 def _scene_depth(h: int, w: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The scene's depth and hit mask (:func:`_scene`)."""
     s = _scene(h, w, seed)
@@ -379,6 +403,7 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
         scenes_ = [("active_fraction", active_fraction_depth(f, h, w), None) for f in (0.1, 0.3, 0.5, 1.0)]
         scenes_.append(("scattered_tiles", scattered_tiles_depth(0.3, h, w), None))
         scenes_.append(("noise_tiles", noise_tiles_depth(0.3, h, w), None))
+        scenes_.append(("spheres", spheres_depth(0.07, h, w), None))
         scene = _scene(h, w, 0)
         scenes_.append(("normals", scene.depth, scene.normals))
         for sweep, depth, normals in scenes_:
@@ -398,7 +423,7 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
 
 # The skipping sweep's scenes, as the summary names them.
 SKIP_SCENES = {"active_fraction": "columns", "scattered_tiles": "scattered tiles", "noise_tiles": "noise tiles",
-               "normals": "with normals"}
+               "spheres": "spheres", "normals": "with normals"}
 
 
 def _shapes(text: str) -> list[tuple[int, int, int]]:
