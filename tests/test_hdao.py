@@ -199,12 +199,16 @@ def _tile_stage(z, kernel_scale):
     return S.active_tiles([z[:, 0]], pairs.reach, accept, reject, S.TILE_SIZE)
 
 
+@pytest.mark.parametrize("reads", ["table", "texels"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_pixel_list_matches_shift_engine(fresh_seed, dtype):
+def test_pixel_list_matches_shift_engine(monkeypatch, fresh_seed, dtype, reads):
     """valley_units_at on random pixels (in random order, some repeated, in chunks of 7) of two
-    sources of random depth with NaN and infinities, at a non-integer scale: the shift engine's
-    sums at those pixels, bit for bit; and no pixel at all gives no sums."""
+    sources of random depth with NaN and infinities, at a non-integer scale, reading a table of
+    texel pairs or the texels one by one: the shift engine's sums at those pixels, bit for bit;
+    and no pixel at all gives no sums."""
     from torch_hdao import hdao_engines as E
+
+    monkeypatch.setattr(E, "_TABLE_TEXELS_PER_PIXEL", 1 << 40 if reads == "table" else 0)
 
     g = torch.Generator().manual_seed(fresh_seed)
     pairs = valley_pairs(4, (1.37, 0.81))

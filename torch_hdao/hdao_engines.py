@@ -381,6 +381,13 @@ def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs
     return _shift_sums(sources, pairs, reach, accept, reject, units, _window_last, (0, 1), h, w)
 
 
+# valley_units_at reads its pixels' texels one by one (160 loads a pixel at ring 4, against 80
+# from a table of texel pairs) where the table would span more than this many texels a pixel:
+# on the 2-core CPU (2026-12-17) the table's four values cost ~1.5 ns a texel spanned and the
+# extra loads ~70 ns a pixel.
+_TABLE_TEXELS_PER_PIXEL = 48
+
+
 @functools.lru_cache(maxsize=64)
 def _texel_rows(pairs: ValleyPairs, row_stride: int, dtype: torch.dtype,
                 device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -442,17 +449,29 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
     base = ((at - start) * 2).to(index_dtype)
     chunk = at.shape[0] if chunk is None else chunk
     in_floats = first.device.type == "cpu"
+    # Pixels scattered over a large image would make a table many times their reads: they read
+    # their texels one by one instead (the same values in the same order), where the table's
+    # four values a texel would cost more than the loads it saves (_TABLE_TEXELS_PER_PIXEL).
+    by_texel = stop - start > _TABLE_TEXELS_PER_PIXEL * at.shape[0]
+    if by_texel:
+        main, twin = offsets[: count // 2].to(index_dtype), offsets[count // 2 :].to(index_dtype)
+        entries = torch.cat([torch.stack([main, main + 1], -1).flatten(), torch.stack([twin + 1, twin], -1).flatten()])
+        base = at.to(index_dtype)
     for src in sources:
         flat = src.view(-1)
-        left, right = flat[start : stop - 1], flat[start + 1 : stop]
-        table = torch.stack([left, right, right, left], -1)
-        table = table.view(torch.int64).view(-1) if first.element_size() == 4 else table.view(-1, 2)
+        if not by_texel:
+            left, right = flat[start : stop - 1], flat[start + 1 : stop]
+            table = torch.stack([left, right, right, left], -1)
+            table = table.view(torch.int64).view(-1) if first.element_size() == 4 else table.view(-1, 2)
         centres = flat[at]
         for lo in range(0, at.shape[0], chunk):
             hi = min(lo + chunk, at.shape[0])
             index = (base[lo:hi, None] + entries).view(-1)
-            # A pair of float32 texels is gathered as one int64: a copy, bit for bit.
-            texels = table.index_select(0, index).view(first.dtype).view(hi - lo, 2 * count)
+            if by_texel:
+                texels = flat.index_select(0, index).view(hi - lo, 2 * count)
+            else:
+                # A pair of float32 texels is gathered as one int64: a copy, bit for bit.
+                texels = table.index_select(0, index).view(first.dtype).view(hi - lo, 2 * count)
             diff = torch.sub(centres[lo:hi, None], texels, out=texels)  # main rows' texels, then their twins'
             to_main, to_twin = diff[:, :count], diff[:, count:]
             nearest = torch.minimum(to_main, to_twin)
