@@ -95,20 +95,21 @@ _PIXEL_CHUNK_GPU = 1 << 16
 # The pair test (_pairs_pass) before a run of the engine on copies of tiles or blocks (on the CPU;
 # untimed on a GPU, where each of its operations is a launch). It costs about a quarter of the
 # engine on the same squares (2 operations a pair against 9; measured 0.16-0.34 of it in chunks
-# of 128 Ki pixels, more in small ones), so it runs only where a sample of _PAIR_SAMPLE squares
-# shows that it leaves at most _PAIR_TEST_UP_TO of their work, and only on at least
-# _PAIR_TEST_PIXELS pixels of squares (below that its fixed cost per operation, ~160 of them,
-# outweighs what it can save). The sample is tested on its first _PAIR_SAMPLE_PAIRS pairs first
-# (ring 1 and part of ring 2): a pass on some is a pass on all, so where most squares pass there
-# (the built-in scene, noise) the rest of the sample's pairs are not read. On the 2-core CPU
+# of 128 Ki pixels, more in small ones), so it runs only where a sample of the squares (about
+# _PAIR_SAMPLE_PIXELS pixels of them) shows that it leaves at most _PAIR_TEST_UP_TO of their
+# work, and only on at least _PAIR_TEST_PIXELS pixels of squares (below that its fixed cost per
+# operation, ~160 of them, outweighs what it can save). The sample is tested on the pattern's
+# first _PAIR_SAMPLE_PAIRS pairs (ring 1) first: a pass on some is a pass on all, so where most
+# squares pass there (noise) the rest of the sample's pairs are not read. On the 2-core CPU
 # (2026-12-17, a timing script, skip=True / skip=False): spheres on a wall, where the quads'
-# minima pass on the slopes and the pair test drops four blocks in five, 0.50-0.62 -> 0.39-0.46 at
-# 640x480 and 0.59-0.63 -> 0.57-0.60 at 1920x1080; the built-in scene, its normals, the scattered
-# and the noise tiles within the runs' noise (the sample says no).
+# minima pass on the slopes and the pair test drops four blocks in five, 0.52-0.53 -> 0.42 at
+# 640x480 and 0.63 -> 0.58 at 1920x1080; the noise tiles and the scattered tiles at 1920x1080
+# within the runs' noise (the sample says no; with a sample twice as large, 1.6 ms a call on the
+# scattered tiles at 1920x1080, it cost 0.03 of skip=False there).
 _PAIR_TEST = True
 _PAIR_TEST_PIXELS = 1 << 15
-_PAIR_SAMPLE = 32
-_PAIR_SAMPLE_PAIRS = 16
+_PAIR_SAMPLE_PIXELS = 1 << 12
+_PAIR_SAMPLE_PAIRS = 8
 _PAIR_TEST_UP_TO = 0.6
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
@@ -509,6 +510,7 @@ def valley_units_skipping(
 
         whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
         rest = []  # the blocks of the tiles not run whole, as (batch, block row, block column)
+        tested_blocks = []  # the blocks of the tiles that the pair test took off the whole tiles
 
         passing = []  # per settle: its tiles' pixels that pass, for the pixels run alone (below)
 
@@ -525,6 +527,63 @@ def valley_units_skipping(
             blocks_run[at] = (found | whole).permute(2, 0, 1)
             if n.numel():
                 passing.append((near, tested, at, whole))
+
+        def pays_to_test(squares_at: list[torch.Tensor], views: list[torch.Tensor], side: int,
+                         copies: list[torch.Tensor] | None = None) -> bool:
+            """Whether the pair test leaves few enough of these squares' work to pay for itself,
+            judged on a sample of them (see _PAIR_TEST), taken from their ``copies`` if given
+            (span, span, n, NaN as -inf or +inf), else copied from ``views``."""
+            n = squares_at[0].numel()
+            if n * side * side < _PAIR_TEST_PIXELS:
+                return False
+            pick = torch.linspace(0, n - 1, min(n, max(1, _PAIR_SAMPLE_PIXELS // (side * side))),
+                                  device=device).round().long()
+            if copies is not None:
+                copies = [c[..., pick] for c in copies]
+            else:
+                at = tuple(i[pick] for i in squares_at)
+                copies = [v[at].permute(1, 2, 0).contiguous().nan_to_num_(nan=math.inf, posinf=math.inf,
+                                                                          neginf=-math.inf) for v in views]
+
+            def survival(passed: torch.Tensor) -> float:  # the share of the squares' work left (a
+                # tile that stays whole keeps all of it, one that turns into blocks their share)
+                if side == block:
+                    return float(passed.view(side * side, -1).any(0).float().mean())
+                found = passed.view(k, block, k, block, -1).any(3).any(1).sum((0, 1))
+                return float(torch.where(found >= whole_from, k * k, found).float().mean() / (k * k))
+
+            passed = _pairs_pass(copies, pairs, reach, accept, side, 0, _PAIR_SAMPLE_PAIRS)
+            if survival(passed) >= _PAIR_TEST_UP_TO:
+                return False
+            passed |= _pairs_pass(copies, pairs, reach, accept, side, _PAIR_SAMPLE_PAIRS)
+            return survival(passed) < _PAIR_TEST_UP_TO
+
+        def pairs_pass(copies: list[torch.Tensor], at: tuple[torch.Tensor, ...],
+                       side: int) -> tuple[list[torch.Tensor], tuple[torch.Tensor, ...]]:
+            """The squares ``at`` of these copies (span, span, n) with a pixel that passes
+            :func:`_pairs_pass` (and is accepted by the early rejection), and their copies, NaN
+            now +inf; the others come off ``blocks_run``. A tile left with fewer than
+            ``whole_from`` such blocks comes off too, and those blocks go to ``tested_blocks``."""
+            for c in copies:
+                # NaN as +inf: a pair with either is no valley, and +inf leaves no NaN in the minima.
+                c.nan_to_num_(nan=math.inf, posinf=math.inf, neginf=-math.inf)
+            passed = _pairs_pass(copies, pairs, reach, accept, side)
+            if accepted_image is not None:
+                passed &= squares(accepted_image, side)[at[0], at[1], :, at[2]].permute(1, 2, 0)
+            if side == block:
+                keep = passed.view(side * side, -1).any(0)
+                dropped = tuple(i[~keep] for i in at)
+                blocks_run[dropped[0], dropped[1] // k, dropped[2] // k, dropped[1] % k, dropped[2] % k] = False
+            else:
+                found = passed.view(k, block, k, block, -1).any(3).any(1)  # (k, k, n)
+                keep = found.sum((0, 1)) >= whole_from
+                blocks_run[at] = (found | keep).permute(2, 0, 1)
+                by, bx, j = (found & ~keep).nonzero().unbind(1)
+                if j.numel():
+                    tested_blocks.append((at[0][j], at[1][j] * k + by, at[2][j] * k + bx))
+            if bool(keep.all()):
+                return copies, at
+            return [c[..., keep] for c in copies], tuple(i[keep] for i in at)
 
         # Rows of tiles most of whose tiles are active (between their first and last) are tested
         # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
@@ -577,62 +636,16 @@ def valley_units_skipping(
             # The top rows settle a tile that runs whole, often: look at them first while most do.
             tile_top_rows = 2 * int(whole.sum()) >= whole.numel()
             if bool(whole.all()):  # (noise) every tile whole: run on the copies
-                write(run(texels), chunk, tile)
                 blocks_run[chunk] = True
+                # The copies hold NaN as -inf, which the pair test reads as a texel nearer than
+                # any centre: a pass where a NaN pair could be none, and never a NaN centre's.
+                if device.type == "cpu" and _PAIR_TEST and pays_to_test(list(chunk), tiled, tile, texels):
+                    texels, chunk = pairs_pass(texels, chunk, tile)
+                if chunk[0].numel():
+                    write(run(texels), chunk, tile)
             else:
                 settle(found, chunk, None if near is None else lambda keep, near=near: near[..., keep].permute(2, 0, 1),
                        tested)
-
-        def pays_to_test(squares_at: list[torch.Tensor], views: list[torch.Tensor], side: int) -> bool:
-            """Whether the pair test leaves few enough of these squares' work to pay for itself,
-            judged on a sample of them (see _PAIR_TEST)."""
-            n = squares_at[0].numel()
-            if n * side * side < _PAIR_TEST_PIXELS:
-                return False
-            pick = torch.linspace(0, n - 1, min(n, _PAIR_SAMPLE), device=device).round().long()
-            at = tuple(i[pick] for i in squares_at)
-            copies = [v[at].permute(1, 2, 0).contiguous().nan_to_num_(nan=math.inf, posinf=math.inf, neginf=-math.inf)
-                      for v in views]
-
-            def survival(passed: torch.Tensor) -> float:  # the share of the squares' work left (a
-                # tile that stays whole keeps all of it, one that turns into blocks their share)
-                if side == block:
-                    return float(passed.view(side * side, -1).any(0).float().mean())
-                found = passed.view(k, block, k, block, -1).any(3).any(1).sum((0, 1))
-                return float(torch.where(found >= whole_from, k * k, found).float().mean() / (k * k))
-
-            passed = _pairs_pass(copies, pairs, reach, accept, side, 0, _PAIR_SAMPLE_PAIRS)
-            if survival(passed) >= _PAIR_TEST_UP_TO:
-                return False
-            passed |= _pairs_pass(copies, pairs, reach, accept, side, _PAIR_SAMPLE_PAIRS)
-            return survival(passed) < _PAIR_TEST_UP_TO
-
-        def pairs_pass(copies: list[torch.Tensor], at: tuple[torch.Tensor, ...],
-                       side: int) -> tuple[list[torch.Tensor], tuple[torch.Tensor, ...]]:
-            """The squares ``at`` of these copies (span, span, n) with a pixel that passes
-            :func:`_pairs_pass` (and is accepted by the early rejection), and their copies, NaN
-            now +inf; the others come off ``blocks_run``. A tile left with fewer than
-            ``whole_from`` such blocks comes off too, and those blocks go to ``tested_blocks``."""
-            for c in copies:
-                # NaN as +inf: a pair with either is no valley, and +inf leaves no NaN in the minima.
-                c.nan_to_num_(nan=math.inf, posinf=math.inf, neginf=-math.inf)
-            passed = _pairs_pass(copies, pairs, reach, accept, side)
-            if accepted_image is not None:
-                passed &= squares(accepted_image, side)[at[0], at[1], :, at[2]].permute(1, 2, 0)
-            if side == block:
-                keep = passed.view(side * side, -1).any(0)
-                dropped = tuple(i[~keep] for i in at)
-                blocks_run[dropped[0], dropped[1] // k, dropped[2] // k, dropped[1] % k, dropped[2] % k] = False
-            else:
-                found = passed.view(k, block, k, block, -1).any(3).any(1)  # (k, k, n)
-                keep = found.sum((0, 1)) >= whole_from
-                blocks_run[at] = (found | keep).permute(2, 0, 1)
-                by, bx, j = (found & ~keep).nonzero().unbind(1)
-                if j.numel():
-                    tested_blocks.append((at[0][j], at[1][j] * k + by, at[2][j] * k + bx))
-            if bool(keep.all()):
-                return copies, at
-            return [c[..., keep] for c in copies], tuple(i[keep] for i in at)
 
         # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
         # engine's cost on so few blocks is mostly its fixed cost per operation.
@@ -659,7 +672,6 @@ def valley_units_skipping(
                 # Too few whole tiles to pay for a run of their own: their blocks join the others'.
                 rest.append(_cells((bi, ty, tx), k))
                 whole_tiles = []
-        tested_blocks = []  # the blocks of the tiles that the pair test took off the whole tiles
         for squares_at, views, side, per_run, untested in ((whole_tiles, tiled, tile, per_chunk, True),
                                                            (rest, blocked, block, blocks_per_chunk, True),
                                                            (tested_blocks, blocked, block, blocks_per_chunk, False)):
