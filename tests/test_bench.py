@@ -158,9 +158,9 @@ def test_noise_tiles_scene_keeps_its_tiles_whole():
 
 def test_spheres_scene_has_few_valleys_on_its_slopes(monkeypatch):
     """The sweep's spheres scene: spheres in front of the wall, every one of them nearer than it
-    (camera Z at most the wall's, a tenth less at a sphere's centre); the tile stage keeps their
-    tiles, few of whose pixels are occluded (the creases); and with the pair test on (forced at
-    this small size) the blocks computed are fewer, the output bit-identical."""
+    (camera Z at most the wall's, a tenth less at a sphere's centre); few of the computed pixels
+    are occluded (the creases); and with the pair test on (forced at this small size) the blocks
+    computed are fewer, the output bit-identical."""
     from torch_hdao import hdao_skip as S
     from torch_hdao.depth import camera_z
 

@@ -396,8 +396,8 @@ def _scene(h: int, w: int, seed: int) -> scenes.Scene:
 
 def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> list[Config]:
     """HDAO with and without skipping against the active fraction of tiles (same inputs): depth
-    only on the columns, scattered-tiles and noise-tiles scenes, and the built-in scene with its
-    normals, where the early-rejection test leaves about a quarter of the tiles active."""
+    only on the columns, scattered-tiles, noise-tiles and spheres scenes, and the built-in scene
+    with its normals, where the early-rejection test leaves about a quarter of the tiles active."""
     configs = []
     for b, h, w in shapes:
         scenes_ = [("active_fraction", active_fraction_depth(f, h, w), None) for f in (0.1, 0.3, 0.5, 1.0)]

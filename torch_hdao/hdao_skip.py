@@ -112,6 +112,7 @@ _PAIR_SAMPLE_PIXELS = 1 << 12
 _PAIR_SAMPLE_PAIRS = 8
 _PAIR_TEST_UP_TO = 0.6
 
+
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
     return math.ceil(h / tile), math.ceil(w / tile)
 
@@ -699,8 +700,6 @@ def valley_units_skipping(
     if (h, w) != units.shape[1:]:
         units = units[:, :h, :w].contiguous()
     return units, blocks_run.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
-
-
 
 
 def _pairs_pass(copies: list[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar, side: int,
