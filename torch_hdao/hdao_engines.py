@@ -443,10 +443,6 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
     stop = int(at.max()) + int(offsets.max()) + 2  # the last row's second texel, and one past it
     count = offsets.numel()
     index_dtype = torch.int32 if 2 * stop < 2**31 else torch.int64
-    # Entry 2 i of the table is texels (i, i + 1) from ``start``, entry 2 i + 1 the same reversed.
-    entries = offsets.to(index_dtype) * 2
-    entries[count // 2 :] += 1
-    base = ((at - start) * 2).to(index_dtype)
     chunk = at.shape[0] if chunk is None else chunk
     in_floats = first.device.type == "cpu"
     # Pixels scattered over a large image would make a table many times their reads: they read
@@ -457,6 +453,11 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
         main, twin = offsets[: count // 2].to(index_dtype), offsets[count // 2 :].to(index_dtype)
         entries = torch.cat([torch.stack([main, main + 1], -1).flatten(), torch.stack([twin + 1, twin], -1).flatten()])
         base = at.to(index_dtype)
+    else:
+        # Entry 2 i of the table is texels (i, i + 1) from ``start``, entry 2 i + 1 the same reversed.
+        entries = offsets.to(index_dtype) * 2
+        entries[count // 2 :] += 1
+        base = ((at - start) * 2).to(index_dtype)
     for src in sources:
         flat = src.view(-1)
         if not by_texel:

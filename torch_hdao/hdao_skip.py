@@ -531,11 +531,11 @@ def valley_units_skipping(
 
         def pays_to_test(squares_at: list[torch.Tensor], views: list[torch.Tensor], side: int,
                          copies: list[torch.Tensor] | None = None) -> bool:
-            """Whether the pair test leaves few enough of these squares' work to pay for itself,
-            judged on a sample of them (see _PAIR_TEST), taken from their ``copies`` if given
+            """Whether the pair test leaves few enough of these squares' work to pay for itself
+            (on the CPU), judged on a sample of them (see _PAIR_TEST), taken from their ``copies`` if given
             (span, span, n, NaN as -inf or +inf), else copied from ``views``."""
             n = squares_at[0].numel()
-            if n * side * side < _PAIR_TEST_PIXELS:
+            if device.type != "cpu" or not _PAIR_TEST or n * side * side < _PAIR_TEST_PIXELS:
                 return False
             pick = torch.linspace(0, n - 1, min(n, max(1, _PAIR_SAMPLE_PIXELS // (side * side))),
                                   device=device).round().long()
@@ -550,7 +550,7 @@ def valley_units_skipping(
                 # tile that stays whole keeps all of it, one that turns into blocks their share)
                 if side == block:
                     return float(passed.view(side * side, -1).any(0).float().mean())
-                found = passed.view(k, block, k, block, -1).any(3).any(1).sum((0, 1))
+                found = _blocks_of(passed, k, block).sum((0, 1))
                 return float(torch.where(found >= whole_from, k * k, found).float().mean() / (k * k))
 
             passed = _pairs_pass(copies, pairs, reach, accept, side, 0, _PAIR_SAMPLE_PAIRS)
@@ -576,7 +576,7 @@ def valley_units_skipping(
                 dropped = tuple(i[~keep] for i in at)
                 blocks_run[dropped[0], dropped[1] // k, dropped[2] // k, dropped[1] % k, dropped[2] % k] = False
             else:
-                found = passed.view(k, block, k, block, -1).any(3).any(1)  # (k, k, n)
+                found = _blocks_of(passed, k, block)
                 keep = found.sum((0, 1)) >= whole_from
                 blocks_run[at] = (found | keep).permute(2, 0, 1)
                 by, bx, j = (found & ~keep).nonzero().unbind(1)
@@ -640,7 +640,7 @@ def valley_units_skipping(
                 blocks_run[chunk] = True
                 # The copies hold NaN as -inf, which the pair test reads as a texel nearer than
                 # any centre: a pass where a NaN pair could be none, and never a NaN centre's.
-                if device.type == "cpu" and _PAIR_TEST and pays_to_test(list(chunk), tiled, tile, texels):
+                if pays_to_test(list(chunk), tiled, tile, texels):
                     texels, chunk = pairs_pass(texels, chunk, tile)
                 if chunk[0].numel():
                     write(run(texels), chunk, tile)
@@ -679,7 +679,7 @@ def valley_units_skipping(
             if not squares_at:
                 continue
             squares_at = [torch.cat(parts) for parts in zip(*squares_at)]
-            pair_test = untested and device.type == "cpu" and _PAIR_TEST and pays_to_test(squares_at, views, side)
+            pair_test = untested and pays_to_test(squares_at, views, side)
             for first in range(0, squares_at[0].numel(), per_run):
                 at = tuple(i[first : first + per_run] for i in squares_at)
                 copies = [v[at].permute(1, 2, 0).contiguous() for v in views]
@@ -711,20 +711,37 @@ def _pairs_pass(copies: list[torch.Tensor], pairs: ValleyPairs, reach: int, acce
     passed = None
     texel_pairs = _texel_pairs(pairs)[first:end]
     for src in copies:
-        rs, cs = src.stride(0), src.stride(1)
-        views = shifted_views(src[0:side, 0:side], 2 * reach * (rs + cs) + 1)
-        least = scratch = None
-        for (ax, ay), (bx, by) in texel_pairs:
-            a = views[(reach + ay) * rs + (reach + ax) * cs]
-            b = views[(reach + by) * rs + (reach + bx) * cs]
-            if least is None:
-                least = torch.maximum(a, b)
-                scratch = torch.empty_like(least)
-            else:
-                torch.minimum(least, torch.maximum(a, b, out=scratch), out=least)
+        least = _least_of_maxima(src, src[0:side, 0:side], reach, texel_pairs)
         p = (src[reach : reach + side, reach : reach + side] - least) > accept
         passed = p if passed is None else passed.logical_or_(p)
     return passed
+
+
+def _least_of_maxima(src: torch.Tensor, corner: torch.Tensor, reach: int,
+                     pairs: Sequence[tuple[tuple[int, int], tuple[int, int]]]) -> torch.Tensor:
+    """The least over ``pairs`` of offsets ((dx, dy), (dx, dy)) from the centre of the larger of
+    their two windows of ``src`` (rows and columns its first two dimensions); ``corner`` is the
+    window at offset (-reach, -reach), a view of ``src`` (it gives the windows' shape and row step)."""
+    rs, cs = src.stride(0), src.stride(1)
+
+    def offset(dx: int, dy: int) -> int:
+        return (reach + dy) * rs + (reach + dx) * cs
+
+    ends = [offset(*xy) for pair in pairs for xy in pair]
+    windows = shifted_views(corner, max(ends) + 1)
+    least = scratch = None
+    for a, b in pairs:
+        if least is None:
+            least = torch.maximum(windows[offset(*a)], windows[offset(*b)])
+            scratch = torch.empty_like(least)
+        else:
+            torch.minimum(least, torch.maximum(windows[offset(*a)], windows[offset(*b)], out=scratch), out=least)
+    return least
+
+
+def _blocks_of(pixels: torch.Tensor, k: int, block: int) -> torch.Tensor:
+    """The blocks (k, k, n) with a pixel of ``pixels`` (k block, k block, n)."""
+    return pixels.view(k, block, k, block, -1).any(3).any(1)
 
 
 @functools.lru_cache(maxsize=64)
@@ -771,7 +788,7 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
 
     if not top_rows_first:
         near = test(None, 1)
-        return near.view(k, block, k, block, -1).any(3).any(1), near, None
+        return _blocks_of(near, k, block), near, None
     found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, n)
     settled = found.sum((0, 1)) >= whole_from
     rest = (~settled).nonzero()[:, 0]
@@ -782,7 +799,7 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
     # them (no copies of the tiles to test).
     select = None if 2 * rest.numel() > found.shape[-1] else rest
     near = test(select, 1)
-    blocks = near.view(k, block, k, block, -1).any(3).any(1)
+    blocks = _blocks_of(near, k, block)
     found[..., rest] = blocks[..., rest] if select is None else blocks
     return found, near, select
 
@@ -880,18 +897,7 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
     # row 1 - dy), so the minima of each row's two texels, paired so, bound them there instead
     # (0.05 passed).
     quads = [(m, t) for m, t in located if m[1] != t[1]]
-    least = None
-    if quads:
-        row_stride, col_stride = quad_min.stride(0), quad_min.stride(1)
-        offsets = [[(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in side] for side in zip(*quads)]
-        windows = shifted_views(quad_min[0 : rows : step, 0:cols], max(max(o) for o in offsets) + 1)
-        scratch = None
-        for main, twin in zip(*offsets):
-            if least is None:
-                least = torch.maximum(windows[main], windows[twin])
-                scratch = torch.empty_like(least)
-            else:
-                torch.minimum(least, torch.maximum(windows[main], windows[twin], out=scratch), out=least)
+    least = _least_of_maxima(quad_min, quad_min[0 : rows : step, 0:cols], reach, quads) if quads else None
     row_min = None  # each texel's minimum with its right neighbour, made where needed
 
     def row_pair(dx: int, dy: int) -> torch.Tensor:
