@@ -54,14 +54,17 @@ def test_reduced_precision_equals_its_definition(hw, batch, with_normals):
     assert bool((want <= exact.cpu()).all()) and (want < 1).any()
 
 
-@pytest.mark.parametrize("pixels_alone", [0, 1 << 40])
-def test_torch_engines_skip_on_cuda_equals_skip_false(monkeypatch, pixels_alone):
+@pytest.mark.parametrize("pixels_alone, texel_reads", [(0, False), (1 << 40, False), (1 << 40, True)])
+def test_torch_engines_skip_on_cuda_equals_skip_false(monkeypatch, pixels_alone, texel_reads):
     """The torch engines with skipping on CUDA (the tile and block tests, whole tiles, and the
-    blocks left run as blocks or their passing pixels alone): skip=False's bits, depth only and
-    with normals."""
+    blocks left run as blocks or their passing pixels alone, from the table of texel pairs or
+    texel by texel): skip=False's bits, depth only and with normals."""
+    from torch_hdao import hdao_engines as E
     from torch_hdao import hdao_skip as S
 
     monkeypatch.setattr(S, "_PIXELS_ALONE", pixels_alone)
+    if texel_reads:
+        monkeypatch.setattr(E, "_TABLE_TEXELS_PER_PIXEL", 0)
     depth, normals, s = _scene(300, 410, seed=3, batch=2)
     for engine in ("shift", "unfold"):
         for nrm in (None, normals):
