@@ -288,6 +288,46 @@ def test_pair_test_is_its_definition(fresh_seed, dtype):
         assert torch.equal(parts, want)
 
 
+def test_block_test_is_its_definition(fresh_seed):
+    """The block test's pixel bound against its definition, location by location over all 20 gather
+    locations: a pixel passes exactly when fl(c - m) > accept for the least over the locations of
+    m = max(min(main quad), min(twin quad)), or, where the two quads share their rows, of
+    m = min(max(main row dy's minimum, twin row 1 - dy's), max(main row 1 - dy's, twin row dy's));
+    at scales where locations read the same quads (256x256's) and where some share their rows
+    (384x384's), on every row and on every 4th over the first 2 locations, with +-inf."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    accept = torch.tensor(0.00312)
+    for scale, repeated, same_rows in (((0.25, 1 / 3), True, False), ((0.375, 0.5), False, True)):
+        pairs = valley_pairs(4, scale)
+        located = list(zip(pairs.main_quads, pairs.twin_quads))
+        assert (len(set(located)) < len(located)) == repeated
+        assert any(m[1] == t[1] for m, t in located) == same_rows
+        reach, rows, cols, n = pairs.reach, 16, 12, 3
+        aprons = 5 + 0.01 * torch.rand(rows + 2 * reach, cols + 2 * reach, n, generator=g)
+        holes = torch.rand(aprons.shape, generator=g)
+        aprons[holes < 0.01] = -math.inf
+        aprons[holes > 0.99] = math.inf
+        quad_min = S._quad_minima(aprons)
+
+        def at(x, dx, dy, step=1):  # x's window at offset (dx, dy) from the centres
+            return x[reach + dy : reach + dy + rows : step, reach + dx : reach + dx + cols]
+
+        for step, locations in ((1, None), (4, 2)):
+            least = None
+            for (mx, my), (tx, ty) in located[:locations]:
+                if my != ty:
+                    bound = torch.maximum(at(quad_min, mx, my, step), at(quad_min, tx, ty, step))
+                else:
+                    row_min = torch.minimum(aprons[:, :-1], aprons[:, 1:])
+                    bound = torch.minimum(torch.maximum(at(row_min, mx, my, step), at(row_min, tx, ty + 1, step)),
+                                          torch.maximum(at(row_min, mx, my + 1, step), at(row_min, tx, ty, step)))
+                least = bound if least is None else torch.minimum(least, bound)
+            want = (at(aprons, 0, 0, step) - least) > accept
+            assert want.any() and not want.all()
+            got = S._near_test(aprons, quad_min, pairs, reach, accept, (rows, cols), step, locations)
+            assert torch.equal(got, want), (scale, step)
+
+
 @pytest.mark.parametrize("scene", ["spheres", "dome"])
 @pytest.mark.parametrize("path", ["strips", "tiles"])
 @pytest.mark.parametrize("with_normals", [False, True])

@@ -751,6 +751,15 @@ def _texel_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[int, int], tuple[int, 
     return tuple(dict.fromkeys((min(m, t), max(m, t)) for m, t in zip(pairs.main, pairs.twin)))
 
 
+@functools.lru_cache(maxsize=64)
+def _quad_pairs(pairs: ValleyPairs, locations: int | None) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
+    """The first ``locations`` gather locations' (main quad, twin quad) offsets (all without
+    it), each once, in either order: the block test's bound is symmetric in the two quads, and
+    at small kernel scales several locations read the same quads (at 256x256, 14 of the 20)."""
+    located = zip(pairs.main_quads[:locations], pairs.twin_quads[:locations])
+    return tuple(dict.fromkeys((min(m, t), max(m, t)) for m, t in located))
+
+
 def _cells(at: tuple[torch.Tensor, ...], count: int) -> tuple[torch.Tensor, ...]:
     """The cells (batch, row, column) of the squares ``at`` (batch, row, column) of ``count``
     cells a side (a tile's blocks or pixels), square by square, row by row."""
@@ -888,7 +897,7 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
     :func:`_quad_minima`, on every ``step``-th row, over the first ``locations`` gather locations
     (all without it: a pass on some is a pass on all); returns (rows / step, columns, ...) bool."""
     rows, cols = size
-    located = list(zip(pairs.main_quads, pairs.twin_quads))[:locations]
+    located = _quad_pairs(pairs, locations)
     # Where a location's main and twin quads share their rows, as where the pattern's y offset
     # is -0.5 texel (floor(o + 0.5) = floor(-o - 0.5); its x offsets are never negative), both
     # quads' minima lie in the row nearer the viewer, and along a slope across those rows they
