@@ -361,21 +361,30 @@ def test_pair_test_drops_convex_slopes(monkeypatch, fresh_seed, scene, path, wit
     pairs_pass = S._pairs_pass
     monkeypatch.setattr(S, "_pairs_pass", lambda copies, pairs, reach, accept, side, *a:
                         tested_sides.append(side) or pairs_pass(copies, pairs, reach, accept, side, *a))
-    kw = dict(convention="linear", kernel_scale=(1.0, 1.0))
+    facing = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)[None, :, None, None].expand(1, 3, h, w)
+    # (normals, options, whether the pair test must drop blocks). The random normals make the
+    # normal-offset Z a noise that the pair test passes nearly everywhere, and the early-rejection
+    # test rejects the half facing the camera: they leave it little to drop, on some seeds nothing
+    # (20757281). Normals facing the camera without the rejection test make the offset Z the depth
+    # moved towards the viewer, whose convex slopes the pair test drops as the depth's.
+    cases = [(normals, {}, False), (facing, dict(normal_rejection=False), True)] if with_normals else [(None, {}, True)]
     for dtype in (torch.float32, torch.float64):
-        d, n = z.to(dtype), normals.to(dtype) if with_normals else None
-        want = hdao(d, normals=n, skip=False, **kw)
-        _, without = hdao(d, normals=n, return_stats=True, **kw)
-        assert not tested_sides
-        with monkeypatch.context() as m:
-            _force_pair_test(m)
-            ao, stats = hdao(d, normals=n, return_stats=True, **kw)
-        assert torch.equal(ao, want)
-        assert 0 < stats.blocks_computed < without.blocks_computed
-        assert (ao < 1).any()
-        if scene == "dome":
-            assert S.TILE_SIZE in tested_sides
-        tested_sides.clear()
+        for nrm, options, drops in cases:
+            d, n = z.to(dtype), None if nrm is None else nrm.to(dtype)
+            kw = dict(convention="linear", kernel_scale=(1.0, 1.0), **options)
+            want = hdao(d, normals=n, skip=False, **kw)
+            _, without = hdao(d, normals=n, return_stats=True, **kw)
+            assert not tested_sides
+            with monkeypatch.context() as m:
+                _force_pair_test(m)
+                ao, stats = hdao(d, normals=n, return_stats=True, **kw)
+            assert torch.equal(ao, want)
+            assert 0 < stats.blocks_computed <= without.blocks_computed
+            assert stats.blocks_computed < without.blocks_computed or not drops
+            assert (ao < 1).any()
+            if scene == "dome":
+                assert S.TILE_SIZE in tested_sides
+            tested_sides.clear()
 
 
 @pytest.mark.parametrize("deep", [False, True])
