@@ -312,13 +312,13 @@ def test_block_test_is_its_definition(fresh_seed):
         def at(x, dx, dy, step=1):  # x's window at offset (dx, dy) from the centres
             return x[reach + dy : reach + dy + rows : step, reach + dx : reach + dx + cols]
 
+        row_min = torch.minimum(aprons[:, :-1], aprons[:, 1:])  # each texel's with its right neighbour
         for step, locations in ((1, None), (4, 2)):
             least = None
             for (mx, my), (tx, ty) in located[:locations]:
                 if my != ty:
                     bound = torch.maximum(at(quad_min, mx, my, step), at(quad_min, tx, ty, step))
                 else:
-                    row_min = torch.minimum(aprons[:, :-1], aprons[:, 1:])
                     bound = torch.minimum(torch.maximum(at(row_min, mx, my, step), at(row_min, tx, ty + 1, step)),
                                           torch.maximum(at(row_min, mx, my + 1, step), at(row_min, tx, ty, step)))
                 least = bound if least is None else torch.minimum(least, bound)
@@ -335,8 +335,9 @@ def test_pair_test_drops_convex_slopes(monkeypatch, fresh_seed, scene, path, wit
     """Steep convex slopes, where the quads' minima pass: spheres in front of a wall (valleys only
     where two spheres or a sphere and the wall meet), or a dome towards the viewer with a groove
     in it (the block test runs its outer tiles whole, and the pair test turns them into the
-    groove's blocks). The pair test computes fewer blocks, and the output is skip=False's bit for
-    bit, with NaN holes, in float32 and float64, with normals and early rejection too."""
+    groove's blocks). The pair test computes fewer blocks (with random normals and the
+    early-rejection test, no more), and the output is skip=False's bit for bit, with NaN holes, in
+    float32 and float64."""
     g = torch.Generator().manual_seed(fresh_seed)
     h, w = 96, 128
     yy, xx = torch.arange(h, dtype=torch.float64)[:, None], torch.arange(w, dtype=torch.float64)[None, :]
