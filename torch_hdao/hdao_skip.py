@@ -542,9 +542,7 @@ def valley_units_skipping(
             if copies is not None:
                 copies = [c[..., pick] for c in copies]
             else:
-                at = tuple(i[pick] for i in squares_at)
-                copies = [v[at].permute(1, 2, 0).contiguous().nan_to_num_(nan=math.inf, posinf=math.inf,
-                                                                          neginf=-math.inf) for v in views]
+                copies = _copies(views, tuple(i[pick] for i in squares_at), math.inf)
 
             def survival(passed: torch.Tensor) -> float:  # the share of the squares' work left (a
                 # tile that stays whole keeps all of it, one that turns into blocks their share)
@@ -561,13 +559,10 @@ def valley_units_skipping(
 
         def pairs_pass(copies: list[torch.Tensor], at: tuple[torch.Tensor, ...],
                        side: int) -> tuple[list[torch.Tensor], tuple[torch.Tensor, ...]]:
-            """The squares ``at`` of these copies (span, span, n) with a pixel that passes
-            :func:`_pairs_pass` (and is accepted by the early rejection), and their copies, NaN
-            now +inf; the others come off ``blocks_run``. A tile left with fewer than
-            ``whole_from`` such blocks comes off too, and those blocks go to ``tested_blocks``."""
-            for c in copies:
-                # NaN as +inf: a pair with either is no valley, and +inf leaves no NaN in the minima.
-                c.nan_to_num_(nan=math.inf, posinf=math.inf, neginf=-math.inf)
+            """The squares ``at`` of these copies (span, span, n, no NaN) with a pixel that passes
+            :func:`_pairs_pass` (and is accepted by the early rejection), and their copies; the
+            others come off ``blocks_run``. A tile left with fewer than ``whole_from`` such blocks
+            comes off too, and those blocks go to ``tested_blocks``."""
             passed = _pairs_pass(copies, pairs, reach, accept, side)
             if accepted_image is not None:
                 passed &= squares(accepted_image, side)[at[0], at[1], :, at[2]].permute(1, 2, 0)
@@ -624,12 +619,9 @@ def valley_units_skipping(
         tile_top_rows = True
         for start in range(0, index[0].numel(), per_chunk):
             chunk = tuple(i[start : start + per_chunk] for i in index)
-            texels = []
-            for aprons in tiled:
-                t = aprons[chunk].permute(1, 2, 0).contiguous()  # (span, span, n), tiles innermost
-                # NaN as -inf (see above; fmin would leave NaN out of the minima too, but runs 5x
-                # slower on the CPU).
-                texels.append(t.nan_to_num_(nan=-math.inf, posinf=math.inf, neginf=-math.inf))
+            # NaN as -inf (see above; fmin would leave NaN out of the minima too, but runs 5x
+            # slower on the CPU).
+            texels = _copies(tiled, chunk, -math.inf)
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
             found, near, tested = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from,
                                                tile_top_rows)
@@ -682,7 +674,9 @@ def valley_units_skipping(
             pair_test = untested and pays_to_test(squares_at, views, side)
             for first in range(0, squares_at[0].numel(), per_run):
                 at = tuple(i[first : first + per_run] for i in squares_at)
-                copies = [v[at].permute(1, 2, 0).contiguous() for v in views]
+                # For the pair test NaN as +inf: a pair with either is no valley, and +inf leaves
+                # no NaN in the minima.
+                copies = _copies(views, at, math.inf if pair_test else None)
                 if pair_test:
                     copies, at = pairs_pass(copies, at, side)
                     if not at[0].numel():
@@ -744,11 +738,22 @@ def _blocks_of(pixels: torch.Tensor, k: int, block: int) -> torch.Tensor:
     return pixels.view(k, block, k, block, -1).any(3).any(1)
 
 
+def _copies(views: Sequence[torch.Tensor], at: tuple[torch.Tensor, ...],
+            nan: float | None = None) -> list[torch.Tensor]:
+    """Copies (span, span, n) of the squares ``at`` (batch, row, column) of each of ``views``
+    (:func:`_tile_aprons`), squares innermost, NaN as ``nan`` if given (infinities kept)."""
+    copies = [v[at].permute(1, 2, 0).contiguous() for v in views]
+    if nan is not None:
+        for c in copies:
+            c.nan_to_num_(nan=nan, posinf=math.inf, neginf=-math.inf)
+    return copies
+
+
 @functools.lru_cache(maxsize=64)
 def _texel_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
     """The pattern's pairs of texel offsets, each once, in either order (at small kernel scales
     several gather locations read the same texels)."""
-    return tuple(dict.fromkeys((min(m, t), max(m, t)) for m, t in zip(pairs.main, pairs.twin)))
+    return _each_once(pairs.main, pairs.twin)
 
 
 @functools.lru_cache(maxsize=64)
@@ -756,8 +761,13 @@ def _quad_pairs(pairs: ValleyPairs, locations: int | None) -> tuple[tuple[tuple[
     """The first ``locations`` gather locations' (main quad, twin quad) offsets (all without
     it), each once, in either order: the block test's bound is symmetric in the two quads, and
     at small kernel scales several locations read the same quads (at 256x256, 14 of the 20)."""
-    located = zip(pairs.main_quads[:locations], pairs.twin_quads[:locations])
-    return tuple(dict.fromkeys((min(m, t), max(m, t)) for m, t in located))
+    return _each_once(pairs.main_quads[:locations], pairs.twin_quads[:locations])
+
+
+def _each_once(firsts: Sequence[tuple[int, int]], seconds: Sequence[tuple[int, int]]
+               ) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
+    """The pairs of offsets ``zip(firsts, seconds)``, each once in either order, in first-seen order."""
+    return tuple(dict.fromkeys((min(a, b), max(a, b)) for a, b in zip(firsts, seconds)))
 
 
 def _cells(at: tuple[torch.Tensor, ...], count: int) -> tuple[torch.Tensor, ...]:
