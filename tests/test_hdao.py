@@ -201,17 +201,20 @@ def _tile_stage(z, kernel_scale):
 
 @pytest.mark.parametrize("reads", ["table", "texels"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_pixel_list_matches_shift_engine(monkeypatch, fresh_seed, dtype, reads):
+@pytest.mark.parametrize("kernel_scale", [(1.37, 0.81), (0.25, 1 / 3)])
+def test_pixel_list_matches_shift_engine(monkeypatch, fresh_seed, dtype, reads, kernel_scale):
     """valley_units_at on random pixels (in random order, some repeated, in chunks of 7) of two
-    sources of random depth with NaN and infinities, at a non-integer scale, reading a table of
-    texel pairs or the texels one by one: the shift engine's sums at those pixels, bit for bit;
-    and no pixel at all gives no sums."""
+    sources of random depth with NaN and infinities, at non-integer scales (256x256's, where 27
+    of the 80 pairs are distinct, and one where 68 are), reading a table of texel pairs or the
+    texels one by one (each distinct pair once): the shift engine's sums at those pixels, bit for
+    bit; and no pixel at all gives no sums."""
     from torch_hdao import hdao_engines as E
 
     monkeypatch.setattr(E, "_TABLE_TEXELS_PER_PIXEL", 1 << 40 if reads == "table" else 0)
+    monkeypatch.setattr(E, "_DISTINCT_SHARE", 0.0 if reads == "table" else 1.0)
 
     g = torch.Generator().manual_seed(fresh_seed)
-    pairs = valley_pairs(4, (1.37, 0.81))
+    pairs = valley_pairs(4, kernel_scale)
     reach = pairs.reach
     sources = [E.pad_edge(5 + 0.3 * torch.rand(2, 40, 53, generator=g, dtype=dtype), reach, reach, reach, reach)
                for _ in range(2)]

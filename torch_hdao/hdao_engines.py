@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator, Sequence
 import torch
 import torch.nn.functional as F
 
-from .pattern import COMPONENT_OFFSETS, REJECTION_OFFSETS, TWIN_COMPONENT, ValleyPairs
+from .pattern import COMPONENT_OFFSETS, REJECTION_OFFSETS, TWIN_COMPONENT, ValleyPairs, distinct_pairs
 
 __all__ = [
     "pad_edge",
@@ -381,21 +381,26 @@ def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs
     return _shift_sums(sources, pairs, reach, accept, reject, units, _window_last, (0, 1), h, w)
 
 
-# valley_units_at reads its pixels' texels one by one (160 loads a pixel at ring 4, against 80
-# from a table of texel pairs) where the table would span more than this many texels a pixel:
+# valley_units_at reads its pixels' texels one by one (160 loads a pixel at ring 4 where all 80
+# pairs are distinct, against 80 from a table of texel pairs) where the table would span more than this many texels a pixel:
 # on the 2-core CPU (2026-12-17) the table's four values cost ~1.5 ns a texel spanned and the
 # extra loads ~70 ns a pixel.
 _TABLE_TEXELS_PER_PIXEL = 48
+# ... and where the pattern has at most this share of distinct pairs (distinct_pairs): read one
+# by one, each distinct pair once, they cost about their share of reading all 80 one by one,
+# which took 1.1-1.2 times the table's time (2-core CPU, 2026-12-18, the 3945 pixels run alone
+# of the built-in scene at 256x256, seed 1: 27 distinct pairs one by one 0.43-0.46 of the table).
+_DISTINCT_SHARE = 0.75
 
 
 @functools.lru_cache(maxsize=64)
 def _texel_rows(pairs: ValleyPairs, row_stride: int, dtype: torch.dtype,
                 device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`valley_units_at`'s reads, in (gather location, quad row) order: the offsets
-    (int32, from the centre, in a layout of this row stride) of every main quad's two rows, then
-    of the twin quad rows they pair with; and the pairs' weights in the main rows' (location,
-    row, texel) order. A main quad's row ``dy`` pairs with its twin quad's row ``1 - dy``, texel
-    ``dx`` with the twin's ``1 - dx`` (``TWIN_COMPONENT``)."""
+    """:func:`valley_units_at`'s reads from a table, in (gather location, quad row) order: the
+    offsets (int32, from the centre, in a layout of this row stride) of every main quad's two
+    rows, then of the twin quad rows they pair with; and the pairs' weights in the main rows'
+    (location, row, texel) order. A main quad's row ``dy`` pairs with its twin quad's row
+    ``1 - dy``, texel ``dx`` with the twin's ``1 - dx`` (``TWIN_COMPONENT``)."""
     weights = [[[0, 0], [0, 0]] for _ in pairs.main_quads]
     for g, c, units, main, twin in zip(pairs.gather_index, pairs.component, pairs.weight_units, pairs.main,
                                        pairs.twin):
@@ -410,6 +415,19 @@ def _texel_rows(pairs: ValleyPairs, row_stride: int, dtype: torch.dtype,
             torch.tensor(weights, dtype=dtype, device=device).flatten())
 
 
+@functools.lru_cache(maxsize=64)
+def _texel_offsets(pairs: ValleyPairs, row_stride: int, dtype: torch.dtype,
+                   device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`valley_units_at`'s reads texel by texel: the offsets (int32, from the centre, in a
+    layout of this row stride) of the first texels of the pattern's distinct pairs, then of
+    their second texels (:func:`~torch_hdao.pattern.distinct_pairs`); and the pairs' weights,
+    added where pairs coincide."""
+    texel_pairs, units = distinct_pairs(pairs)
+    offsets = [[dy * row_stride + dx for dx, dy in texels] for texels in zip(*texel_pairs)]
+    return (torch.tensor(offsets, dtype=torch.int32, device=device).flatten(),
+            torch.tensor(units, dtype=dtype, device=device))
+
+
 def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: ValleyPairs, accept: Scalar,
                     reject: Scalar, chunk: int | None = None) -> torch.Tensor:
     """The valley sums of the listed pixels alone, for pixels too few or too scattered for
@@ -421,8 +439,12 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
     one 8-byte load: 80 loads a pixel at ring 4, where texel by texel took 160 (on the 2-core
     CPU, 2026-12-17, 2391 pixels of the built-in scene at 256x256: 94 against 260 us), and the
     differences of all 160 texels are then one operation. The table (4 values a texel, made
-    once a source) spans the texels the pixels read; the temporaries, about 10 values a pair
-    and pixel, are bounded by running ``chunk`` pixels at a time.
+    once a source) spans the texels the pixels read. Where that span is many times the pixels,
+    or where pairs coincide (kernel scales below 1: 27 distinct pairs of 80 at 256x256), the
+    pixels read texel by texel instead, each distinct pair once with its weights added
+    (:func:`~torch_hdao.pattern.distinct_pairs`; the sums are integers in ``WEIGHT_UNITS``, so
+    the same bits). The temporaries, about 10 values a pair and pixel, are bounded by running
+    ``chunk`` pixels at a time.
 
     Args:
         sources: padded sources, contiguous, all of one shape.
@@ -441,23 +463,25 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
         return units
     start = int(at.min()) + int(offsets.min())
     stop = int(at.max()) + int(offsets.max()) + 2  # the last row's second texel, and one past it
-    count = offsets.numel()
     index_dtype = torch.int32 if 2 * stop < 2**31 else torch.int64
     chunk = at.shape[0] if chunk is None else chunk
     in_floats = first.device.type == "cpu"
     # Pixels scattered over a large image would make a table many times their reads: they read
-    # their texels one by one instead (the same values in the same order), where the table's
-    # four values a texel would cost more than the loads it saves (_TABLE_TEXELS_PER_PIXEL).
-    by_texel = stop - start > _TABLE_TEXELS_PER_PIXEL * at.shape[0]
+    # their texels one by one instead, each distinct pair once, where the table's four values a
+    # texel would cost more than the loads it saves (_TABLE_TEXELS_PER_PIXEL), and where many
+    # pairs coincide (_DISTINCT_SHARE).
+    by_texel = (stop - start > _TABLE_TEXELS_PER_PIXEL * at.shape[0]
+                or len(distinct_pairs(pairs)[1]) <= _DISTINCT_SHARE * len(pairs))
     if by_texel:
-        main, twin = offsets[: count // 2].to(index_dtype), offsets[count // 2 :].to(index_dtype)
-        entries = torch.cat([torch.stack([main, main + 1], -1).flatten(), torch.stack([twin + 1, twin], -1).flatten()])
+        offsets, weights = _texel_offsets(pairs, first.stride(-2), first.dtype, first.device)
+        entries = offsets.to(index_dtype)
         base = at.to(index_dtype)
     else:
         # Entry 2 i of the table is texels (i, i + 1) from ``start``, entry 2 i + 1 the same reversed.
         entries = offsets.to(index_dtype) * 2
-        entries[count // 2 :] += 1
+        entries[offsets.numel() // 2 :] += 1
         base = ((at - start) * 2).to(index_dtype)
+    count = weights.numel()  # the pairs each pixel tests: its first texels' differences, then their seconds'
     for src in sources:
         flat = src.view(-1)
         if not by_texel:
@@ -473,7 +497,7 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
             else:
                 # A pair of float32 texels is gathered as one int64: a copy, bit for bit.
                 texels = table.index_select(0, index).view(first.dtype).view(hi - lo, 2 * count)
-            diff = torch.sub(centres[lo:hi, None], texels, out=texels)  # main rows' texels, then their twins'
+            diff = torch.sub(centres[lo:hi, None], texels, out=texels)
             to_main, to_twin = diff[:, :count], diff[:, count:]
             nearest = torch.minimum(to_main, to_twin)
             farthest = torch.maximum(to_main, to_twin, out=to_main)

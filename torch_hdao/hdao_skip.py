@@ -27,7 +27,7 @@ from .hdao_engines import (
     valley_units_at,
     valley_units_shift,
 )
-from .pattern import ValleyPairs
+from .pattern import ValleyPairs, distinct_pairs
 
 __all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "pad_to_whole_tiles", "squares", "active_tiles",
            "rejection_factor_on_tiles", "accepted_pixels", "accepted_tiles", "valley_units_skipping",
@@ -703,7 +703,7 @@ def _pairs_pass(copies: list[torch.Tensor], pairs: ValleyPairs, reach: int, acce
     more than ``accept``: ``fl(c - max(a, b)) > accept`` (rounding is monotonic), the block
     test's bound with each pair's own texels instead of its quads' least."""
     passed = None
-    texel_pairs = _texel_pairs(pairs)[first:end]
+    texel_pairs = distinct_pairs(pairs)[0][first:end]
     for src in copies:
         least = _least_of_maxima(src, src[0:side, 0:side], reach, texel_pairs)
         p = (src[reach : reach + side, reach : reach + side] - least) > accept
@@ -750,24 +750,12 @@ def _copies(views: Sequence[torch.Tensor], at: tuple[torch.Tensor, ...],
 
 
 @functools.lru_cache(maxsize=64)
-def _texel_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
-    """The pattern's pairs of texel offsets, each once, in either order (at small kernel scales
-    several gather locations read the same texels)."""
-    return _each_once(pairs.main, pairs.twin)
-
-
-@functools.lru_cache(maxsize=64)
 def _quad_pairs(pairs: ValleyPairs, locations: int | None) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
     """The first ``locations`` gather locations' (main quad, twin quad) offsets (all without
     it), each once, in either order: the block test's bound is symmetric in the two quads, and
     at small kernel scales several locations read the same quads (at 256x256, 14 of the 20)."""
-    return _each_once(pairs.main_quads[:locations], pairs.twin_quads[:locations])
-
-
-def _each_once(firsts: Sequence[tuple[int, int]], seconds: Sequence[tuple[int, int]]
-               ) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
-    """The pairs of offsets ``zip(firsts, seconds)``, each once in either order, in first-seen order."""
-    return tuple(dict.fromkeys((min(a, b), max(a, b)) for a, b in zip(firsts, seconds)))
+    quads = zip(pairs.main_quads[:locations], pairs.twin_quads[:locations])
+    return tuple(dict.fromkeys((min(a, b), max(a, b)) for a, b in quads))
 
 
 def _cells(at: tuple[torch.Tensor, ...], count: int) -> tuple[torch.Tensor, ...]:

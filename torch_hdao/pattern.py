@@ -21,6 +21,7 @@ __all__ = [
     "TWIN_COMPONENT",
     "ValleyPairs",
     "valley_pairs",
+    "distinct_pairs",
     "default_kernel_scale",
 ]
 
@@ -139,3 +140,21 @@ def valley_pairs(rings: int, kernel_scale: tuple[float, float]) -> ValleyPairs:
         tuple(main_quads), tuple(twin_quads), total_units,
         max(max(abs(dx), abs(dy)) for dx, dy in main + twin),
     )
+
+
+@lru_cache(maxsize=256)
+def distinct_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[tuple[int, int], tuple[int, int]], ...], tuple[int, ...]]:
+    """The pattern's pairs of texel offsets, each once in either order (in first-seen order), and
+    for each the weight units of the pattern's pairs that read it, added.
+
+    Below a kernel scale of 1 several gather locations round to the same texels: 27 distinct
+    pairs of 80 at ring 4 and 256x256's default scale, 43 at 640x480's, all 80 from 1024x768's.
+    A pair's valley test is symmetric in its two texels, and the sums are integers in
+    ``WEIGHT_UNITS`` (exact in any order), so testing each distinct pair once with its weights
+    added gives the same sums, bit for bit.
+    """
+    units: dict[tuple[tuple[int, int], tuple[int, int]], int] = {}
+    for a, b, u in zip(pairs.main, pairs.twin, pairs.weight_units):
+        key = (min(a, b), max(a, b))
+        units[key] = units.get(key, 0) + u
+    return tuple(units), tuple(units.values())
