@@ -538,6 +538,35 @@ def test_block_stage_on_random_patches_matches_skip_false(fresh_seed, with_norma
         assert (ao < 1).any()
 
 
+@pytest.mark.parametrize("scene", ["built-in", "built-in with normals", "noise tiles", "spheres"])
+def test_gpu_tuning_on_cpu_equals_cpu_tuning(monkeypatch, fresh_seed, scene):
+    """The branches the GPU takes (the valley test as comparisons, whole-image passes without the
+    quad loop, no pair test, the GPU's chunk and strip sizes: ``hdao_engines._CPU_TUNING`` off),
+    run on the CPU, where CI has no GPU: skip=True and skip=False give the CPU tuning's
+    skip=False bits, on the built-in scene at 256x256 (depth only, where few blocks are left and
+    their pixels run alone, and with its normals and early rejection), noise tiles (tiles run
+    whole) and spheres (blocks run), in float32."""
+    from torch_hdao import bench
+    from torch_hdao import hdao_engines as E
+
+    seed = fresh_seed % 1000
+    normals = None
+    if scene.startswith("built-in"):
+        s = scenes.render(256, 256, seed=seed)
+        depth, normals = s.depth, (s.normals if scene.endswith("normals") else None)
+    elif scene == "noise tiles":
+        depth = bench.noise_tiles_depth(0.3, 256, 256, seed=seed).float()
+    else:
+        depth = bench.spheres_depth(0.07, 256, 256, seed=seed).float()
+    want, cpu_stats = hdao(depth, normals=normals, skip=False, return_stats=True)
+    assert (want < 1).any() and (want == 1).any()
+    monkeypatch.setattr(E, "_CPU_TUNING", False)
+    ao, stats = hdao(depth, normals=normals, return_stats=True)
+    assert torch.equal(ao, want)
+    assert 0 < stats.blocks_computed < stats.tiles_total * 16
+    assert torch.equal(hdao(depth, normals=normals, skip=False), want)
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_tile_stage_is_its_definition_texel_by_texel(monkeypatch, fresh_seed, dtype):
     """The tile stage against its definition, brute force: a tile counts exactly when a texel

@@ -51,6 +51,19 @@ def tracing() -> bool:
     return torch.compiler.is_compiling() or exporting()
 
 
+# Whether the CPU takes its own tuning: the valley test formed in float operations, passes in
+# strips, the quad loop, skipping's pair test, chunk sizes (PCF's too). Every other device takes the branches
+# tuned for the GPU, which give the same bits. The tests turn it off to run those branches on the
+# CPU (CI has no GPU).
+_CPU_TUNING = True
+
+
+def cpu_tuned(device: torch.device) -> bool:
+    """Whether the operators take the CPU's tuning on ``device`` (the CPU, unless the tests
+    turned it off), else the GPU's."""
+    return _CPU_TUNING and device.type == "cpu"
+
+
 # Thresholds are Python floats or 0-d tensors of the sources' dtype.
 Scalar = float | torch.Tensor
 ValleyEngine = Callable[[Sequence[torch.Tensor], ValleyPairs, int, Scalar, Scalar], torch.Tensor]
@@ -81,7 +94,7 @@ def rejection_factor(normals: torch.Tensor, accept_angle: float | torch.Tensor) 
     r = REJECTION_REACH
     padded = pad_edge(normals, r, r, r, r)
     n, _, h, w = normals.shape
-    if normals.device.type != "cpu" or tracing() or n * h * w <= _FACTOR_STRIP_PIXELS:
+    if not cpu_tuned(normals.device) or tracing() or n * h * w <= _FACTOR_STRIP_PIXELS:
         return rejection_factor_padded(padded, accept_angle)
     # On the CPU, strip by strip: the temporaries stay in cache (as the shift engine's strips);
     # each pixel's arithmetic is the same.
@@ -151,7 +164,7 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # On the CPU, comparisons that make bool tensors and bool-to-float adds run several times
     # slower than float arithmetic (18-23 us against 3-4 us at 144x192, torch 2.13), so there the
     # test is formed in floats: the same predicate, bit for bit (see _valley_indicator).
-    in_floats = units.device.type == "cpu" and not tracing()
+    in_floats = cpu_tuned(units.device) and not tracing()
     # A window below torch's parallel grain runs each operation on one core, and its cost is
     # mostly the operation's fixed overhead: then the four pairs of a gather location (or the
     # eight of two) go through every operation together.
@@ -350,7 +363,7 @@ def valley_units_shift(
     first = sources[0]
     n, h, w = first.shape[0], first.shape[-2] - 2 * reach, first.shape[-1] - 2 * reach
     units = torch.zeros(n, h, w, dtype=first.dtype, device=first.device)
-    if first.device.type != "cpu" or tracing() or n * h * w <= _CPU_STRIP_PIXELS:
+    if not cpu_tuned(first.device) or tracing() or n * h * w <= _CPU_STRIP_PIXELS:
         return _shift_sums(sources, pairs, reach, accept, reject, units, _window, (1, 2), h, w)
     for images, rows in _cpu_strips(n, h, w, _CPU_STRIP_PIXELS):
         # The strip's sources: its rows and ``reach`` rows either side (views, no copy).
@@ -465,7 +478,7 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
     stop = int(at.max()) + int(offsets.max()) + 2  # the last row's second texel, and one past it
     index_dtype = torch.int32 if 2 * stop < 2**31 else torch.int64
     chunk = at.shape[0] if chunk is None else chunk
-    in_floats = first.device.type == "cpu"
+    in_floats = cpu_tuned(first.device)
     # Pixels scattered over a large image would make a table many times their reads: they read
     # their texels one by one instead, each distinct pair once, where the table's four values a
     # texel would cost more than the loads it saves (_TABLE_TEXELS_PER_PIXEL), and where many

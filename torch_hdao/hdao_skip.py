@@ -20,6 +20,7 @@ from .hdao_engines import (
     Scalar,
     ValleyEngine,
     _valley_units_shift_last,
+    cpu_tuned,
     pad_edge,
     rejection_factor,
     rejection_factor_padded,
@@ -123,7 +124,7 @@ def _per_chunk(device: torch.device, side: int, span: int, channels: int = 1, cp
     unless given; the copies stay a few MB: 20 values a pixel at most, for 8x8 blocks at reach
     14); on a GPU, as many as keep the copy within ``_CHUNK_PIXELS_GPU`` values (twice a
     1920x1080 image), whatever the apron."""
-    if device.type == "cpu":
+    if cpu_tuned(device):
         return max(1, (_CHUNK_PIXELS if cpu_pixels is None else cpu_pixels) // (side * side))
     return max(1, _CHUNK_PIXELS_GPU // (channels * span * span))
 
@@ -380,7 +381,7 @@ def _texel_test(aprons: torch.Tensor, index: tuple[torch.Tensor, ...], hi: torch
     :func:`_tile_aprons`; ``hi``, ``lo``: those tiles' centre bounds), in chunks of bounded size."""
     passed = torch.zeros(index[0].numel(), dtype=torch.bool, device=aprons.device)
     # Four operations a texel instead of the engines' 800: on the CPU, chunks four times theirs.
-    chunk_pixels = 4 * _CHUNK_PIXELS if aprons.device.type == "cpu" else _CHUNK_PIXELS_GPU
+    chunk_pixels = 4 * _CHUNK_PIXELS if cpu_tuned(aprons.device) else _CHUNK_PIXELS_GPU
     per_chunk = max(1, chunk_pixels // aprons.shape[-1] ** 2)
     for start in range(0, index[0].numel(), per_chunk):
         chunk = tuple(i[start : start + per_chunk] for i in index)
@@ -535,7 +536,7 @@ def valley_units_skipping(
             (on the CPU), judged on a sample of them (see _PAIR_TEST), taken from their ``copies`` if given
             (span, span, n, NaN as -inf or +inf), else copied from ``views``."""
             n = squares_at[0].numel()
-            if device.type != "cpu" or not _PAIR_TEST or n * side * side < _PAIR_TEST_PIXELS:
+            if not cpu_tuned(device) or not _PAIR_TEST or n * side * side < _PAIR_TEST_PIXELS:
                 return False
             pick = torch.linspace(0, n - 1, min(n, max(1, _PAIR_SAMPLE_PIXELS // (side * side))),
                                   device=device).round().long()
@@ -583,7 +584,7 @@ def valley_units_skipping(
 
         # Rows of tiles most of whose tiles are active (between their first and last) are tested
         # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
-        dense_rows, strips = _dense_strips(active, tile, _TILE_CHUNK_PIXELS if device.type == "cpu" else None)
+        dense_rows, strips = _dense_strips(active, tile, _TILE_CHUNK_PIXELS if cpu_tuned(device) else None)
         accepted_image = None if accepted is None else accepted.permute(0, 1, 3, 2, 4).reshape(units.shape)
         strip_top_rows = True  # as _blocks_test, while that settles whole strips (noise)
         for bi, y0, y1, x0, x1 in strips:
@@ -686,7 +687,7 @@ def valley_units_skipping(
             bi, py, px = (torch.cat(parts) for parts in zip(*pixels))
             hp, wp = padded[0].shape[1:]
             sums = valley_units_at(padded, (bi * hp + py + reach) * wp + px + reach, pairs, accept, reject,
-                                   _PIXEL_CHUNK if device.type == "cpu" else _PIXEL_CHUNK_GPU)
+                                   _PIXEL_CHUNK if cpu_tuned(device) else _PIXEL_CHUNK_GPU)
             flat = (bi * units.shape[1] + py) * units.shape[2] + px
             if finish is not None:
                 sums = finish(sums, None if factor is None else factor.reshape(-1)[flat])

@@ -27,7 +27,7 @@ from .check import (
     check_same_batch_device_dtype,
 )
 from .depth import working_dtype
-from .hdao_engines import tracing
+from .hdao_engines import cpu_tuned, tracing
 
 __all__ = ["pcf", "PCF", "PCFStats", "filter_weights", "tap_weights", "samples_per_receiver", "METHODS", "KERNELS"]
 
@@ -492,7 +492,7 @@ def pcf(
         out_flat = vis.reshape(-1).clone()
         # On a GPU each chunk costs a launch per texel row and column: 1 Mi receivers a chunk there
         # (measured on the H100: 1080p 8x8 gather took 202 ms in 64 Ki chunks).
-        chunk = _CHUNK if uvz.device.type == "cpu" else _CHUNK_GPU
+        chunk = _CHUNK if cpu_tuned(uvz.device) else _CHUNK_GPU
         for start in range(0, filtered, chunk):
             sel = index[start : start + chunk]
             cbx, cby, cfx, cfy, czc = (t[sel] for t in flat)
