@@ -60,6 +60,14 @@ def test_pcf_bad_values_stay_local_and_finite():
     corner[0, :2, 5, 5] = torch.tensor([5.0, -5.0])
     assert out[0, 0, 5, 5] == pcf(bad_sm, corner, size=4)[0, 0, 5, 5]
     assert torch.equal(pcf(bad_sm, bad_uvz, size=4, skip=False), out)
+    # Local: every other receiver whose footprint (texels within 2 of its sample point at size 4)
+    # misses both bad texels, (3, 3) and (30, 30), is the clean map's answer.
+    texel = uvz[0, :2] * 32 - 0.5  # (x, y) of each receiver's sample point
+    far = torch.stack([(texel - c).abs().amax(0) > 4 for c in (3.0, 30.0)]).all(0)
+    far[[2, 5, 8], [2, 5, 8]] = False
+    assert far.sum() > 200 and (~far).sum() > 10
+    assert torch.equal(out[0, 0][far], clean[0, 0][far])
+    assert not torch.equal(out[0, 0], clean[0, 0])
 
 
 # --- edge shapes -----------------------------------------------------------------------------
