@@ -1,6 +1,5 @@
 """Kornia augmentations: kornia's conventions, and shadows where the analytic scene has them."""
 
-import math
 import pickle
 
 import kornia.augmentation as K

@@ -79,7 +79,6 @@ def run(height: int = 96, width: int = 128, near: float = 0.1) -> list[dict]:
     hit = scene.hit
     records = []
     g = torch.Generator().manual_seed(0)
-    g_noise = g
     smap = torch.rand(1, 1, 64, 64, generator=g, dtype=torch.float64)
     centres = (torch.arange(64, dtype=torch.float64) + 0.5) / 64
     vv, uu = torch.meshgrid(centres, centres, indexing="ij")
