@@ -80,7 +80,8 @@ _FACTOR_BAND_PIXELS = 1 << 17
 # where a 256 x 256 one took 4.7), and an apron value copied 1/50 of a pixel's pair loop
 # (_whole_tile_from), ~1.4 ns: 2**18 of them are about a run.
 _WHOLE_AS_BLOCKS_VALUES = 1 << 18
-# Where the blocks left to run hold at most _PIXELS_ALONE pixels, their pixels that pass the block
+# Where the blocks left to run hold at most _PIXELS_ALONE pixels (times the pattern's pairs over
+# its distinct pairs), their pixels that pass the block
 # test run alone (hdao_engines.valley_units_at), with the whole tiles' where those hold at most
 # _WHOLE_ALONE_PIXELS; each chunk of them runs _PIXEL_CHUNK pixels at most (about 40 B a pair and
 # pixel of temporaries: 13 MB at ring 4 on the CPU). Set by hand on the 2-core CPU (2026-12-17):
@@ -88,6 +89,12 @@ _WHOLE_AS_BLOCKS_VALUES = 1 << 18
 # and more in a run of few, and on the built-in scene a third of the blocks' pixels pass; at
 # 256x256 it leaves 114 blocks (7296 pixels), where their pixels alone took 0.85-0.9 of the time
 # (BENCHMARKS.md, session 18), at 512x512 335 (21440), where they were slower (a timing script).
+# Since session 21 a pixel alone tests each distinct pair once, and the blocks' runs all 80: the
+# limit grows by as much (timing script, 2026-12-18: pixels alone against blocks run, on the
+# built-in scene and the bench's scenes, took 0.77-0.96 of the time at 256x256, 0.86-0.91 at
+# 384x384 with 9-16 Ki blocks' pixels, 0.94-0.96 at 512x512 and 640x480 up to 21-27 Ki on the
+# built-in scene but 1.05-1.10 on scattered tiles there; at 1024x768, all 80 distinct, 0.99 at
+# 4.4 Ki and 1.07-1.38 from 8.6 Ki).
 _PIXELS_ALONE = 1 << 13
 _WHOLE_ALONE_PIXELS = 1 << 11
 _PIXEL_CHUNK = 1 << 12
@@ -422,7 +429,8 @@ def valley_units_skipping(
     whole tiles and the blocks are gathered over the strips and chunks and run in chunks of
     their own, copied again from the sources, so that no run of the engine is small (its cost
     per operation is mostly fixed below a few 10**4 pixels). Where the blocks left hold at most
-    ``_PIXELS_ALONE`` pixels, their pixels that pass the test run alone instead
+    ``_PIXELS_ALONE`` pixels (more where pattern pairs coincide, which a pixel alone tests once),
+    their pixels that pass the test run alone instead
     (:func:`~torch_hdao.hdao_engines.valley_units_at`, the same arithmetic): on the built-in
     scene at 256x256, a third of the blocks' pixels. Both look at the blocks' top rows
     first while that settles their tiles. On the CPU, before a run on copies, the pair test
@@ -644,7 +652,8 @@ def valley_units_skipping(
         # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
         # engine's cost on so few blocks is mostly its fixed cost per operation.
         pixels = []  # as (batch, row, column)
-        if 0 < sum(int(r[0].numel()) for r in rest) * block * block <= _PIXELS_ALONE:
+        alone_up_to = _PIXELS_ALONE * len(pairs) / len(distinct_pairs(pairs)[1])
+        if 0 < sum(int(r[0].numel()) for r in rest) * block * block <= alone_up_to:
             rest = []
             for near, tested, at, whole in passing:
                 alone = ~whole if tested is None else ~whole[tested]
