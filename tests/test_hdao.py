@@ -558,7 +558,7 @@ def test_gpu_tuning_on_cpu_equals_cpu_tuning(monkeypatch, fresh_seed, scene):
         depth = bench.noise_tiles_depth(0.3, 256, 256, seed=seed).float()
     else:
         depth = bench.spheres_depth(0.07, 256, 256, seed=seed).float()
-    want, cpu_stats = hdao(depth, normals=normals, skip=False, return_stats=True)
+    want = hdao(depth, normals=normals, skip=False)
     assert (want < 1).any() and (want == 1).any()
     monkeypatch.setattr(E, "_CPU_TUNING", False)
     ao, stats = hdao(depth, normals=normals, return_stats=True)

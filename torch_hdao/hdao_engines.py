@@ -52,9 +52,9 @@ def tracing() -> bool:
 
 
 # Whether the CPU takes its own tuning: the valley test formed in float operations, passes in
-# strips, the quad loop, skipping's pair test, chunk sizes (PCF's too). Every other device takes the branches
-# tuned for the GPU, which give the same bits. The tests turn it off to run those branches on the
-# CPU (CI has no GPU).
+# strips, the quad loop, skipping's pair test, chunk sizes (PCF's too). Every other device takes
+# the branches tuned for the GPU, which give the same bits. The tests turn it off to run those
+# branches on the CPU (CI has no GPU).
 _CPU_TUNING = True
 
 
