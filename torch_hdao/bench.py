@@ -183,77 +183,78 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
     for shape_index, (b, h, w) in enumerate(shapes):
         first = shape_index == 0
         scene = scenes.render(h, w, seed=0, dtype=torch.float64)
-        gt, gt_rmse = scene_ground_truth(scene, rays=GT_RAYS, max_distance=GT_DISTANCE, cache_dir=cache)
-        gt_b = gt.to(device).expand(b, 1, h, w)
-        depth64 = scene.depth.to(device).expand(b, 1, h, w).contiguous()
-        normals64 = scene.normals.to(device).expand(b, 3, h, w).contiguous()
-        z64 = scene.camera_z.to(device).expand(b, 1, h, w).contiguous()
-        k64 = scene.intrinsics.to(device).expand(b, 3, 3)
-        near, far = scene.near, scene.far
-        for normals in (False, True):
-            for rings in rings_list:
-                exact_cache: dict[Any, torch.Tensor] = {}
-                flips = functools.partial(scene_flips, scene, rings, normals)
-                if device.type != "cuda":  # the reduced test runs on CUDA only; its flip rate anywhere
-                    configs.append(Config("hdao", "reduced-flips", None, None, (b, h, w), torch.float32, False,
-                                          rings=rings, normals=normals, flips=flips))
+        if not args.pcf_only:  # (the ground truth, HDAO, SSAO and the blur baseline)
+            gt, gt_rmse = scene_ground_truth(scene, rays=GT_RAYS, max_distance=GT_DISTANCE, cache_dir=cache)
+            gt_b = gt.to(device).expand(b, 1, h, w)
+            depth64 = scene.depth.to(device).expand(b, 1, h, w).contiguous()
+            normals64 = scene.normals.to(device).expand(b, 3, h, w).contiguous()
+            z64 = scene.camera_z.to(device).expand(b, 1, h, w).contiguous()
+            k64 = scene.intrinsics.to(device).expand(b, 3, 3)
+            near, far = scene.near, scene.far
+            for normals in (False, True):
+                for rings in rings_list:
+                    exact_cache: dict[Any, torch.Tensor] = {}
+                    flips = functools.partial(scene_flips, scene, rings, normals)
+                    if device.type != "cuda":  # the reduced test runs on CUDA only; its flip rate anywhere
+                        configs.append(Config("hdao", "reduced-flips", None, None, (b, h, w), torch.float32, False,
+                                              rings=rings, normals=normals, flips=flips))
 
-                def exact(dtype, rings=rings, normals=normals, exact_cache=exact_cache, depth64=depth64,
-                          normals64=normals64, near=near, far=far):
-                    """float64 evaluation of the same (dtype-rounded) inputs: the computation's error."""
-                    if dtype not in exact_cache:
-                        d = depth64.to(dtype).double()
-                        n = normals64.to(dtype).double() if normals else None
-                        exact_cache[dtype] = hdao(d, normals=n, rings=rings, near=near, far=far, engine="shift")
-                    return exact_cache[dtype]
+                    def exact(dtype, rings=rings, normals=normals, exact_cache=exact_cache, depth64=depth64,
+                              normals64=normals64, near=near, far=far):
+                        """float64 evaluation of the same (dtype-rounded) inputs: the computation's error."""
+                        if dtype not in exact_cache:
+                            d = depth64.to(dtype).double()
+                            n = normals64.to(dtype).double() if normals else None
+                            exact_cache[dtype] = hdao(d, normals=n, rings=rings, near=near, far=far, engine="shift")
+                        return exact_cache[dtype]
 
-                for engine in hdao_engines:
-                    for dtype in dtypes:
-                        if engine == "triton-reduced" and dtype != torch.float32:
-                            continue
-                        for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first, dtype=dtype):
-                            if compiled and args.quick and (engine != "shift" or dtype != torch.float32):
-                                continue  # --quick compiles one engine: under a minute from cold caches
-                            if compiled and engine.startswith("triton"):  # hdao refuses it under torch.compile
-                                configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled,
-                                                      rings=rings, normals=normals,
-                                                      extra={"skipped": "engine='triton' is a compiled kernel: "
-                                                             "torch.compile refuses it"}))
+                    for engine in hdao_engines:
+                        for dtype in dtypes:
+                            if engine == "triton-reduced" and dtype != torch.float32:
                                 continue
-                            if engine == "unfold" and b * h * w * 160 * 4 * 6 > args.memory_limit_gb * 2**30:
-                                configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled, rings=rings,
-                                                      normals=normals, extra={"skipped": "unfold stack over --memory-limit-gb"}))
-                                continue
-                            d, n = depth64.to(dtype), normals64.to(dtype)
-                            base = hdao
-                            if compiled:
-                                base = torch.compile(hdao, fullgraph=True, dynamic=False)
+                            for compiled in compiled_modes(rings=rings, normals=normals, first_shape=first, dtype=dtype):
+                                if compiled and args.quick and (engine != "shift" or dtype != torch.float32):
+                                    continue  # --quick compiles one engine: under a minute from cold caches
+                                if compiled and engine.startswith("triton"):  # hdao refuses it under torch.compile
+                                    configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled,
+                                                          rings=rings, normals=normals,
+                                                          extra={"skipped": "engine='triton' is a compiled kernel: "
+                                                                 "torch.compile refuses it"}))
+                                    continue
+                                if engine == "unfold" and b * h * w * 160 * 4 * 6 > args.memory_limit_gb * 2**30:
+                                    configs.append(Config("hdao", engine, None, None, (b, h, w), dtype, compiled, rings=rings,
+                                                          normals=normals, extra={"skipped": "unfold stack over --memory-limit-gb"}))
+                                    continue
+                                d, n = depth64.to(dtype), normals64.to(dtype)
+                                base = hdao
+                                if compiled:
+                                    base = torch.compile(hdao, fullgraph=True, dynamic=False)
 
-                            reduced = engine == "triton-reduced"
+                                reduced = engine == "triton-reduced"
 
-                            def fn(base=base, d=d, n=n, rings=rings, normals=normals, near=near, far=far,
-                                   engine="triton" if reduced else engine, precision="reduced" if reduced else "exact"):
-                                return base(d, normals=n if normals else None, rings=rings, near=near, far=far, engine=engine,
-                                            precision=precision)
+                                def fn(base=base, d=d, n=n, rings=rings, normals=normals, near=near, far=far,
+                                       engine="triton" if reduced else engine, precision="reduced" if reduced else "exact"):
+                                    return base(d, normals=n if normals else None, rings=rings, near=near, far=far, engine=engine,
+                                                precision=precision)
 
-                            configs.append(Config("hdao", engine, fn, lambda dtype=dtype, exact=exact: exact(dtype),
-                                                  (b, h, w), dtype, compiled, rings=rings,
-                                                  normals=normals, gt=gt_b, extra={"gt_own_rmse": gt_rmse},
-                                                  flips=flips if reduced else None))
-        for samples in (8, 16, 32):
-            def fn(samples=samples, z32=z64.float(), k32=k64.float()):
-                return ssao(z32, k32, samples=samples, radius=GT_DISTANCE)
+                                configs.append(Config("hdao", engine, fn, lambda dtype=dtype, exact=exact: exact(dtype),
+                                                      (b, h, w), dtype, compiled, rings=rings,
+                                                      normals=normals, gt=gt_b, extra={"gt_own_rmse": gt_rmse},
+                                                      flips=flips if reduced else None))
+            for samples in (8, 16, 32):
+                def fn(samples=samples, z32=z64.float(), k32=k64.float()):
+                    return ssao(z32, k32, samples=samples, radius=GT_DISTANCE)
 
-            configs.append(Config("ssao", f"sphere{samples}", fn, None, (b, h, w), torch.float32, False,
-                                  gt=gt_b, extra={"samples": samples, "gt_own_rmse": gt_rmse}))
-        image = scene.albedo.to(device).expand(b, 3, h, w).contiguous().float()
+                configs.append(Config("ssao", f"sphere{samples}", fn, None, (b, h, w), torch.float32, False,
+                                      gt=gt_b, extra={"samples": samples, "gt_own_rmse": gt_rmse}))
+            image = scene.albedo.to(device).expand(b, 3, h, w).contiguous().float()
 
-        def blur(image=image):
-            from kornia.filters import gaussian_blur2d
+            def blur(image=image):
+                from kornia.filters import gaussian_blur2d
 
-            return gaussian_blur2d(image, (11, 11), (2.0, 2.0))
+                return gaussian_blur2d(image, (11, 11), (2.0, 2.0))
 
-        configs.append(Config("baseline", "kornia.gaussian_blur2d_11x11", blur, None, (b, h, w), torch.float32, False))
+            configs.append(Config("baseline", "kornia.gaussian_blur2d_11x11", blur, None, (b, h, w), torch.float32, False))
         # PCF on the scene's shadow map, receivers from the camera.
         light = scenes.default_light_view_proj()
         sm64 = scenes.render_shadow_map(scene, light, size=1024 if h >= 480 else 256, dtype=torch.float64).to(device)
@@ -448,10 +449,10 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     workers = _start_warm_workers(args) if args.jobs > 1 and args.warm_part is None else []
     only = args.augment_only or args.skip_only
     configs = [] if only else build_configs(args, device, cache)
-    if not args.augment_only:
+    if not args.augment_only and not args.pcf_only:
         shapes = args.skip_shapes or ([(1, 144, 192)] if args.quick else [(1, 1080, 1920)])
         configs += skip_configs(device, shapes)
-    if not args.quick and not args.skip_only:
+    if not args.quick and not args.skip_only and not args.pcf_only:
         configs += augment_configs(device)
     records = []
     try:
@@ -812,6 +813,8 @@ def main(argv: list[str] | None = None) -> int:
                         "(the whole matrix), first-shape (every float32 configuration and, in half precision, ring 4, "
                         "at 640x480), few (ring 4 depth only and PCF 8x8 Gaussian gather, every shape), none")
     p.add_argument("--augment-only", action="store_true", help="only the augmentation throughput (640x480, batch 8)")
+    p.add_argument("--pcf-only", action="store_true",
+                   help="only PCF, every method, size and kernel, at the matrix's shapes (with --quick its one)")
     p.add_argument("--skip-only", action="store_true",
                    help="only the skipping sweep (HDAO with and without skip=True against the active fraction)")
     p.add_argument("--skip-shapes", type=_shapes, default=None, metavar="BxHxW[,BxHxW...]",
