@@ -81,7 +81,7 @@ def test_quick_writes_well_formed_output(tmp_path):
         (e, d) for e in ("shift", "index", "unfold") for d in ("float32", "float16")}
     assert {r["variant"] for r in ran if r["op"] == "hdao" and r["compiled"]} == {"shift"}
     assert all(r["first_call_ms"] > 0 for r in ran)
-    assert {r["variant"] for r in ran if r["op"] == "pcf"} == {"reference", "decomposed", "gather"}
+    assert {r["variant"] for r in ran if r["op"] == "pcf"} == {"reference", "decomposed", "gather", "fused"}
     assert {r["op"] for r in ran} == {"hdao", "pcf", "ssao", "baseline"}
     for r in ran:
         assert r["time_ms"] > 0 and r["peak_mem_mb"] >= 0

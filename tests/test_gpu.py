@@ -173,5 +173,8 @@ def test_pcf_triton_matches_reference(size, kind):
                 torch.testing.assert_close(got.cpu().double(), want_inner, rtol=0, atol=1e-6)
         finally:
             TK.PCF_INSIDE = default_inside
+    # The torch methods' fused form on CUDA (its GPU chunk size).
+    got = pcf(sm32.cuda(), uvz32.cuda(), size=size, depth_bias=0.003, method="fused", **opts)
+    torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-5)
     _, stats = pcf(sm32.cuda(), uvz32.cuda(), size=size, return_stats=True, **opts)
     assert stats.method == "triton"

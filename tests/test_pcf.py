@@ -10,7 +10,7 @@ from reference import gaussian_taps, pcf_reference, receiver_plane_slopes
 from torch_hdao import PCF, pcf
 from torch_hdao.pcf import samples_per_receiver
 
-METHODS = ["reference", "decomposed", "gather", "auto"]
+METHODS = ["reference", "decomposed", "gather", "fused", "auto"]
 
 
 def _random_case(seed, size, b=2, hs=23, ws=31, h=9, w=13, dtype=torch.float64):
@@ -57,7 +57,7 @@ def test_every_method_matches_reference(size, kind, fresh_seed):
             torch.testing.assert_close(got32.double(), want32, rtol=0, atol=1e-5, msg=f"f32 {method} skip={skip}")
 
 
-@pytest.mark.parametrize("method", ["reference", "decomposed", "gather"])
+@pytest.mark.parametrize("method", ["reference", "decomposed", "gather", "fused"])
 def test_large_map_float32_positions(method, fresh_seed):
     """On a 2048 map float32 u * Ws alone would misplace receivers by 1e-4 texel."""
     g = torch.Generator().manual_seed(fresh_seed)
@@ -75,7 +75,7 @@ def test_skip_identical_and_reported(fresh_seed):
     uvz = torch.cat([torch.rand(1, 2, 40, 40, generator=g), torch.full((1, 1, 40, 40), 0.5)], 1)
     uvz[:, 2, :10] = 0.2  # in front of every texel
     uvz[:, 2, 10:20] = 0.9  # behind every texel
-    for method in ["reference", "decomposed", "gather"]:
+    for method in ["reference", "decomposed", "gather", "fused"]:
         full = pcf(sm, uvz, size=8, kernel="gaussian", method=method, skip=False)
         fast, stats = pcf(sm, uvz, size=8, kernel="gaussian", method=method, return_stats=True)
         torch.testing.assert_close(fast, full, rtol=0, atol=1e-6)
@@ -115,10 +115,14 @@ def test_straight_shadow_edge_ramp(size):
 @pytest.mark.parametrize("size", [2, 5, 8, 16])
 @pytest.mark.parametrize("method, kernel", [("reference", "uniform"), ("reference", "gaussian"),
                                             ("decomposed", "uniform"), ("decomposed", "gaussian"),
-                                            ("gather", "uniform"), ("gather", "gaussian")])
+                                            ("gather", "uniform"), ("gather", "gaussian"),
+                                            ("fused", "uniform"), ("fused", "gaussian")])
 def test_sample_counts_are_real(monkeypatch, size, method, kernel):
-    calls = {"bilinear": 0, "gather": 0}
-    real_b, real_g = sampling.bilinear_cmp, sampling.gather_cmp
+    """The texture operations each method takes per receiver, counted: bilinear samples, Gathers,
+    or, for "fused", one N x N footprint read per receiver (the texels of ceil(N/2)^2 Gathers)."""
+    calls = {"bilinear": 0, "gather": 0, "footprint": 0}
+    footprints = set()
+    real_b, real_g, real_f = sampling.bilinear_cmp, sampling.gather_cmp, sampling.footprint_cmp
 
     def count_b(*a, **k):
         calls["bilinear"] += 1
@@ -128,18 +132,51 @@ def test_sample_counts_are_real(monkeypatch, size, method, kernel):
         calls["gather"] += 1
         return real_g(*a, **k)
 
+    def count_f(windows, start, z):
+        calls["footprint"] += start.numel()  # receivers whose footprints this call reads
+        footprints.add(tuple(windows.shape[1:]))
+        return real_f(windows, start, z)
+
     monkeypatch.setattr(sampling, "bilinear_cmp", count_b)
     monkeypatch.setattr(sampling, "gather_cmp", count_g)
+    monkeypatch.setattr(sampling, "footprint_cmp", count_f)
     sm, uvz, _ = _random_case(0, size, b=1)
     _, stats = pcf(sm, uvz, size=size, kernel=kernel, method=method, skip=False, return_stats=True)
     half = math.ceil(size / 2)
-    want = {"reference": (size - 1) ** 2, "gather": half * half,
+    want = {"reference": (size - 1) ** 2, "gather": half * half, "fused": half * half,
             "decomposed": half * half if kernel == "uniform" else half * (size - 1)}[method]
-    used = calls["gather"] if method == "gather" else calls["bilinear"]
-    assert used == want == stats.samples_per_receiver == samples_per_receiver(size, method, kernel == "uniform")
-    assert calls["bilinear" if method == "gather" else "gather"] == 0
+    assert want == stats.samples_per_receiver == samples_per_receiver(size, method, kernel == "uniform")
+    if method == "fused":
+        assert calls["footprint"] == stats.receivers and footprints == {(size, size)}
+    else:
+        assert calls["gather" if method == "gather" else "bilinear"] == want
+    assert sum(n > 0 for n in calls.values()) == 1  # no other texture operation
     if size == 8:
-        assert want == {"reference": 49, "gather": 16, "decomposed": 16 if kernel == "uniform" else 28}[method]
+        assert want == {"reference": 49, "gather": 16, "fused": 16,
+                        "decomposed": 16 if kernel == "uniform" else 28}[method]
+
+
+@pytest.mark.parametrize("size", [2, 7, 8])
+def test_fused_chunks_match_reference(monkeypatch, size, fresh_seed):
+    """The fused method in chunks of five receivers and in the GPU's chunk size (its GPU branch
+    run on the CPU): each chunk's footprints and sums are its receivers' own, so the output is
+    the reference's whatever the chunking, on two batch elements with receivers beyond the map."""
+    import sys
+
+    from torch_hdao import hdao_engines as E
+
+    pcf_module = sys.modules["torch_hdao.pcf"]  # (the package exports the function under that name)
+    sm, uvz, bias = _random_case(fresh_seed + size, size)
+    want = pcf_reference(sm, uvz, size, gaussian_taps(size), bias)
+    whole = pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=bias, method="fused", skip=False)
+    torch.testing.assert_close(whole, want, rtol=0, atol=1e-9)
+    monkeypatch.setattr(pcf_module, "_FUSED_TEXELS", 5 * size * size)
+    chunked = pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=bias, method="fused", skip=False)
+    monkeypatch.setattr(E, "_CPU_TUNING", False)
+    gpu_chunks = pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=bias, method="fused", skip=False)
+    for got in (chunked, gpu_chunks):  # (a matrix product may sum in another order at another size)
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-9)
+        torch.testing.assert_close(got, whole, rtol=0, atol=1e-12)
 
 
 def test_receiver_plane_bias_removes_acne_on_a_tilted_receiver():
@@ -155,7 +192,7 @@ def test_receiver_plane_bias_removes_acne_on_a_tilted_receiver():
     biased = pcf(sm, uvz, size=8, method="reference", receiver_plane_bias=True, depth_bias=1e-9)
     assert plain.mean() < 0.7
     torch.testing.assert_close(biased, torch.ones_like(biased), rtol=0, atol=1e-9)
-    for method in ["decomposed", "gather"]:
+    for method in ["decomposed", "gather", "fused"]:
         torch.testing.assert_close(pcf(sm, uvz, size=8, method=method, receiver_plane_bias=True, depth_bias=1e-9),
                                    biased, rtol=0, atol=1e-9)
 
@@ -170,7 +207,7 @@ def test_receiver_plane_bias_matches_reference(size, fresh_seed):
     z = 0.3 + 0.3 * xs + 0.2 * ys + 0.05 * torch.sin(7 * xs)
     uvz = torch.stack([xs + 0.01 * ys, ys, z])[None]
     want = pcf_reference(sm, uvz, size, gaussian_taps(size), 0.01, plane_bias=receiver_plane_slopes(uvz))
-    for method in ["reference", "decomposed", "gather"]:
+    for method in ["reference", "decomposed", "gather", "fused"]:
         for skip in (True, False):
             got = pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=0.01, receiver_plane_bias=True,
                       method=method, skip=skip)

@@ -270,7 +270,7 @@ def build_configs(args: argparse.Namespace, device: torch.device, cache: Path) -
                                                depth_bias=2e-4, method="reference", skip=False)
                     return exact_cache["v"]
 
-                methods = ["reference", "decomposed", "gather"] + (["triton"] if device.type == "cuda" else [])
+                methods = ["reference", "decomposed", "gather", "fused"] + (["triton"] if device.type == "cuda" else [])
                 for method in methods:
                     for compiled in compiled_modes(size=size, method=method, kernel=kernel, first_shape=first):
                         if compiled and method == "triton":  # pcf refuses it under torch.compile

@@ -31,12 +31,17 @@ from .hdao_engines import cpu_tuned, tracing
 
 __all__ = ["pcf", "PCF", "PCFStats", "filter_weights", "tap_weights", "samples_per_receiver", "METHODS", "KERNELS"]
 
-METHODS = ("auto", "reference", "decomposed", "gather", "triton")
+METHODS = ("auto", "reference", "decomposed", "gather", "fused", "triton")
 KERNELS = ("uniform", "gaussian")
 # Receivers filtered per chunk: bounds the per-receiver temporaries (about 2 (N + 1) int64 index
 # vectors) whatever the image size.
 _CHUNK = 1 << 16
 _CHUNK_GPU = 1 << 20
+# The fused method's footprint texels per chunk (its temporaries are a few values a texel): on the
+# 2-core CPU 16 Ki receivers of 8x8 ran 1.1 times faster than 4 Ki and 1.25 times faster than 64 Ki
+# (1024x768 receivers, 2026-12-18).
+_FUSED_TEXELS = 1 << 20
+_FUSED_TEXELS_GPU = 1 << 24
 
 
 @dataclass(frozen=True)
@@ -48,7 +53,8 @@ class PCFStats:
         filtered: receivers the filter ran on; the others were answered 1 or 0 from the min and
             max of their footprint (``skip=True``) or were NaN (answered 1).
         method: the method that ran.
-        samples_per_receiver: bilinear samples or gathers per filtered receiver.
+        samples_per_receiver: bilinear samples or gathers per filtered receiver (for "fused" and
+            "triton", which read the footprint's texels once, the gathers those texels make).
     """
 
     receivers: int
@@ -91,7 +97,7 @@ def samples_per_receiver(size: int, method: str, separable: bool) -> int:
         return (size - 1) ** 2
     if method == "decomposed":
         return half * half if separable else half * (size - 1)
-    return half * half
+    return half * half  # "gather", and "fused" and "triton": the same texels, each read once
 
 
 def _resolve_method(method: str, separable: bool, device: torch.device | None = None,
@@ -114,8 +120,12 @@ def _resolve_method(method: str, separable: bool, device: torch.device | None = 
             and dtype != torch.float64):
         if TK.available():
             return "triton"
-    # Separable weights: (N/2)^2 bilinear samples, the fewest loads and no per-texel weights.
-    # Unique weights: (N/2)^2 gathers beat (N/2)(N-1) bilinear samples.
+    if not tracing():
+        # Each footprint texel read once, as one window of the padded map, and the weights in one
+        # product: on the 2-core CPU 0.49-0.74 of the faster of "decomposed" and "gather" at 8x8,
+        # 0.30-0.55 at 16x16, 0.77-0.96 at 4x4, within 14% either way at 2x2 (BENCHMARKS.md).
+        return "fused"
+    # Traced graphs filter in _filter_traced's form whatever the method; this names it.
     return "decomposed" if separable else "gather"
 
 
@@ -259,6 +269,38 @@ def _filter_chunk(texels, rows, cols, fx, fy, zc, W: list[list[float]], method: 
     return acc
 
 
+@functools.lru_cache(maxsize=64)
+def _footprint_matrix(W: tuple[tuple[float, ...], ...], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The fused method's weights: (N * N, 4), column ``2 dy + dx`` the tap weights ``W[y - dy][x
+    - dx]`` of footprint texel (x, y) (0 outside W), so that a texel's weight ``t`` (PCF.md) is
+    ``sum over (dy, dx) of g_dy(fy) g_dx(fx) W[y - dy][x - dx]`` with ``g_0(f) = 1 - f``, ``g_1(f) = f``."""
+    taps = len(W)
+    size = taps + 1
+
+    def w(y: int, x: int) -> float:
+        return W[y][x] if 0 <= y < taps and 0 <= x < taps else 0.0
+
+    columns = [[w(y - dy, x - dx) for y in range(size) for x in range(size)] for dy in (0, 1) for dx in (0, 1)]
+    return torch.tensor(columns, dtype=dtype, device=device).t().contiguous()
+
+
+def _filter_fused(windows: torch.Tensor, start: torch.Tensor, fx: torch.Tensor, fy: torch.Tensor, zc: torch.Tensor,
+                  weights: torch.Tensor, plane: tuple[list[torch.Tensor], list[torch.Tensor]] | None) -> torch.Tensor:
+    """Σ w * taps for one chunk of receivers (not yet divided by Σ w), every footprint texel read
+    once (:func:`~torch_hdao.pcf_sampling.footprint_cmp`) and weighted by ``t``: the footprints'
+    comparisons (R, N * N) times :func:`_footprint_matrix` give four sums a receiver, which its
+    bilinear fractions blend. ``plane``: as for :func:`_filter_chunk`."""
+    size = windows.shape[-1]
+    if plane is None:
+        z = zc[:, None, None]
+    else:  # texel (x, y) against (zc + dzx[x]) + dzy[y], as the other methods round it
+        dzx, dzy = (torch.stack(offsets[:size], 1) for offsets in plane)
+        z = (zc[:, None] + dzx)[:, None, :] + dzy[:, :, None]
+    sums = S.footprint_cmp(windows, start, z).view(-1, size * size) @ weights  # (R, 4)
+    gx0, gx1, gy0, gy1 = 1 - fx, fx, 1 - fy, fy
+    return gy0 * (gx0 * sums[:, 0] + gx1 * sums[:, 1]) + gy1 * (gx0 * sums[:, 2] + gx1 * sums[:, 3])
+
+
 def _filter_traced(texels, bx, by, fx, fy, zc, W: list[list[float]], hs: int, ws: int, plane) -> torch.Tensor:
     """Σ w * taps for every receiver at once, in the compact form used inside traced graphs.
 
@@ -352,12 +394,15 @@ def pcf(
                    (Gaussian, explicit weights)  the N-1 tap rows merged horizontally
     "gather"       ceil(N/2)^2 Gather-compare    each texel weighted by w convolved with the
                                                  bilinear fractions
-    "triton"       (N)^2 texel reads, fused     CUDA: uvz in, visibility out in one kernel,
+    "fused"        N^2 texel reads (the texels   every footprint texel read once, as one N x N
+                   of ceil(N/2)^2 gathers)       window of the edge-padded map, and weighted
+                                                 by t: four sums a receiver from one matrix
+                                                 product, blended by its fractions
+    "triton"       N^2 texel reads, fused        CUDA: uvz in, visibility out in one kernel,
                                                  every footprint texel read once and weighted
                                                  by t (float32 data; float64 refused)
     "auto"                                       "triton" on CUDA when Triton imports (and no
-                                                 receiver-plane bias), else "decomposed" for
-                                                 uniform and "gather" for unique weights
+                                                 receiver-plane bias), else "fused"
     ============== ============================ ==========================================
 
     For odd N the last texel of each axis pairs with a zero weight, hence ``ceil(N/2)``.
@@ -386,7 +431,8 @@ def pcf(
             list; overrides ``kernel``.
         depth_bias: subtracted from z before comparing (``z - bias <= texel`` lights).
         receiver_plane_bias: add the receiver-plane depth bias (see above).
-        method: ``"reference"``, ``"decomposed"``, ``"gather"``, ``"triton"`` or ``"auto"`` (table above).
+        method: ``"reference"``, ``"decomposed"``, ``"gather"``, ``"fused"``, ``"triton"`` or ``"auto"``
+            (table above).
         skip: answer receivers whose compare depths are ``<=`` every texel of their footprint (1)
             or ``>`` every texel (0) from min/max-pooled maps, without filtering. Same output as
             ``skip=False`` (up to the last bit of the normalisation). ``"triton"`` bounds the
@@ -487,24 +533,39 @@ def pcf(
     index = todo.reshape(-1).nonzero()[:, 0]
     filtered = int(index.numel())
     if filtered:
-        batch_offset = (torch.arange(b, device=uvz.device) * (hs * ws)).view(b, 1, 1).expand(b, h, w).reshape(-1)
+        batch = torch.arange(b, device=uvz.device).view(b, 1, 1).expand(b, h, w).reshape(-1)
         flat = [t.reshape(-1) for t in (bx, by, fx, fy, zc)]
         out_flat = vis.reshape(-1).clone()
         # On a GPU each chunk costs a launch per texel row and column: 1 Mi receivers a chunk there
         # (measured on the H100: 1080p 8x8 gather took 202 ms in 64 Ki chunks).
         chunk = _CHUNK if cpu_tuned(uvz.device) else _CHUNK_GPU
+        if method == "fused":
+            # The maps padded by N - 1 texels of their edges, so that every footprint is one N x N
+            # window whatever its position (a first texel clamped to [-(N - 1), extent - 1]
+            # reads the edge-clamped texels, as beyond that every texel is the edge's).
+            pad = size - 1
+            padded = F.pad(shadow_map.to(work), (pad, pad, pad, pad), mode="replicate").reshape(-1)
+            hp, wp = hs + 2 * pad, ws + 2 * pad
+            windows = padded.as_strided((padded.numel() - pad * (wp + 1), size, size), (1, wp, 1))
+            weights = _footprint_matrix(tuple(map(tuple, W)), work, uvz.device)
+            texels_per_chunk = _FUSED_TEXELS if cpu_tuned(uvz.device) else _FUSED_TEXELS_GPU
+            chunk = max(1, texels_per_chunk // (size * size))
         for start in range(0, filtered, chunk):
             sel = index[start : start + chunk]
             cbx, cby, cfx, cfy, czc = (t[sel] for t in flat)
-            off = batch_offset[sel]
-            rows = [off + (cby + j).clamp(0, hs - 1) * ws for j in range(size + 1)]
-            cols = [(cbx + i).clamp(0, ws - 1) for i in range(size + 1)]
             plane = None
             if receiver_plane_bias:
                 slope_x, slope_y = (t.reshape(-1)[sel] for t in slopes)
                 plane = ([_plane_offset(i, half_span, cfx, slope_x) for i in range(size + 1)],
                          [_plane_offset(j, half_span, cfy, slope_y) for j in range(size + 1)])
-            acc = _filter_chunk(texels, rows, cols, cfx, cfy, czc, W, method, separable, plane)
+            if method == "fused":
+                corner = (batch[sel] * hp + cby.clamp(-pad, hs - 1) + pad) * wp + cbx.clamp(-pad, ws - 1) + pad
+                acc = _filter_fused(windows, corner, cfx, cfy, czc, weights, plane)
+            else:
+                off = batch[sel] * (hs * ws)
+                rows = [off + (cby + j).clamp(0, hs - 1) * ws for j in range(size + 1)]
+                cols = [(cbx + i).clamp(0, ws - 1) for i in range(size + 1)]
+                acc = _filter_chunk(texels, rows, cols, cfx, cfy, czc, W, method, separable, plane)
             out_flat[sel] = acc * inv_total
         vis = out_flat.view(b, h, w)
     out = vis[:, None].to(uvz.dtype)
