@@ -68,7 +68,7 @@ PCF_CASES = [  # N = 2, 8, 15 x uniform / Gaussian / explicit x every method, co
     (2, "uniform", "reference"), (2, "gaussian", "gather"), (2, "explicit", "decomposed"),
     (8, "uniform", "decomposed"), (8, "gaussian", "decomposed"), (8, "explicit", "gather"),
     (8, "gaussian", "reference"), (15, "uniform", "gather"), (15, "explicit", "reference"),
-    (15, "gaussian", "auto"),
+    (15, "gaussian", "auto"), (8, "explicit", "fused"),
 ]
 
 

@@ -45,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--weights", type=Path, default=None, help="explicit (N-1, N-1) tap weights, .npy or whitespace text")
     c.add_argument("--depth-bias", type=float, default=0.0)
     c.add_argument("--receiver-plane-bias", action="store_true")
-    c.add_argument("--method", default="auto", choices=["auto", "reference", "decomposed", "gather"])
+    c.add_argument("--method", default="auto", choices=["auto", "reference", "decomposed", "gather", "fused"])
     common(c)
     return p
 
