@@ -156,6 +156,16 @@ def test_sample_counts_are_real(monkeypatch, size, method, kernel):
                         "decomposed": 16 if kernel == "uniform" else 28}[method]
 
 
+def test_auto_on_the_cpu():
+    """"auto" on the CPU: the fused method from N = 3 up; at N = 2, where one bilinear sample or
+    gather reads the whole footprint, that sample."""
+    sm, uvz, _ = _random_case(5, 3)
+    for size, kernel, want in [(2, "uniform", "decomposed"), (2, "gaussian", "gather"), (3, "uniform", "fused"),
+                               (8, "gaussian", "fused")]:
+        _, stats = pcf(sm.float(), uvz.float(), size=size, kernel=kernel, return_stats=True)
+        assert stats.method == want, (size, kernel)
+
+
 @pytest.mark.parametrize("size", [2, 7, 8])
 def test_fused_chunks_match_reference(monkeypatch, size, fresh_seed):
     """The fused method in chunks of five receivers and in the GPU's chunk size (its GPU branch

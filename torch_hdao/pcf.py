@@ -101,7 +101,7 @@ def samples_per_receiver(size: int, method: str, separable: bool) -> int:
 
 
 def _resolve_method(method: str, separable: bool, device: torch.device | None = None,
-                    receiver_plane_bias: bool = False, dtype: torch.dtype | None = None) -> str:
+                    receiver_plane_bias: bool = False, dtype: torch.dtype | None = None, size: int = 8) -> str:
     if method == "triton":
         if tracing():
             raise ValueError("method='triton' does not compile or export (a Triton kernel is not an export op); "
@@ -120,12 +120,14 @@ def _resolve_method(method: str, separable: bool, device: torch.device | None = 
             and dtype != torch.float64):
         if TK.available():
             return "triton"
-    if not tracing():
+    if not tracing() and size > 2:
         # Each footprint texel read once, as one window of the padded map, and the weights in one
         # product: on the 2-core CPU 0.49-0.74 of the faster of "decomposed" and "gather" at 8x8,
-        # 0.30-0.55 at 16x16, 0.77-0.96 at 4x4, within 14% either way at 2x2 (BENCHMARKS.md).
+        # 0.30-0.55 at 16x16, 0.77-0.96 at 4x4 (BENCHMARKS.md), 0.81-0.96 at 3x3 (a timing
+        # script); at 2x2, where one bilinear sample reads the whole footprint, 0.89-1.14 (1.05
+        # the median of eight rows), so there the sample it is. Traced graphs filter in
+        # _filter_traced's form whatever the method; the name below is the eager choice.
         return "fused"
-    # Traced graphs filter in _filter_traced's form whatever the method; this names it.
     return "decomposed" if separable else "gather"
 
 
@@ -402,7 +404,8 @@ def pcf(
                                                  every footprint texel read once and weighted
                                                  by t (float32 data; float64 refused)
     "auto"                                       "triton" on CUDA when Triton imports (and no
-                                                 receiver-plane bias), else "fused"
+                                                 receiver-plane bias), else "fused", but for N = 2
+                                                 "decomposed" (uniform) or "gather"
     ============== ============================ ==========================================
 
     For odd N the last texel of each axis pairs with a zero weight, hence ``ceil(N/2)``.
@@ -477,7 +480,7 @@ def pcf(
         inv_total = 1.0 / math.fsum([math.fsum(row) for row in W])
         separable = _is_separable(W)
         factors = _separable_factors(W) if separable else None
-    method = _resolve_method(method, separable, uvz.device, receiver_plane_bias, uvz.dtype)
+    method = _resolve_method(method, separable, uvz.device, receiver_plane_bias, uvz.dtype, size)
     n_samples = samples_per_receiver(size, method if method != "triton" else "gather", separable)
     if method == "triton":  # uvz in, visibility out: the whole filter in the kernel
         out, filtered = TK.pcf_triton(shadow_map, uvz, W, float(depth_bias), skip, factors)
