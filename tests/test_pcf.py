@@ -147,7 +147,7 @@ def test_sample_counts_are_real(monkeypatch, size, method, kernel):
             "decomposed": half * half if kernel == "uniform" else half * (size - 1)}[method]
     assert want == stats.samples_per_receiver == samples_per_receiver(size, method, kernel == "uniform")
     if method == "fused":
-        assert calls["footprint"] == stats.receivers and footprints == {(size, size)}
+        assert calls["footprint"] == stats.filtered == stats.receivers and footprints == {(size, size)}
     else:
         assert calls["gather" if method == "gather" else "bilinear"] == want
     assert sum(n > 0 for n in calls.values()) == 1  # no other texture operation
