@@ -203,8 +203,8 @@ def test_pcf_methods_agree_and_bounds(seed, size, kernel):
     uv = torch.rand(1, 2, 5, 7, generator=g, dtype=torch.float64) * 1.4 - 0.2
     z = torch.rand(1, 1, 5, 7, generator=g, dtype=torch.float64)
     uvz = torch.cat([uv, z], 1)
-    outs = [pcf(sm, uvz, size=size, kernel=kernel, method=m, skip=k) for m in ("reference", "decomposed", "gather", "fused")
-            for k in (True, False)]
+    outs = [pcf(sm, uvz, size=size, kernel=kernel, method=m, skip=k)
+            for m in ("reference", "decomposed", "gather", "fused") for k in (True, False)]
     for o in outs:
         torch.testing.assert_close(o, outs[0], rtol=0, atol=1e-12)
     front = torch.cat([uv, torch.full_like(z, 0.1)], 1)

@@ -1,10 +1,12 @@
-"""The two texture operations PCF is built from: a bilinear PCF sample and a Gather-compare.
+"""The texture operations PCF is built from: a bilinear PCF sample, a Gather-compare, and the
+fused method's compare of a whole footprint.
 
-Both take the quad's top-left texel as integer offsets into the flattened shadow map (clamped to
-the edge by the caller) and, for the bilinear sample, the fractions; this is a hardware
-``SampleCmp`` at ``q = top_left + 0.5 + fraction`` without the rounding of forming ``q``. Each call
-serves every receiver of a chunk once: the number of calls per chunk is the number of samples per
-receiver, which the tests count by wrapping these functions.
+The first two take the quad's top-left texel as integer offsets into the flattened shadow map
+(clamped to the edge by the caller) and, for the bilinear sample, the fractions; this is a
+hardware ``SampleCmp`` at ``q = top_left + 0.5 + fraction`` without the rounding of forming ``q``.
+Each call serves every receiver of a chunk once: the number of calls per chunk is the number of
+samples per receiver, which the tests count by wrapping these functions. The footprint compare
+reads each receiver's N x N texels from a window of the edge-padded map, once per chunk.
 
 A texel lights a receiver when ``z_compare <= texel`` (``LESS_EQUAL``).
 """
