@@ -395,9 +395,9 @@ def _valley_units_shift_last(sources: Sequence[torch.Tensor], pairs: ValleyPairs
 
 
 # valley_units_at reads its pixels' texels one by one (160 loads a pixel at ring 4 where all 80
-# pairs are distinct, against 80 from a table of texel pairs) where the table would span more than this many texels a pixel:
-# on the 2-core CPU (2026-12-17) the table's four values cost ~1.5 ns a texel spanned and the
-# extra loads ~70 ns a pixel.
+# pairs are distinct, against 80 from a table of texel pairs) where the table would span more
+# than this many texels a pixel: on the 2-core CPU (2026-12-17) the table's four values cost
+# ~1.5 ns a texel spanned and the extra loads ~70 ns a pixel.
 _TABLE_TEXELS_PER_PIXEL = 48
 # ... and where the pattern has at most this share of distinct pairs (distinct_pairs): read one
 # by one, each distinct pair once, they cost about their share of reading all 80 one by one,
@@ -426,6 +426,18 @@ def _texel_rows(pairs: ValleyPairs, row_stride: int, dtype: torch.dtype,
     twin_rows = [(y + 1 - dy) * row_stride + x for x, y in pairs.twin_quads for dy in (0, 1)]
     return (torch.tensor(main_rows + twin_rows, dtype=torch.int32, device=device),
             torch.tensor(weights, dtype=dtype, device=device).flatten())
+
+
+def _reads_distinct(pairs: ValleyPairs) -> bool:
+    """Whether :func:`valley_units_at` reads each distinct pair once, texel by texel, whatever its
+    pixels' span: where at most ``_DISTINCT_SHARE`` of the pattern's pairs are distinct."""
+    return len(distinct_pairs(pairs)[1]) <= _DISTINCT_SHARE * len(pairs)
+
+
+def pair_tests_alone(pairs: ValleyPairs) -> int:
+    """The pair tests :func:`valley_units_at` makes a pixel (its table of quad rows tests every
+    pair; the span of very scattered pixels aside, which it also reads texel by texel)."""
+    return len(distinct_pairs(pairs)[1]) if _reads_distinct(pairs) else len(pairs)
 
 
 @functools.lru_cache(maxsize=64)
@@ -483,8 +495,7 @@ def valley_units_at(sources: Sequence[torch.Tensor], at: torch.Tensor, pairs: Va
     # their texels one by one instead, each distinct pair once, where the table's four values a
     # texel would cost more than the loads it saves (_TABLE_TEXELS_PER_PIXEL), and where many
     # pairs coincide (_DISTINCT_SHARE).
-    by_texel = (stop - start > _TABLE_TEXELS_PER_PIXEL * at.shape[0]
-                or len(distinct_pairs(pairs)[1]) <= _DISTINCT_SHARE * len(pairs))
+    by_texel = stop - start > _TABLE_TEXELS_PER_PIXEL * at.shape[0] or _reads_distinct(pairs)
     if by_texel:
         offsets, weights = _texel_offsets(pairs, first.stride(-2), first.dtype, first.device)
         entries = offsets.to(index_dtype)

@@ -22,6 +22,7 @@ from .hdao_engines import (
     _valley_units_shift_last,
     cpu_tuned,
     pad_edge,
+    pair_tests_alone,
     rejection_factor,
     rejection_factor_padded,
     shifted_views,
@@ -81,20 +82,20 @@ _FACTOR_BAND_PIXELS = 1 << 17
 # (_whole_tile_from), ~1.4 ns: 2**18 of them are about a run.
 _WHOLE_AS_BLOCKS_VALUES = 1 << 18
 # Where the blocks left to run hold at most _PIXELS_ALONE pixels (times the pattern's pairs over
-# its distinct pairs), their pixels that pass the block
-# test run alone (hdao_engines.valley_units_at), with the whole tiles' where those hold at most
+# the pair tests a pixel alone makes, hdao_engines.pair_tests_alone), their pixels that pass the
+# block test run alone (hdao_engines.valley_units_at), with the whole tiles' where those hold at most
 # _WHOLE_ALONE_PIXELS; each chunk of them runs _PIXEL_CHUNK pixels at most (about 40 B a pair and
 # pixel of temporaries: 13 MB at ring 4 on the CPU). Set by hand on the 2-core CPU (2026-12-17):
 # a pixel run alone cost 150-230 ns, against about 120 ns as its share of a run of many blocks
 # and more in a run of few, and on the built-in scene a third of the blocks' pixels pass; at
 # 256x256 it leaves 114 blocks (7296 pixels), where their pixels alone took 0.85-0.9 of the time
 # (BENCHMARKS.md, session 18), at 512x512 335 (21440), where they were slower (a timing script).
-# Since session 21 a pixel alone tests each distinct pair once, and the blocks' runs all 80: the
-# limit grows by as much (timing script, 2026-12-18: pixels alone against blocks run, on the
-# built-in scene and the bench's scenes, took 0.77-0.96 of the time at 256x256, 0.86-0.91 at
-# 384x384 with 9-16 Ki blocks' pixels, 0.94-0.96 at 512x512 and 640x480 up to 21-27 Ki on the
-# built-in scene but 1.05-1.10 on scattered tiles there; at 1024x768, all 80 distinct, 0.99 at
-# 4.4 Ki and 1.07-1.38 from 8.6 Ki).
+# Since session 21 a pixel alone tests each distinct pair once where many coincide, and the
+# blocks' runs all 80: the limit grows by as much (timing script, 2026-12-18: pixels alone
+# against blocks run, on the built-in scene and the bench's scenes, took 0.77-0.96 of the time
+# at 256x256, 0.86-0.91 at 384x384 with 9-16 Ki blocks' pixels, 0.94-0.96 at 512x512 and
+# 640x480 up to 21-27 Ki on the built-in scene but 1.05-1.10 on scattered tiles there; at
+# 1024x768, all 80 distinct, 0.99 at 4.4 Ki and 1.07-1.38 from 8.6 Ki).
 _PIXELS_ALONE = 1 << 13
 _WHOLE_ALONE_PIXELS = 1 << 11
 _PIXEL_CHUNK = 1 << 12
@@ -652,7 +653,7 @@ def valley_units_skipping(
         # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
         # engine's cost on so few blocks is mostly its fixed cost per operation.
         pixels = []  # as (batch, row, column)
-        alone_up_to = _PIXELS_ALONE * len(pairs) / len(distinct_pairs(pairs)[1])
+        alone_up_to = _PIXELS_ALONE * len(pairs) / pair_tests_alone(pairs)
         if 0 < sum(int(r[0].numel()) for r in rest) * block * block <= alone_up_to:
             rest = []
             for near, tested, at, whole in passing:
