@@ -95,8 +95,15 @@ _WHOLE_AS_BLOCKS_VALUES = 1 << 18
 # against blocks run, on the built-in scene and the bench's scenes, took 0.77-0.96 of the time
 # at 256x256, 0.86-0.91 at 384x384 with 9-16 Ki blocks' pixels, 0.94-0.96 at 512x512 and
 # 640x480 up to 21-27 Ki on the built-in scene but 1.05-1.10 on scattered tiles there; at
-# 1024x768, all 80 distinct, 0.99 at 4.4 Ki and 1.07-1.38 from 8.6 Ki).
-_PIXELS_ALONE = 1 << 13
+# 1024x768, all 80 distinct, 0.99 at 4.4 Ki and 1.07-1.38 from 8.6 Ki). Raised to 16 Ki on
+# the session-22 CPU (2-core AMD EPYC, 2026-12-18; timing script, 8 Ki and 16 Ki alternated in
+# one process, skip=True / skip=False): at 512x512 the built-in scene 0.39-0.40 -> 0.34, with
+# normals 0.38-0.39 -> 0.34, spheres 0.47 -> 0.44; at 640x480 the scene 0.34 -> 0.30, with
+# normals 0.34 -> 0.30; 256x256 to 384x384 (already below the limit) and 800x600 unchanged;
+# at 1024x768 the 30% columns 0.14-0.15 -> 0.15 (their 14.8 Ki blocks' pixels now run alone).
+# Forcing either path there: pixels alone took 0.84-1.01 of the blocks' time at 512x512 and
+# 640x480 with 16-32 Ki blocks' pixels, 0.92-1.22 at 800x600 from 24 Ki.
+_PIXELS_ALONE = 1 << 14
 _WHOLE_ALONE_PIXELS = 1 << 11
 _PIXEL_CHUNK = 1 << 12
 _PIXEL_CHUNK_GPU = 1 << 16
