@@ -112,15 +112,15 @@ def test_non_finite_camera_z_matches_reference(fresh_seed):
 @pytest.mark.parametrize("scale", [(1.37, 0.81), (0.45, 0.3)])
 @pytest.mark.parametrize("loop", ["pairs", "quads", "two quads"])
 def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop, scale):
-    """The CPU shift engine runs windows below torch's parallel grain one or two gather
-    locations (four or eight pairs) at a time, larger ones a pair at a time. Each loop forced on
+    """The CPU shift engine runs small windows one or two gather locations (four or eight
+    pairs) at a time, larger ones a pair at a time. Each loop forced on
     its own, whole image and tiled, depth only and with normals, at non-integer scales and with
     NaN and infinite holes: against the float64 reference, and float32 bit for bit alike across
     engines and tilings. At (1.37, 0.81) every pair of locations has its twin quads in the other
     order; at (0.45, 0.3) some do not, and some locations share their quads."""
     import torch_hdao.hdao_engines as E
 
-    monkeypatch.setattr(E, "_CPU_GRAIN", 0 if loop == "pairs" else 1 << 62)
+    monkeypatch.setattr(E, "_QUADS_UP_TO", -1 if loop == "pairs" else 1 << 62)
     monkeypatch.setattr(E, "_TWO_LOCATIONS_UP_TO", 1 << 62 if loop == "two quads" else 0)
     g = torch.Generator().manual_seed(fresh_seed)
     z = 5 + 0.3 * torch.rand(2, 1, 75, 101, generator=g, dtype=torch.float64)

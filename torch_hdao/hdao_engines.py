@@ -165,10 +165,10 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # slower than float arithmetic (18-23 us against 3-4 us at 144x192, torch 2.13), so there the
     # test is formed in floats: the same predicate, bit for bit (see _valley_indicator).
     in_floats = cpu_tuned(units.device) and not tracing()
-    # A window below torch's parallel grain runs each operation on one core, and its cost is
-    # mostly the operation's fixed overhead: then the four pairs of a gather location (or the
-    # eight of two) go through every operation together.
-    by_quads = in_floats and units.numel() < _CPU_GRAIN
+    # A small window's operations cost mostly their fixed overhead (below torch's parallel grain
+    # they also run on one core): up to _QUADS_UP_TO the four pairs of a gather location (or
+    # the eight of two) go through every operation together.
+    by_quads = in_floats and units.numel() <= _QUADS_UP_TO
     # The loop's temporaries are made once and written in place (out=): on the CPU a fresh
     # tensor of a strip (1 MB) is fresh pages, which cost about what the operation itself does.
     # Traced graphs keep plain operations.
@@ -208,9 +208,13 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     return units
 
 
-# torch's CPU kernels split an elementwise operation across threads only above this many elements
-# (at::internal::GRAIN_SIZE).
-_CPU_GRAIN = 32768
+# Windows up to this many elements go a gather location (or two) an operation (_quad_sums),
+# larger ones a pair at a time. torch's CPU kernels split an operation across threads only above
+# 32768 elements (at::internal::GRAIN_SIZE), the bound until session 22; on that session's 2-core
+# CPU (2026-12-18, the engine on the tile copies of noise, reach 5 and 14, median of 15 calls,
+# alternated) locations took 0.75-0.87 of the pairs' time at 16-32 Ki pixels, 0.78-0.89 at 48
+# Ki, 0.89-0.98 at 64 Ki, and 0.98-1.08 at 96 Ki, 1.12-1.21 at 128 Ki (the whole-image strips).
+_QUADS_UP_TO = 1 << 16
 # What a strip of the CPU shift engine's whole-image passes holds (valley_units_shift).
 # Calibrated on the 2-core CPU: strips of 2**16 to 2**18 pixels ran 2.2 to 2.6 times faster than
 # whole 1920x1080 images (session 15). Since the loop's temporaries are written in place, 2**17
@@ -219,9 +223,10 @@ _CPU_GRAIN = 32768
 # 1.13-1.16.
 _CPU_STRIP_PIXELS = 1 << 17
 # Windows up to this many elements go two gather locations an operation, larger ones one: on the
-# 2-core CPU two won below half the grain and lost above it, where their eight-window
-# temporaries outgrow the cache.
-_TWO_LOCATIONS_UP_TO = _CPU_GRAIN // 2
+# 2-core CPU two won below 16 Ki and lost above 32 Ki, where their eight-window temporaries
+# outgrow the cache (session 22's CPU, as above: two took 0.89-1.00 of one location's time at
+# 8-32 Ki, 1.05-1.13 at 64 Ki).
+_TWO_LOCATIONS_UP_TO = 1 << 15
 
 
 @functools.lru_cache(maxsize=64)
@@ -347,9 +352,9 @@ def valley_units_shift(
     On the CPU (eager), the passes run strip by strip (:data:`_CPU_STRIP_PIXELS` pixels: rows of
     one image, or whole images of a batch), so that the loop's temporaries stay in cache: at
     1920x1080 that is over twice as fast as passes over the whole image, whose temporaries (8 MB
-    each) go to memory and back (BENCHMARKS.md). A strip below torch's parallel grain (32768
-    pixels) goes a gather location (four pairs) per pass instead, with temporaries of four
-    strips. Each pixel's arithmetic is the same either way, so the sums are the same bits.
+    each) go to memory and back (BENCHMARKS.md). A strip of at most :data:`_QUADS_UP_TO`
+    pixels (64 Ki) goes a gather location (four pairs) per pass instead, with temporaries of
+    four strips. Each pixel's arithmetic is the same either way, so the sums are the same bits.
 
     Args:
         sources: padded sources, each (N, h + 2 reach, w + 2 reach); their sums are added.
