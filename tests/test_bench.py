@@ -115,6 +115,35 @@ def test_time_limit_leaves_the_rest_for_resume(tmp_path):
     assert not (out / "results.partial.json").exists()
 
 
+def test_measure_pair_times_bursts_in_turn(monkeypatch):
+    """measure_pair calls the two functions in turn, a burst of each a round, after one warm-up
+    call each, and gives the median over the rounds of the bursts' medians' ratio (not the ratio
+    of the overall medians), with each one's median over all its calls. A fake clock: the calls'
+    durations change from round to round, as a drifting machine's would."""
+    clock = [0.0]
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: clock[0])
+    # seconds a call, per round (round 0 is the warm-up, round 4 the memory figure's call);
+    # ratios a / b by round: 0.5, 0.25, 0.5
+    durations = {"a": [0.0, 1.0, 3.0, 5.0, 0.0], "b": [0.0, 2.0, 12.0, 10.0, 0.0]}
+    calls = []
+
+    def call(name):
+        def fn():
+            round_ = 0 if calls.count(name) == 0 else 1 + (calls.count(name) - 1) // 3
+            calls.append(name)
+            clock[0] += durations[name][round_]
+            return torch.tensor(float(len(calls)))
+        return fn
+
+    (first, second), ratio = bench.measure_pair((call("a"), call("b")), torch.device("cpu"), repeats=9,
+                                                min_time=0.0, burst=3)
+    # warm-ups, three rounds of three calls each, then one call each for the memory figure
+    assert calls == ["a", "b"] + (["a"] * 3 + ["b"] * 3) * 3 + ["a", "b"]
+    assert ratio == 0.5  # the overall medians' ratio would be 3 / 10
+    assert (first[1], second[1]) == (3000.0, 10000.0)
+    assert (first[3], second[3]) == (0.0, 0.0)  # the warm-ups' ms
+
+
 def test_skip_shapes_sweep_each_size(tmp_path, capsys):
     """``--skip-shapes`` runs the skipping sweep at each size given, and the summary pairs each
     skip=True row with the skip=False row of its own size; a malformed value names the option."""
@@ -127,6 +156,11 @@ def test_skip_shapes_sweep_each_size(tmp_path, capsys):
     for shape in ((1, 64, 96), (2, 48, 64)):
         mine = [r for r in records if tuple(r["shape"]) == shape]
         assert {r["skip"] for r in mine} == {True, False} and {r["sweep"] for r in mine} == set(bench.SKIP_SCENES)
+        # Each skip=True row was timed with its skip=False row (measure_pair): both carry the ratio.
+        for on in (r for r in mine if r["skip"]):
+            off = [r for r in mine if not r["skip"] and r["sweep"] == on["sweep"]
+                   and r["active_fraction"] == on["active_fraction"]]
+            assert on["pair_ratio"] > 0 and on["pair_ratio"] in {r["pair_ratio"] for r in off}
     assert bench.main(["--summary", str(out)]) == 0
     rows = [line for line in (out / "summary.md").read_text().splitlines() if line.startswith("| [")]
     assert {line.split(" | ")[0] for line in rows} == {"| [1, 64, 96]", "| [2, 48, 64]"}

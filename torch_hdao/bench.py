@@ -64,6 +64,9 @@ class Config:
     extra: dict[str, Any] = field(default_factory=dict)
     # precision="reduced": the valley flips against the exact test (torch_hdao.reduced.valley_flips)
     flips: Callable[[], dict[str, int]] | None = None
+    # Two configurations of one key are timed together, in turn (measure_pair): their
+    # records get "pair_ratio", the first one's time over the second's.
+    pair: str | None = None
 
 
 class _RssSampler:
@@ -104,42 +107,97 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def _timed(fn: Callable[[], torch.Tensor], device: torch.device) -> tuple[torch.Tensor, float]:
+    """One call of ``fn``: its output and ms (CUDA events on a GPU)."""
+    if device.type == "cuda":
+        a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        a.record()
+        out = fn()
+        b.record()
+        torch.cuda.synchronize(device)
+        return out, a.elapsed_time(b)
+    t0 = time.perf_counter()
+    out = fn()
+    return out, (time.perf_counter() - t0) * 1e3
+
+
+def _first_call(fn: Callable[[], torch.Tensor], device: torch.device) -> tuple[torch.Tensor, float]:
+    """The warm-up call: its output and ms (the compilation's too, where nothing compiled ``fn``
+    before)."""
+    first = time.perf_counter()
+    out = fn()
+    _sync(device)
+    return out, (time.perf_counter() - first) * 1e3
+
+
 def measure(fn: Callable[[], torch.Tensor], device: torch.device, repeats: int, min_time: float
             ) -> tuple[torch.Tensor, float, float, float]:
     """(output, median ms, peak extra MB, first call's ms) of ``fn``; the first call is the warm-up
     (and the compilation, where nothing compiled it before)."""
-    first = time.perf_counter()
-    out = fn()
-    _sync(device)
-    first_ms = (time.perf_counter() - first) * 1e3
+    out, first_ms = _first_call(fn, device)
     times: list[float] = []
     start = time.perf_counter()
     while len(times) < repeats or (time.perf_counter() - start < min_time and len(times) < 50):
-        if device.type == "cuda":
-            a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-            a.record()
-            out = fn()
-            b.record()
-            torch.cuda.synchronize(device)
-            times.append(a.elapsed_time(b))
-        else:
-            t0 = time.perf_counter()
-            out = fn()
-            times.append((time.perf_counter() - t0) * 1e3)
+        out, ms = _timed(fn, device)
+        times.append(ms)
+    held = [out]
+    del out
+    out, peak = _peak_call(fn, device, held)
+    return out, statistics.median(times), peak, first_ms
+
+
+def measure_pair(fns: tuple[Callable[[], torch.Tensor], Callable[[], torch.Tensor]], device: torch.device,
+                 repeats: int, min_time: float, burst: int = 3
+                 ) -> tuple[list[tuple[torch.Tensor, float, float, float]], float]:
+    """:func:`measure` of two functions timed in turn, ``burst`` calls of one and then of the
+    other a round (both warmed up first), and the median over the rounds of the first's median
+    over the second's. On a machine whose speed drifts (a shared VM), a ratio of two bursts made
+    back to back moves far less than one of two medians taken seconds apart; in bursts (not call
+    by call), only a burst's first call runs in the caches the other function left (on the 2-core
+    CPU, skip=True called straight after skip=False took 10-25% longer). Returns each one's
+    (output, median ms over all its calls, peak extra MB, first call's ms), and that ratio."""
+    outs, first_ms = (list(v) for v in zip(*(_first_call(fn, device) for fn in fns)))
+    times: tuple[list[float], list[float]] = ([], [])
+    ratios = []
+    start = time.perf_counter()
+    while len(times[0]) < repeats or (time.perf_counter() - start < 2 * min_time and len(times[0]) < 50):
+        medians = []
+        for index, (fn, ts) in enumerate(zip(fns, times)):
+            round_ms = []
+            for _ in range(burst):
+                outs[index], ms = _timed(fn, device)
+                round_ms.append(ms)
+            ts.extend(round_ms)
+            medians.append(statistics.median(round_ms))
+        ratios.append(medians[0] / medians[1])
+    results = []
+    for index, (fn, ts, first) in enumerate(zip(fns, times, first_ms)):
+        held = [outs[index]]
+        outs[index] = None
+        out, peak = _peak_call(fn, device, held)
+        results.append((out, statistics.median(ts), peak, first))
+    return results, statistics.median(ratios)
+
+
+def _peak_call(fn: Callable[[], torch.Tensor], device: torch.device, held: list[torch.Tensor]
+               ) -> tuple[torch.Tensor, float]:
+    """One more call of ``fn`` and its peak extra memory (MB): CUDA's peak allocation over what
+    was allocated with its last output still held, or the CPU's resident-set growth once that
+    output is let go. ``held`` holds the only reference to the last output; it is emptied."""
     if device.type == "cuda":
         torch.cuda.synchronize(device)
         torch.cuda.reset_peak_memory_stats(device)
         base = torch.cuda.memory_allocated(device)
-        del out
+        held.clear()
         out = fn()
         torch.cuda.synchronize(device)
         peak = (torch.cuda.max_memory_allocated(device) - base) / 2**20
     else:
-        del out
+        held.clear()
         with _RssSampler() as s:
             out = fn()
         peak = s.extra_mb
-    return out, statistics.median(times), max(0.0, peak), first_ms
+    return out, max(0.0, peak)
 
 
 def _device_name(device: torch.device) -> str:
@@ -411,6 +469,7 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
             d = depth.to(device).float().expand(b, 1, h, w).contiguous()
             n = None if normals is None else normals.to(device).float().expand(b, 3, h, w).contiguous()
             _, stats = hdao(d, normals=n, return_stats=True)
+            pair = f"skip {len(configs)}"  # timed together (measure_pair)
             for skip in (True, False):
                 def fn(d=d, n=n, skip=skip):
                     return hdao(d, normals=n, skip=skip)
@@ -418,7 +477,8 @@ def skip_configs(device: torch.device, shapes: list[tuple[int, int, int]]) -> li
                 configs.append(Config("hdao", "auto", fn, None, (b, h, w), torch.float32, False, rings=4,
                                       normals=n is not None,
                                       extra={"skip": skip, "active_fraction": stats.active_fraction,
-                                             "computed_fraction": stats.computed_fraction, "sweep": sweep}))
+                                             "computed_fraction": stats.computed_fraction, "sweep": sweep},
+                                      pair=pair))
     return configs
 
 
@@ -478,13 +538,14 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         _warm(todo, device, *map(int, args.warm_part.split("/")))
         return []
     _await_warm_workers(workers, None if args.time_limit is None else started + args.time_limit / 2)
+    paired: dict[str, tuple] = {}  # the second of a pair's measurement (measure_pair), until its turn
     for index, c in enumerate(tqdm(configs, desc="bench", unit="config")):
         if index % 10 == 0 and records:  # what a run cut short still leaves behind
             partial.parent.mkdir(parents=True, exist_ok=True)
             partial.write_text(json.dumps(records))
         if _config_key(vars(c)) in done:
             continue
-        if args.time_limit is not None and time.time() - started > args.time_limit:
+        if args.time_limit is not None and time.time() - started > args.time_limit and c.pair not in paired:
             args.remaining += 1  # left for a --resume run
             continue
         rec: dict[str, Any] = dict(op=c.op, variant=c.variant, rings=c.rings, size=c.size, normals=c.normals,
@@ -499,7 +560,17 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             records.append(rec)
             continue
         try:
-            out, ms, mem, first_ms = measure(c.fn, device, args.repeats, args.min_time)
+            partner = next((p for p in configs[index + 1 :] if c.pair is not None and p.pair == c.pair
+                            and _config_key(vars(p)) not in done), None)
+            if c.pair in paired:  # timed with the configuration before it
+                out, ms, mem, first_ms, rec["pair_ratio"] = paired.pop(c.pair)
+            elif partner is not None and partner.fn is not None:
+                (first, second), rec["pair_ratio"] = measure_pair((c.fn, partner.fn), device, args.repeats,
+                                                                  args.min_time)
+                out, ms, mem, first_ms = first
+                paired[c.pair] = (*second, rec["pair_ratio"])
+            else:
+                out, ms, mem, first_ms = measure(c.fn, device, args.repeats, args.min_time)
         except Exception as exc:  # a configuration that cannot run here is recorded, not fatal
             rec["skipped"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
             records.append(rec)
@@ -779,7 +850,8 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     if sw:
         out += ["**Skipping against the active fraction** (HDAO ring 4, engine auto; scene: the built-in scene "
                 "in the leftmost columns or in scattered 32x32 tiles, or camera-Z noise in scattered tiles, a wall "
-                "elsewhere, depth only; or the whole built-in scene with its normals)", "",
+                "elsewhere, depth only; or the whole built-in scene with its normals; the ratio is the median over "
+                "rounds of skip=True's median over skip=False's, timed in turn, 3 calls each a round)", "",
                 "| shape | scene | active tiles | pixels computed | skip=True ms | skip=False ms | ratio |",
                 "|---|---|---|---|---|---|---|"]
         for shape, sweep, frac in sorted({(tuple(r["shape"]), r["sweep"], r["active_fraction"]) for r in sw}):
@@ -789,9 +861,11 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             if on and off:
                 scene = SKIP_SCENES[sweep]
                 computed = on.get("computed_fraction")
+                # Timed call by call together (measure_pair), else apart (records of older runs).
+                ratio = on.get("pair_ratio") or on["time_ms"] / off["time_ms"]
                 out.append(f"| {on['shape']} | {scene} | {frac:.2f} | "
                            f"{'' if computed is None else f'{computed:.3f}'} | {f(on['time_ms'])} | "
-                           f"{f(off['time_ms'])} | {on['time_ms'] / off['time_ms']:.2f} |")
+                           f"{f(off['time_ms'])} | {ratio:.2f} |")
         out.append("")
     au = [r for r in records if r["op"] == "augment"]
     if au:
