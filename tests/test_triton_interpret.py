@@ -182,5 +182,7 @@ def test_kernels_under_the_interpreter(keys):
     script = SCRIPT.replace("from reference import pcf_reference\n",
                             f"from reference import pcf_reference\nTK.HDAO_KEYS = {keys}\n", 1)
     assert f"TK.HDAO_KEYS = {keys}" in script
-    r = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    # The timeout guards against a hang, not a speed: on session 22's 2-core CPU the key test's
+    # interpreter run took 362 s, the float test's 218 s.
+    r = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
