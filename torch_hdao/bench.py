@@ -560,8 +560,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             records.append(rec)
             continue
         try:
-            partner = next((p for p in configs[index + 1 :] if c.pair is not None and p.pair == c.pair
-                            and _config_key(vars(p)) not in done), None)
+            partner = None if c.pair is None or c.pair in paired else next(
+                (p for p in configs[index + 1 :] if p.pair == c.pair and _config_key(vars(p)) not in done), None)
             if c.pair in paired:  # timed with the configuration before it
                 out, ms, mem, first_ms, rec["pair_ratio"] = paired.pop(c.pair)
             elif partner is not None and partner.fn is not None:
@@ -861,7 +861,7 @@ def summary(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             if on and off:
                 scene = SKIP_SCENES[sweep]
                 computed = on.get("computed_fraction")
-                # Timed call by call together (measure_pair), else apart (records of older runs).
+                # Timed together, in turn (measure_pair), else apart (records of older runs).
                 ratio = on.get("pair_ratio") or on["time_ms"] / off["time_ms"]
                 out.append(f"| {on['shape']} | {scene} | {frac:.2f} | "
                            f"{'' if computed is None else f'{computed:.3f}'} | {f(on['time_ms'])} | "

@@ -222,10 +222,9 @@ _QUADS_UP_TO = 1 << 16
 # 2**18: 0.86 of the time at 1920x1080, 0.92 at 512x512 and at batch 4 of 640x480; 2**16 took
 # 1.13-1.16.
 _CPU_STRIP_PIXELS = 1 << 17
-# Windows up to this many elements go two gather locations an operation, larger ones one: on the
-# 2-core CPU two won below 16 Ki and lost above 32 Ki, where their eight-window temporaries
-# outgrow the cache (session 22's CPU, as above: two took 0.89-1.00 of one location's time at
-# 8-32 Ki, 1.05-1.13 at 64 Ki).
+# Windows up to this many elements go two gather locations an operation, larger ones one: on
+# session 22's CPU (as above) two took 0.89-1.00 of one location's time at 8-32 Ki pixels and
+# 1.05-1.13 at 64 Ki, where their eight-window temporaries outgrow the cache.
 _TWO_LOCATIONS_UP_TO = 1 << 15
 
 
