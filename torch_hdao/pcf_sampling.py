@@ -20,8 +20,16 @@ import torch
 __all__ = ["bilinear_cmp", "gather_cmp", "footprint_cmp"]
 
 
+def _compare(z_compare: torch.Tensor, texels: torch.Tensor) -> torch.Tensor:
+    """1 where ``z_compare <= texel`` (the texel lights), else 0, in ``z_compare``'s dtype: the
+    comparison written straight into a float tensor, on the 2-core CPU a fifth of the time of a
+    bool result cast to float (16384 footprints of 8 x 8, torch 2.13)."""
+    shape = torch.broadcast_shapes(z_compare.shape, texels.shape)
+    return torch.le(z_compare, texels, out=torch.empty(shape, dtype=z_compare.dtype, device=texels.device))
+
+
 def _lit(texels: torch.Tensor, index: torch.Tensor, z_compare: torch.Tensor) -> torch.Tensor:
-    return (z_compare <= texels.take(index)).to(z_compare.dtype)
+    return _compare(z_compare, texels.take(index))
 
 
 ZCompare = Union[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
@@ -81,7 +89,4 @@ def footprint_cmp(windows: torch.Tensor, start: torch.Tensor, z_compare: torch.T
         1 where ``z_compare <= texel`` (the texel lights), else 0, (R, N, N), of ``z_compare``'s
         dtype.
     """
-    texels = windows[start]
-    # A comparison written straight into a float tensor: on the 2-core CPU a fifth of the time of
-    # a bool result cast to float (16384 footprints of 8 x 8, torch 2.13).
-    return torch.le(z_compare, texels, out=torch.empty(texels.shape, dtype=z_compare.dtype, device=texels.device))
+    return _compare(z_compare, windows[start])
