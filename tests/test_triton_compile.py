@@ -66,10 +66,11 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     bounds = layout == "rows" and TK.HDAO_BOUNDS
     shift, nsy, nsx = TK._bounds_grid(plan) if bounds else (0, 1, 1)
     factors = layout == "rows" and TK.HDAO_FACTORS and reject  # the rejection factors from hdao_sources
+    quads = layout == "rows" and TK.HDAO_QUAD_MINIMA and not qscale  # the quad-minima test (exact test only)
     compiled = _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources,
                                         PER_BATCH=False, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift,
                                         FACTORS=factors, REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale,
-                                        RB=TK.HDAO_SOURCES_ROWS),
+                                        RB=TK.HDAO_SOURCES_ROWS, QUAD_MINIMA=quads),
                         {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     assert _stack_bytes(compiled) <= 256
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
@@ -77,7 +78,9 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     if layout == "rows":  # skipping is a run-time flag of the row kernel (skip_tiles)
         kernel, constexprs, warps = rows_k, dict(common, GROUPS=plan["groups"], ASM=TK.HDAO_ASM, KEYS=keys,
                                                  BOUNDS=TK._bounds_layout(plan, 32) if bounds else None,
-                                                 FACTORS=factors, QSCALE=qscale, ADDMAX=TK.HDAO_ADDMAX), \
+                                                 FACTORS=factors, QSCALE=qscale, ADDMAX=TK.HDAO_ADDMAX,
+                                                 QUADS=plan["quads"] if quads else None,
+                                                 QUADS_FIRST=plan["quads_first"]), \
             TK.HDAO_ROWS_WARPS
         maxnreg = TK.HDAO_MAXNREG  # the row kernel's register cap, as _hdao_recipe passes it
     else:

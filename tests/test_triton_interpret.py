@@ -79,19 +79,19 @@ SCRIPT = textwrap.dedent('''
     assert stats.tiles_computed < stats.tiles_total
     # The tile test on hdao_sources' block bounds (HDAO_BOUNDS, the default) runs every tile that
     # the test on each tile's exact apron runs: its bounds hold a superset of the apron.
-    def tile_flags(bounds, **opts):  # (AO, the kernel's per-tile flags: 1 where it ran the pairs)
+    def tile_flags(bounds, quads=True, **opts):  # (AO, the kernel's per-tile flags: 1 where it ran the pairs)
         launcher, seen = TK.hdao_launcher, []
 
         def spy(*args, **kwargs):
             launch = launcher(*args, **kwargs)
             return lambda *tensors: seen.append(launch(*tensors)) or seen[-1]
 
-        TK.HDAO_BOUNDS, TK.hdao_launcher = bounds, spy
+        TK.HDAO_BOUNDS, TK.HDAO_QUAD_MINIMA, TK.hdao_launcher = bounds, quads, spy
         hdao_module._TRITON_CALLS.clear()  # (its launchers were made before the spy)
         try:
             hdao(**opts, engine="triton")
         finally:
-            TK.hdao_launcher, TK.HDAO_BOUNDS = launcher, True
+            TK.hdao_launcher, TK.HDAO_BOUNDS, TK.HDAO_QUAD_MINIMA = launcher, True, True
             hdao_module._TRITON_CALLS.clear()
         return seen[-1]
     # A flat wall whose middle tile has valleys only from its apron: at its top-left corner pixel
@@ -103,10 +103,25 @@ SCRIPT = textwrap.dedent('''
     corner_opts = dict(depth=corner, rings=4, convention="linear", kernel_scale=(1.0, 1.0))
     assert hdao(**corner_opts, engine="shift", skip=False)[0, 0, 32, 32] < 1
     for case in [dict(depth=holes, normals=s.normals, rings=4), dict(depth=flat_top, rings=4), corner_opts]:
-        (ao_blocks, on_blocks), (ao_apron, on_apron) = (tile_flags(b, **(dict(near=s.near, far=s.far) | case))
+        (ao_blocks, on_blocks), (ao_apron, on_apron) = (tile_flags(b, False, **(dict(near=s.near, far=s.far) | case))
                                                         for b in (True, False))
         assert torch.equal(ao_blocks, ao_apron) and bool((on_blocks >= on_apron).all()) and on_apron.sum() < on_apron.numel()
         assert torch.equal(ao_blocks, hdao(**(dict(near=s.near, far=s.far) | case), engine="shift", skip=False))
+    # The quad-minima test (HDAO_QUAD_MINIMA, the default) runs a tile's pairs only where a
+    # pixel may hold a valley by its quads' least keys. A gentle slope (under the accept radius
+    # a texel) passes the block bounds everywhere yet holds valleys only along the bottom and
+    # right edges, where the clamp-to-edge padding folds it: the test keeps the tiles there.
+    yy, xx = torch.meshgrid(torch.arange(64.0), torch.arange(96.0), indexing="ij")
+    slope_opts = dict(depth=(5.0 + 0.001 * xx + 0.0015 * yy)[None, None], rings=4, convention="linear",
+                      kernel_scale=(1.0, 1.0))
+    slope = hdao(**slope_opts, engine="shift", skip=False)
+    assert (slope < 1).any() and bool((slope[..., :32, :32] == 1).all())
+    for case in [slope_opts, dict(depth=holes, normals=s.normals, rings=4, near=s.near, far=s.far), corner_opts]:
+        (ao_quads, on_quads), (ao_bounds, on_bounds) = (tile_flags(True, q, **case) for q in (True, False))
+        assert torch.equal(ao_quads, ao_bounds) and torch.equal(ao_quads, hdao(**case, engine="shift", skip=False))
+        assert bool((on_quads <= on_bounds).all())
+        if case is slope_opts:
+            assert on_bounds.all() and not on_quads[0] and on_quads[-1]  # the top-left tile spared, the corner run
     # Launches split by batch (what int32 offsets need for huge batches) give the same output.
     whole = hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton")
     chunk_limit = TK._chunk_limit

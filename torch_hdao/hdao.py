@@ -39,8 +39,10 @@ class HDAOStats:
         tiles_total: tiles of ``tile_size`` x ``tile_size`` pixels in the batch.
         tiles_computed: tiles the engine ran on, in whole or in part (all of them with
             ``skip=False``). The torch engines use both stages of
-            :func:`torch_hdao.hdao_skip.active_tiles`, the Triton kernels the bounds stage alone,
-            so their counts can differ; the outputs do not.
+            :func:`torch_hdao.hdao_skip.active_tiles` and then their block test, the Triton
+            kernels the bounds stage and then a test of each pixel on its quads' least values
+            (the pair loop runs on the tiles where a pixel passes), so their counts can differ;
+            the outputs do not.
         tile_size: the tile side in pixels.
         engine: the engine that ran.
         blocks_computed: blocks of ``block_size`` pixels the pair loop ran on. The torch engines
@@ -258,7 +260,8 @@ def hdao(
             ``"index"`` (offsets computed at run time from the size, reads by clamped gathers:
             what an exported graph with the default kernel scale uses; no tile skipping),
             ``"triton"`` (CUDA: depth in, AO out in two kernels, float32; tiles with no possible
-            valley and tiles the early-rejection test rejects whole skip the pair loop;
+            valley, by their block bounds or their pixels' quads, and tiles the early-rejection
+            test rejects whole skip the pair loop;
             bit-identical to ``"shift"``; one kernel compile per rings, normals and pattern
             scale, so per resolution with the default scale; a call repeating an earlier one's
             shapes, strides, dtypes, devices and option values skips the argument checks, which

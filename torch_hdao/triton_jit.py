@@ -11,15 +11,16 @@ import triton
 import triton.language as tl
 
 
-@triton.jit(do_not_specialize=["write_bounds"])
+@triton.jit(do_not_specialize=["write_bounds", "write_quads"])
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
                  bounds_offset, bounds_source, write_bounds, factor_offset, accept_angle, packed_offset,
+                 quads_offset, write_quads,
                  WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
                  SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
                  KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
                  SHIFT: tl.constexpr = 0, FACTORS: tl.constexpr = False, REJECT_PAIRS: tl.constexpr = None,
-                 QSCALE: tl.constexpr = 0.0, RB: tl.constexpr = 8):
+                 QSCALE: tl.constexpr = 0.0, RB: tl.constexpr = 8, QUAD_MINIMA: tl.constexpr = False):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
     # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
@@ -38,6 +39,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # reduction never crosses a warp (no shared memory, no barrier) and a thread holds one texel
     # a row rather than eight (the H100's Triton 3.6 gave the one-pass form with normals 188
     # registers; TRITON_NOTES.md).
+    # QUAD_MINIMA (write_quads, a run-time flag, on with skipping): also, at
+    # quads_offset, the least key of every 2 x 2 quad of the padded map (the texel and those right
+    # of and below it; NaN left out, _quad_minimum), from which hdao_rows bounds each pixel's
+    # pairs before it runs them (_quads_may_hold_valley).
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
     if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
@@ -82,10 +87,40 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                     tl.store(packed + copy_stride, _packed_keys(zn, z1 + nz1 * normal_scale, QSCALE), mask=m)
                 if k == 0:
                     lo_n, hi_n = _gather_bounds(lo_n, hi_n, _quantised(zn, QSCALE), m, KEYS)
+            if QUAD_MINIMA:
+                if k == 0 and write_quads != 0:
+                    # The quad's other three texels, as their own rows and columns store them
+                    # (the same clamp-to-edge addressing and operations: the same bits).
+                    yb = tl.minimum(tl.maximum(py + 1 - R, 0), H - 1)
+                    xr = tl.minimum(tl.maximum(px + 1 - R, 0), W - 1)
+                    d_r = depth_ptr + b * sd_b + y * sd_y + xr * sd_x
+                    d_b = depth_ptr + b * sd_b + yb * sd_y + x * sd_x
+                    d_br = depth_ptr + b * sd_b + yb * sd_y + xr * sd_x
+                    z_r = _camera_z(tl.load(d_r).to(tl.float32), near_far, span, near, CONVENTION)
+                    z_b = _camera_z(tl.load(d_b).to(tl.float32), near_far, span, near, CONVENTION)
+                    z_br = _camera_z(tl.load(d_br).to(tl.float32), near_far, span, near, CONVENTION)
+                    quads = out_ptr + quads_offset + b * plane + py * WP + px
+                    tl.store(quads, _quad_minimum(z, z_r, z_b, z_br), mask=m)
+                    if SOURCES == 2:
+                        n_z = normal_ptr + b * sn_b + 2 * sn_c
+                        zn_r = z_r + tl.load(n_z + y * sn_y + xr * sn_x).to(tl.float32) * normal_scale
+                        zn_b = z_b + tl.load(n_z + yb * sn_y + x * sn_x).to(tl.float32) * normal_scale
+                        zn_br = z_br + tl.load(n_z + yb * sn_y + xr * sn_x).to(tl.float32) * normal_scale
+                        tl.store(quads + copy_stride, _quad_minimum(zn, zn_r, zn_b, zn_br), mask=m)
     if write_bounds != 0:
         _write_bounds(bounds, lo, hi, BX, NSY, NSX, KEYS)
         if SOURCES == 2:
             _write_bounds(bounds + bounds_source, lo_n, hi_n, BX, NSY, NSX, KEYS)
+
+
+@triton.jit
+def _quad_minimum(z0, z1, z2, z3):
+    # The least order key (_key) of four texels, NaN left out (2**31 - 1, above every other key,
+    # where all four are NaN), as a float32's bits. A pair's texel in this quad has a key at
+    # least this; a NaN texel passes no valley test (its key lies beyond the infinities').
+    k01 = tl.minimum(tl.where(z0 == z0, _key(z0), 2147483647), tl.where(z1 == z1, _key(z1), 2147483647))
+    k23 = tl.minimum(tl.where(z2 == z2, _key(z2), 2147483647), tl.where(z3 == z3, _key(z3), 2147483647))
+    return tl.minimum(k01, k23).to(tl.float32, bitcast=True)
 
 
 @triton.jit
@@ -527,11 +562,12 @@ def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, int
 def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, source_stride,
               tiles_x, tiles_per_image, sn_b, sn_c, sn_y, sn_x, so_b, so_y, so_x,
               accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, accept_angle, norm, intensity, skip_tiles,
-              one, bounds_offset, bounds_source, factor_offset, packed_offset, WP: tl.constexpr, R: tl.constexpr,
-              GROUPS: tl.constexpr, CENTRE: tl.constexpr, SOURCES: tl.constexpr, REJECT: tl.constexpr,
-              REJECT_PAIRS: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr, FENCE: tl.constexpr,
-              ASM: tl.constexpr, KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None,
-              FACTORS: tl.constexpr = False, QSCALE: tl.constexpr = 0.0, ADDMAX: tl.constexpr = False):
+              one, bounds_offset, bounds_source, factor_offset, packed_offset, quads_offset, WP: tl.constexpr,
+              R: tl.constexpr, GROUPS: tl.constexpr, CENTRE: tl.constexpr, SOURCES: tl.constexpr,
+              REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr,
+              FENCE: tl.constexpr, ASM: tl.constexpr, KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None,
+              FACTORS: tl.constexpr = False, QSCALE: tl.constexpr = 0.0, ADDMAX: tl.constexpr = False,
+              QUADS: tl.constexpr = None, QUADS_FIRST: tl.constexpr = 0):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
     # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
@@ -539,6 +575,10 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     # early-rejection factors come from hdao_sources (at factor_offset, padded positions).
     # QSCALE (2**k, 0 for the exact test): the reduced test (torch_hdao.reduced) on the packed
     # keys at packed_offset, rows 0 and 1, then 2 and 3, of a quad column in one register.
+    # QUADS (with skipping; None: off): the gather locations' (main, twin) quad offsets, the
+    # first QUADS_FIRST of them ring 1's; a source's pairs run only where a pixel of the tile may
+    # hold one of its valleys by the quads' least keys (_quads_may_hold_valley), and the tile's
+    # flag says whether any source's did.
     tile = tl.program_id(0)
     b = tile // tiles_per_image
     t = tile % tiles_per_image
@@ -570,6 +610,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                                               accept, reject, SOURCES, T, BOUNDS, KEYS, QSCALE)
     u0 = tl.zeros((T // 4, T), dtype=tl.float32)
     u1, u2, u3 = u0, u0, u0
+    ran = tile < 0  # whether a source's pairs ran (QUADS)
     if go:
         row = (gy + R) * WP + xs
         # A run-time loop over the sources: the pair code is compiled once, not once per source
@@ -615,45 +656,54 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                     if FENCE > 0 and q % FENCE == FENCE - 1:
                         u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
             else:
+                pairs_go = True
+                if QUADS is not None:
+                    pairs_go = go
+                    if skip_tiles != 0:
+                        quads = src_ptr + quads_offset + source * copy_stride + b * plane + row
+                        pairs_go = _quads_may_hold_valley(quads, al0, rh0, al1, rh1, al2, rh2, al3, rh3, WP, QUADS,
+                                                          QUADS_FIRST, FENCE)
+                    ran = ran | pairs_go
                 if KEYS:  # the thresholds as key intervals; al* now hold -kr, rh* the counts
                     al0, rh0 = _key_interval(al0, rh0)
                     al1, rh1 = _key_interval(al1, rh1)
                     al2, rh2 = _key_interval(al2, rh2)
                     al3, rh3 = _key_interval(al3, rh3)
-                for q in tl.static_range(len(GROUPS)):
-                    # GROUPS[q]: main texel (offset, copy), twin texel (offset, copy), weight units
-                    # of the pair (main row 0, twin row 1) and of (main row 1, twin row 0).
-                    mp = base + GROUPS[q][1] * copy_stride + row + GROUPS[q][0]
-                    tp = base + GROUPS[q][3] * copy_stride + row + GROUPS[q][2]
-                    m0, m1, m2, m3, m4 = tl.load(mp), tl.load(mp + WP), tl.load(mp + 2 * WP), tl.load(mp + 3 * WP), \
-                        tl.load(mp + 4 * WP)
-                    t0, t1, t2, t3, t4 = tl.load(tp), tl.load(tp + WP), tl.load(tp + 2 * WP), tl.load(tp + 3 * WP), \
-                        tl.load(tp + 4 * WP)
-                    if KEYS:
-                        m0, m1, m2, m3, m4 = m0.to(tl.int32, bitcast=True), m1.to(tl.int32, bitcast=True), \
-                            m2.to(tl.int32, bitcast=True), m3.to(tl.int32, bitcast=True), m4.to(tl.int32, bitcast=True)
-                        t0, t1, t2, t3, t4 = t0.to(tl.int32, bitcast=True), t1.to(tl.int32, bitcast=True), \
-                            t2.to(tl.int32, bitcast=True), t3.to(tl.int32, bitcast=True), t4.to(tl.int32, bitcast=True)
-                        w4, w5 = GROUPS[q][4], GROUPS[q][5]
-                        u0 = _valley_keys(_valley_keys(u0, m0, t1, al0, rh0, one, w4, ASM, ADDMAX), m1, t0,
-                                          al0, rh0, one, w5, ASM, ADDMAX)
-                        u1 = _valley_keys(_valley_keys(u1, m1, t2, al1, rh1, one, w4, ASM, ADDMAX), m2, t1,
-                                          al1, rh1, one, w5, ASM, ADDMAX)
-                        u2 = _valley_keys(_valley_keys(u2, m2, t3, al2, rh2, one, w4, ASM, ADDMAX), m3, t2,
-                                          al2, rh2, one, w5, ASM, ADDMAX)
-                        u3 = _valley_keys(_valley_keys(u3, m3, t4, al3, rh3, one, w4, ASM, ADDMAX), m4, t3,
-                                          al3, rh3, one, w5, ASM, ADDMAX)
-                    else:
-                        u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5],
-                                     ASM)
-                        u1 = _valley(_valley(u1, m1, t2, al1, rh1, GROUPS[q][4], ASM), m2, t1, al1, rh1, GROUPS[q][5],
-                                     ASM)
-                        u2 = _valley(_valley(u2, m2, t3, al2, rh2, GROUPS[q][4], ASM), m3, t2, al2, rh2, GROUPS[q][5],
-                                     ASM)
-                        u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5],
-                                     ASM)
-                    if FENCE > 0 and q % FENCE == FENCE - 1:
-                        u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
+                if pairs_go:  # (a run-time branch: the tile's threads take it together)
+                    for q in tl.static_range(len(GROUPS)):
+                        # GROUPS[q]: main texel (offset, copy), twin texel (offset, copy), weight units
+                        # of the pair (main row 0, twin row 1) and of (main row 1, twin row 0).
+                        mp = base + GROUPS[q][1] * copy_stride + row + GROUPS[q][0]
+                        tp = base + GROUPS[q][3] * copy_stride + row + GROUPS[q][2]
+                        m0, m1, m2, m3, m4 = tl.load(mp), tl.load(mp + WP), tl.load(mp + 2 * WP), tl.load(mp + 3 * WP), \
+                            tl.load(mp + 4 * WP)
+                        t0, t1, t2, t3, t4 = tl.load(tp), tl.load(tp + WP), tl.load(tp + 2 * WP), tl.load(tp + 3 * WP), \
+                            tl.load(tp + 4 * WP)
+                        if KEYS:
+                            m0, m1, m2, m3, m4 = m0.to(tl.int32, bitcast=True), m1.to(tl.int32, bitcast=True), \
+                                m2.to(tl.int32, bitcast=True), m3.to(tl.int32, bitcast=True), m4.to(tl.int32, bitcast=True)
+                            t0, t1, t2, t3, t4 = t0.to(tl.int32, bitcast=True), t1.to(tl.int32, bitcast=True), \
+                                t2.to(tl.int32, bitcast=True), t3.to(tl.int32, bitcast=True), t4.to(tl.int32, bitcast=True)
+                            w4, w5 = GROUPS[q][4], GROUPS[q][5]
+                            u0 = _valley_keys(_valley_keys(u0, m0, t1, al0, rh0, one, w4, ASM, ADDMAX), m1, t0,
+                                              al0, rh0, one, w5, ASM, ADDMAX)
+                            u1 = _valley_keys(_valley_keys(u1, m1, t2, al1, rh1, one, w4, ASM, ADDMAX), m2, t1,
+                                              al1, rh1, one, w5, ASM, ADDMAX)
+                            u2 = _valley_keys(_valley_keys(u2, m2, t3, al2, rh2, one, w4, ASM, ADDMAX), m3, t2,
+                                              al2, rh2, one, w5, ASM, ADDMAX)
+                            u3 = _valley_keys(_valley_keys(u3, m3, t4, al3, rh3, one, w4, ASM, ADDMAX), m4, t3,
+                                              al3, rh3, one, w5, ASM, ADDMAX)
+                        else:
+                            u0 = _valley(_valley(u0, m0, t1, al0, rh0, GROUPS[q][4], ASM), m1, t0, al0, rh0, GROUPS[q][5],
+                                         ASM)
+                            u1 = _valley(_valley(u1, m1, t2, al1, rh1, GROUPS[q][4], ASM), m2, t1, al1, rh1, GROUPS[q][5],
+                                         ASM)
+                            u2 = _valley(_valley(u2, m2, t3, al2, rh2, GROUPS[q][4], ASM), m3, t2, al2, rh2, GROUPS[q][5],
+                                         ASM)
+                            u3 = _valley(_valley(u3, m3, t4, al3, rh3, GROUPS[q][4], ASM), m4, t3, al3, rh3, GROUPS[q][5],
+                                         ASM)
+                        if FENCE > 0 and q % FENCE == FENCE - 1:
+                            u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
     f0 = tl.zeros((T // 4, T), dtype=tl.float32)
     f1, f2, f3 = f0, f0, f0
     if REJECT:
@@ -665,7 +715,62 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     _finish(u1, f1, out_ptr, b, gy + 1, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     _finish(u3, f3, out_ptr, b, gy + 3, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+    if QUADS is not None and QSCALE == 0.0:
+        go = go & ran
     tl.store(flag_ptr + tile, go.to(tl.int8))
+
+
+@triton.jit
+def _quads_may_hold_valley(quads, al0, rh0, al1, rh1, al2, rh2, al3, rh3, WP: tl.constexpr, QUADS: tl.constexpr,
+                           FIRST: tl.constexpr, FENCE: tl.constexpr):
+    # Whether a pixel of the tile may hold a valley of this source, from hdao_sources' quad
+    # minima (`quads`: the source's at this thread's first pixel row). A pair passes only if
+    # both its texels' keys lie in [key(rho), key(alpha)] (al*, rh*: the four pixel rows'
+    # thresholds, as _thresholds returns them), so only if the larger of the least keys of its
+    # main and twin quads is at most key(alpha): where no gather location has one, every pair
+    # of the pixel fails and its sum is exactly 0. Two loads and two operations a location and
+    # pixel, against eight pairs' loads and tests. QUADS: each location's (main quad, twin quad)
+    # offsets from the pixel's row start, once per distinct pair of quads. The FIRST (ring 1's)
+    # alone settle a tile where valleys are everywhere (noise); the rest run only where those
+    # find none.
+    l0 = tl.full(al0.shape, 2147483647, tl.int32)
+    l0, l1, l2, l3 = _quad_least(quads, l0, l0, l0, l0, WP, QUADS, 0, FIRST, FENCE)
+    may = _may_pass(l0, al0, rh0) | _may_pass(l1, al1, rh1) | _may_pass(l2, al2, rh2) | _may_pass(l3, al3, rh3)
+    go = tl.max(may.to(tl.int32)) > 0
+    if not go:
+        l0, l1, l2, l3 = _quad_least(quads, l0, l1, l2, l3, WP, QUADS, FIRST, len(QUADS), FENCE)
+        may = _may_pass(l0, al0, rh0) | _may_pass(l1, al1, rh1) | _may_pass(l2, al2, rh2) | _may_pass(l3, al3, rh3)
+        go = tl.max(may.to(tl.int32)) > 0
+    return go
+
+
+@triton.jit
+def _quad_least(quads, l0, l1, l2, l3, WP: tl.constexpr, QUADS: tl.constexpr, START: tl.constexpr,
+                END: tl.constexpr, FENCE: tl.constexpr):
+    # l0 .. l3 (the four pixel rows' running least) lowered to max(main, twin) of QUADS[START:END].
+    for g in tl.static_range(START, END):
+        mq = quads + QUADS[g][0]
+        tq = quads + QUADS[g][1]
+        l0 = tl.minimum(l0, tl.maximum(tl.load(mq).to(tl.int32, bitcast=True), tl.load(tq).to(tl.int32, bitcast=True)))
+        l1 = tl.minimum(l1, tl.maximum(tl.load(mq + WP).to(tl.int32, bitcast=True),
+                                       tl.load(tq + WP).to(tl.int32, bitcast=True)))
+        l2 = tl.minimum(l2, tl.maximum(tl.load(mq + 2 * WP).to(tl.int32, bitcast=True),
+                                       tl.load(tq + 2 * WP).to(tl.int32, bitcast=True)))
+        l3 = tl.minimum(l3, tl.maximum(tl.load(mq + 3 * WP).to(tl.int32, bitcast=True),
+                                       tl.load(tq + 3 * WP).to(tl.int32, bitcast=True)))
+        if FENCE > 0 and g % FENCE == FENCE - 1:
+            l0, l1 = _fence(l0.to(tl.float32, bitcast=True)), _fence(l1.to(tl.float32, bitcast=True))
+            l2, l3 = _fence(l2.to(tl.float32, bitcast=True)), _fence(l3.to(tl.float32, bitcast=True))
+            l0, l1, l2, l3 = l0.to(tl.int32, bitcast=True), l1.to(tl.int32, bitcast=True), \
+                l2.to(tl.int32, bitcast=True), l3.to(tl.int32, bitcast=True)
+    return l0, l1, l2, l3
+
+
+@triton.jit
+def _may_pass(least, alpha, rho):
+    # Some texel passes both thresholds (_key_interval's count is not 0) and least <= key(alpha).
+    ka = _key(alpha)
+    return (alpha == alpha) & (rho == rho) & (ka >= _key(rho)) & (least <= ka)
 
 
 @triton.jit

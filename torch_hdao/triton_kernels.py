@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 import torch
 
-from .pattern import REJECTION_OFFSETS, valley_pairs
+from .pattern import REJECTION_OFFSETS, RING_GATHER_COUNTS, valley_pairs
 
 __all__ = ["available", "interpreting", "usable", "hdao_triton", "hdao_launcher", "pcf_triton"]
 
@@ -104,8 +104,16 @@ def _hdao_plan(h: int, w: int, rings: int, scale: tuple[float, float], sources: 
         return dy * wp + r + dx - k, k
 
     table = tuple((*texel(*m), *texel(*t), float(u)) for m, t, u in zip(pairs.main, pairs.twin, pairs.weight_units))
+    # hdao_rows' QUADS: each gather location's (main, twin) quad offsets from a pixel's row start,
+    # each pair once in either order (the test takes the larger of the two; at small kernel
+    # scales several locations read the same quads). The locations come ring by ring: the first
+    # quads_first are ring 1's (or, where its two coincide, ring 1's and the next).
+    quads = tuple(dict.fromkeys(tuple(sorted((dy * wp + r + dx for dx, dy in (mq, tq))))
+                                for mq, tq in zip(pairs.main_quads, pairs.twin_quads)))
+    quads_first = min(RING_GATHER_COUNTS[0], len(quads))
     return dict(total_units=pairs.total_units, r=r, tiles=tiles_y * tiles_x, tiles_x=tiles_x, hp=hp, wp=wp,
-                plane=hp * wp, table=table, groups=_row_groups(pairs, texel), centre=texel(0, 0),
+                plane=hp * wp, table=table, groups=_row_groups(pairs, texel), centre=texel(0, 0), quads=quads,
+                quads_first=quads_first,
                 apron_blocks=_cdiv(tile + 2 * r, tile),
                 reject_pairs=tuple((px, py, -(px + 1), -(py + 1)) for px, py in REJECTION_OFFSETS))
 
@@ -258,18 +266,27 @@ HDAO_ADDMAX = True
 # shared stores, 11 barriers) and 188 registers and 2368 instructions with normals; it ran 18.1
 # and 116.0 us on the H100 (session 15), against 5.0 us without the bounds.
 HDAO_SOURCES_ROWS = 1
+# With skipping, hdao_sources also writes each 2 x 2 quad's least key, and hdao_rows runs a
+# source's pairs on a tile only where some pixel's gather locations have a main and a twin quad
+# whose least keys are both at most its threshold's (exact: every other pixel's sum is 0). It
+# costs every tile the block bounds keep two loads and two operations a location and pixel (a
+# fifth of the pair loop's work), and spares the pair loop where slopes and convex shapes pass
+# the block bounds: on the benchmark's built-in 1080p scene 0.14 of the tiles run it, against
+# the bounds' 0.82 (session 23, the kernels' test written again in torch; untimed on a GPU).
+HDAO_QUAD_MINIMA = True
 
 
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
     block bounds, rejection factors from hdao_sources, the fused add-max of the key test,
-    hdao_sources' rows a step)."""
+    hdao_sources' rows a step, the quad-minima test)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
-        HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS
+        HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
+        HDAO_QUAD_MINIMA and rows and vector == 1
 
 
 @functools.lru_cache(maxsize=64)
@@ -280,8 +297,9 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     the scalar arguments, the compile-time constants, the batch chunks with their two launches
     prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
-    factors, add-max, hdao_sources' rows a step); ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows = build
+    factors, add-max, hdao_sources' rows a step, quad minima); ``qscale`` is the reduced test's ``2**k``
+    (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads = build
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -305,21 +323,25 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     factors = factors and normal_rejection  # then a plane of factors follows the bounds
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
-    # The reduced test's packed keys (one plane per source) come last.
-    scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0) + (sources * plane if qscale else 0)
+    # The reduced test's packed keys (one plane per source), then the quad minima (one plane per
+    # source; the exact test only, and only read with skipping).
+    quads = quads and not qscale
+    scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0) + (sources * plane if qscale else 0) \
+        + (sources * plane if quads else 0)
     chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
-                        REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, num_warps=4,
-                        enable_fp_fusion=False)
+                        REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads,
+                        num_warps=4, enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
     if layout == "rows":
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
                        BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
-                       ADDMAX=addmax, num_warps=rows_warps)
+                       ADDMAX=addmax, QUADS=plan["quads"] if quads else None, QUADS_FIRST=plan["quads_first"],
+                       num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
@@ -331,14 +353,16 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         bounds_offset, bounds_source = sources * vector * nb * plane, nb * bounds_image
         factor_offset = bounds_offset + sources * nb * bounds_image
         packed_offset = factor_offset + (nb * plane if factors else 0)
+        quads_offset = packed_offset + (sources * nb * plane if qscale else 0)
         sources_args = (h, w, hp, plane, copy_stride, source_stride, d_stride[0], d_stride[2], d_stride[3],
                         n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars, bounds_offset,
-                        bounds_source, int(bounds and skip), factor_offset, accept_angle, packed_offset)
+                        bounds_source, int(bounds and skip), factor_offset, accept_angle, packed_offset,
+                        quads_offset, int(quads and skip))
         ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
                    n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
         if layout == "rows":  # skipping is a run-time flag there: one compile serves both
             ao_args += (*_radius_midpoints(accept, reject), accept_angle, norm, intensity, int(skip), 1, bounds_offset,
-                        bounds_source, factor_offset, packed_offset)
+                        bounds_source, factor_offset, packed_offset, quads_offset)
         else:
             ao_args += (accept_angle, norm, intensity)
         sources_grid, ao_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb), (nb * tiles,)
