@@ -1,7 +1,7 @@
 """Issue 7's targets on CUDA, with the baselines in the same run (median of CUDA-event timings,
 ``torch_hdao.bench.measure``).
 
-    python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip,reduced,sources] [--exact-apron]
+    python scripts/gpu_targets.py [--sweep] [--json OUT.json] [--parts hdao,baselines,pcf,skip,reduced,sources,quads] [--exact-apron]
         [--pcf-layouts 128:0:4,128:8:4]
 
 ``--sweep`` first times the Triton engine's build variants (tile or row-strip kernel, inline-asm
@@ -191,6 +191,8 @@ def main():
 
     assert torch.equal(hdao(d1, engine="triton", **kw), want)
     assert torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n)
+    if "quads" in parts:
+        quads_part(add, d1, n1, d8, kw, want, want_n, rows)
     if "sources" in parts:
         sources_part(add, d1, n1, d8, kw, want, want_n, rows)
     if "hdao" in parts:
@@ -255,6 +257,37 @@ def sources_part(add, d1, n1, d8, kw, want, want_n, rows):
                          "us": None if us is None else round(us, 1), "kernels_us": kernel_times(fn)})
             print(rows[-1], flush=True)
     TK.HDAO_SOURCES_ROWS = default
+
+
+def quads_part(add, d1, n1, d8, kw, want, want_n, rows):
+    """The quad-minima test (HDAO_QUAD_MINIMA) off against on, in the same run: exactness, the
+    tiles whose pairs ran, calls, CUDA graphs and kernel times, depth only, with normals and at
+    batch 8 on the built-in scene, and depth only on the noise-tiles scene (every tile the block
+    bounds keep holds valleys there: the test's pure cost)."""
+    default = TK.HDAO_QUAD_MINIMA
+    noise = noise_tiles_depth(0.3, 1080, 1920).float().to(d1.device)
+    want_noise = hdao(noise, engine="shift", skip=False, **kw)
+    for quads in dict.fromkeys((False, default)):
+        TK.HDAO_QUAD_MINIMA = quads
+        tag = f"quad minima {quads}"
+        exact = (torch.equal(hdao(d1, engine="triton", **kw), want),
+                 torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n),
+                 torch.equal(hdao(noise, engine="triton", **kw), want_noise))
+        for name, fn, reps in [("depth b1", lambda: hdao(d1, engine="triton", **kw), 50),
+                               ("normals b1", lambda: hdao(d1, normals=n1, engine="triton", **kw), 50),
+                               ("depth b8", lambda: hdao(d8, engine="triton", **kw), 20),
+                               ("noise tiles depth b1", lambda: hdao(noise, engine="triton", **kw), 50)]:
+            add(f"hdao ring4 {name} triton skip=True, {tag}", fn, reps)
+            us = graph_time(fn)
+            rows.append({"case": f"hdao ring4 {name} skip=True, {tag}, as a CUDA graph", "exact": exact,
+                         "us": None if us is None else round(us, 1), "kernels_us": kernel_times(fn)})
+            print(rows[-1], flush=True)
+        for name, d, n in [("depth b1", d1, None), ("normals b1", d1, n1), ("noise tiles depth b1", noise, None)]:
+            _, st = hdao(d, normals=n, engine="triton", return_stats=True, **kw)
+            rows.append({"case": f"tiles computed, {name}, {tag}", "tiles_computed": st.tiles_computed,
+                         "tiles_total": st.tiles_total})
+            print(rows[-1], flush=True)
+    TK.HDAO_QUAD_MINIMA = default
 
 
 def reduced_part(add, d1, n1, d8, kw, rows):

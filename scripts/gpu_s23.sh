@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Session 23's one device call, in the order of what it must bring back: the quad-minima test's
+# A/B (HDAO_QUAD_MINIMA off and on) with the targets and PCF (gpu_targets.py --parts quads,hdao,pcf;
+# TARGETS_S), then the GPU tests (WORKERS processes, SIGINT at TESTS_S) with their results listed.
+# Carry `.whl`.
+set -u
+. "$(dirname "$0")/gpu_env.sh"
+nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
+python3 -c "import torch, triton; print('torch', torch.__version__, 'triton', triton.__version__)" | tee -a "$OUT/gpu.txt"
+date -u | tee -a "$OUT/gpu.txt"
+timeout ${TARGETS_S:-240} python3 scripts/gpu_targets.py --parts ${PARTS:-quads,hdao,pcf} --json "$OUT/targets.json" \
+  > "$OUT/targets.txt" 2>&1
+grep -v "^{\"device" "$OUT/targets.txt" | cut -c1-400 | tail -60
+timeout -s INT ${TESTS_S:-180} python3 -m pytest -v -n ${WORKERS:-12} -m gpu tests/test_gpu.py -p no:cacheprovider \
+  --durations=0 > "$OUT/gpu_tests.txt" 2>&1
+tail -3 "$OUT/gpu_tests.txt"
+grep -oE "(PASSED|FAILED|ERROR|SKIPPED) +tests/test_gpu.py::[^ ]+|tests/test_gpu.py::[^ ]+ (PASSED|FAILED|ERROR|SKIPPED)" \
+  "$OUT/gpu_tests.txt" | sort | head -40
