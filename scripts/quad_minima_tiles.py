@@ -5,7 +5,9 @@ depth only, the default kernel scale.
 The kernel's two tests are written again here in torch: the bounds test on each tile's exact
 apron (the kernel reads block bounds, a superset, so it keeps at least these tiles), then, per
 pixel, ``fl(c - least) > accept`` with ``least`` the least over the gather locations of the larger
-of the main and twin quads' least texels (NaN left out). "exact" counts the tiles with a pixel
+of the main and twin quads' least texels (NaN left out). "with a reject side" asks as well, at
+the same location, that the smaller of the two quads' greatest texels pass ``fl(c - g) <
+reject`` (not built: it keeps the same tiles). "holding a valley" counts the tiles with a pixel
 whose pairs pass (the ones that must run).
 
     python scripts/quad_minima_tiles.py [--sizes 1080x1920,480x640]
@@ -28,8 +30,9 @@ from torch_hdao.pattern import default_kernel_scale, valley_pairs  # noqa: E402
 ACCEPT, REJECT, TILE = 0.00312, 0.43, 32
 
 
-def tile_counts(z: torch.Tensor) -> tuple[int, int, int, int]:
-    """(tiles, kept by the bounds, kept by bounds and quads, holding a valley) for camera Z (H, W)."""
+def tile_counts(z: torch.Tensor) -> tuple[int, int, int, int, int]:
+    """(tiles, kept by the bounds, kept by bounds and quads, by bounds and quads with a reject
+    side, holding a valley) for camera Z (H, W)."""
     h, w = z.shape
     pairs = valley_pairs(4, default_kernel_scale(h, w))
     r = pairs.reach
@@ -40,11 +43,16 @@ def tile_counts(z: torch.Tensor) -> tuple[int, int, int, int]:
     c = zp[r:r + hh, r:r + ww]
     known = torch.where(zp == zp, zp, math.inf)
     quad = torch.minimum(torch.minimum(known[:-1, :-1], known[:-1, 1:]), torch.minimum(known[1:, :-1], known[1:, 1:]))
+    known = torch.where(zp == zp, zp, -math.inf)
+    quad_hi = torch.maximum(torch.maximum(known[:-1, :-1], known[:-1, 1:]), torch.maximum(known[1:, :-1], known[1:, 1:]))
     least = torch.full_like(c, math.inf)
+    both = torch.zeros(c.shape, dtype=torch.bool)
     for (mx, my), (tx, ty) in zip(pairs.main_quads, pairs.twin_quads):
-        main = quad[r + my:r + my + hh, r + mx:r + mx + ww]
-        twin = quad[r + ty:r + ty + hh, r + tx:r + tx + ww]
-        least = torch.minimum(least, torch.maximum(main, twin))
+        def at(m, dx, dy):
+            return m[r + dy:r + dy + hh, r + dx:r + dx + ww]
+        lo = torch.maximum(at(quad, mx, my), at(quad, tx, ty))
+        least = torch.minimum(least, lo)
+        both |= ((c - lo) > ACCEPT) & ((c - torch.minimum(at(quad_hi, mx, my), at(quad_hi, tx, ty))) < REJECT)
     may = (c - least) > ACCEPT
     valley = torch.zeros_like(may)
     for (ax, ay), (bx, by) in zip(pairs.main, pairs.twin):
@@ -63,7 +71,8 @@ def tile_counts(z: torch.Tensor) -> tuple[int, int, int, int]:
     def tiles(mask: torch.Tensor) -> torch.Tensor:
         return mask.view(hb, TILE, wb, TILE).any(3).any(1)
 
-    return hb * wb, int(kept.sum()), int((kept & tiles(may)).sum()), int((kept & tiles(valley)).sum())
+    return (hb * wb, int(kept.sum()), int((kept & tiles(may)).sum()), int((kept & tiles(both)).sum()),
+            int((kept & tiles(valley)).sum()))
 
 
 def main():
@@ -78,9 +87,9 @@ def main():
                   ("noise tiles", bench.noise_tiles_depth(0.3, h, w)), ("spheres", bench.spheres_depth(0.07, h, w))]
         for name, depth in depths:
             z = camera_z(depth.float(), s.near, s.far)[0, 0]
-            n, bounds, quads, exact = tile_counts(z)
-            print(f"{w}x{h} {name:16s} tiles {n}: bounds {bounds / n:.3f}, bounds and quads {quads / n:.3f}, "
-                  f"holding a valley {exact / n:.3f}", flush=True)
+            n, bounds, quads, with_reject, exact = tile_counts(z)
+            print(f"{w}x{h} {name:16s} tiles {n}: bounds {bounds / n:.3f}, bounds and quads {quads / n:.3f} "
+                  f"(with a reject side {with_reject / n:.3f}), holding a valley {exact / n:.3f}", flush=True)
 
 
 if __name__ == "__main__":
