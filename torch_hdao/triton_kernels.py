@@ -268,11 +268,13 @@ HDAO_ADDMAX = True
 HDAO_SOURCES_ROWS = 1
 # With skipping, hdao_sources also writes each 2 x 2 quad's least key, and hdao_rows runs a
 # source's pairs on a tile only where some pixel's gather locations have a main and a twin quad
-# whose least keys are both at most its threshold's (exact: every other pixel's sum is 0). It
-# costs every tile the block bounds keep two loads and two operations a location and pixel (a
-# fifth of the pair loop's work), and spares the pair loop where slopes and convex shapes pass
-# the block bounds: on the benchmark's built-in 1080p scene 0.14 of the tiles run it, against
-# the bounds' 0.82 (session 23, the kernels' test written again in torch; untimed on a GPU).
+# whose least keys are both at most its threshold's (exact: every other pixel's sum is 0). A
+# tile the block bounds keep pays two loads and two operations a location and pixel, ring 1's
+# first and the others only where those pass nowhere: ~90 SASS instructions a thread where a
+# tile has valleys, ~380 where it has none, against the pair loop's ~1650. It spares the pair
+# loop where slopes and convex shapes pass the block bounds: on the benchmark's built-in 1080p
+# scene 0.14 of the tiles run it, against the bounds' 0.79-0.82 (session 23,
+# scripts/quad_minima_tiles.py; untimed on a GPU).
 HDAO_QUAD_MINIMA = True
 
 
@@ -324,10 +326,11 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
     # The reduced test's packed keys (one plane per source), then the quad minima (one plane per
-    # source; the exact test only, and only read with skipping).
+    # source; the exact test only, written and read with skipping only, so skip=False keeps the
+    # same compile without their planes).
     quads = quads and not qscale
     scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0) + (sources * plane if qscale else 0) \
-        + (sources * plane if quads else 0)
+        + (sources * plane if quads and skip else 0)
     chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
