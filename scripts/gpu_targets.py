@@ -260,14 +260,14 @@ def sources_part(add, d1, n1, d8, kw, want, want_n, rows):
 
 
 def quads_part(add, d1, n1, d8, kw, want, want_n, rows):
-    """The quad-minima test (HDAO_QUAD_MINIMA) off against on, in the same run: exactness, the
+    """The quad-minima test (HDAO_QUAD_MINIMA) on against off, in the same run: exactness, the
     tiles whose pairs ran, calls, CUDA graphs and kernel times, depth only, with normals and at
     batch 8 on the built-in scene, and depth only on the noise-tiles scene (every tile the block
     bounds keep holds valleys there: the test's pure cost)."""
     default = TK.HDAO_QUAD_MINIMA
     noise = noise_tiles_depth(0.3, 1080, 1920).float().to(d1.device)
     want_noise = hdao(noise, engine="shift", skip=False, **kw)
-    for quads in dict.fromkeys((False, default)):
+    for quads in dict.fromkeys((default, False)):  # the default first: main() compiled it already
         TK.HDAO_QUAD_MINIMA = quads
         tag = f"quad minima {quads}"
         exact = (torch.equal(hdao(d1, engine="triton", **kw), want),
