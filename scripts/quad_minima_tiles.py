@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from torch_hdao import bench, scenes  # noqa: E402
 from torch_hdao.depth import camera_z  # noqa: E402
+from torch_hdao.hdao_engines import valley_units_shift  # noqa: E402
 from torch_hdao.pattern import default_kernel_scale, valley_pairs  # noqa: E402
 
 ACCEPT, REJECT, TILE = 0.00312, 0.43, 32
@@ -54,11 +55,9 @@ def tile_counts(z: torch.Tensor) -> tuple[int, int, int, int, int]:
         least = torch.minimum(least, lo)
         both |= ((c - lo) > ACCEPT) & ((c - torch.minimum(at(quad_hi, mx, my), at(quad_hi, tx, ty))) < REJECT)
     may = (c - least) > ACCEPT
-    valley = torch.zeros_like(may)
-    for (ax, ay), (bx, by) in zip(pairs.main, pairs.twin):
-        da = c - zp[r + ay:r + ay + hh, r + ax:r + ax + ww]
-        db = c - zp[r + by:r + by + hh, r + bx:r + bx + ww]
-        valley |= (torch.minimum(da, db) > ACCEPT) & (torch.maximum(da, db) < REJECT)
+    # The shift engine's sums on the same padded map (the tiles and their reach).
+    accept, reject = (torch.tensor(v, dtype=z.dtype) for v in (ACCEPT, REJECT))
+    valley = valley_units_shift([zp[None, :hh + 2 * r, :ww + 2 * r]], pairs, r, accept, reject)[0] > 0
     kept = torch.zeros(hb, wb, dtype=torch.bool)
     for ty in range(hb):
         for tx in range(wb):

@@ -115,8 +115,9 @@ def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop, 
     """The CPU shift engine runs small windows one or two gather locations (four or eight
     pairs) at a time, larger ones a pair at a time. Each loop forced on its own, whole image and
     tiled, depth only and with normals, at non-integer scales and with NaN and infinite holes:
-    against the float64 reference, and float32 bit for bit alike across engines and tilings. At (1.37, 0.81) every pair of locations has its twin quads in the other
-    order; at (0.45, 0.3) some do not, and some locations share their quads."""
+    against the float64 reference, and float32 bit for bit alike across engines and tilings. At
+    (1.37, 0.81) every pair of locations has its twin quads in the other order; at (0.45, 0.3)
+    some do not, and some locations share their quads."""
     import torch_hdao.hdao_engines as E
 
     monkeypatch.setattr(E, "_QUADS_UP_TO", -1 if loop == "pairs" else 1 << 62)

@@ -424,10 +424,17 @@ def _key_interval(alpha, rho):
     # (NaN thresholds, or rho > alpha), so no texel passes, NaN texels included (their keys lie
     # beyond those of +-inf). Both zeros pass or neither: c - (-0) is c - (+0), and alpha and rho
     # are the extreme keys that pass. ka - kr + 1 is at most 2**32 - 2**24 + 2: an unsigned int32.
+    ka, kr, some = _key_range(alpha, rho)
+    return -kr, tl.where(some, ka - kr + 1, 0)
+
+
+@triton.jit
+def _key_range(alpha, rho):
+    # (key(alpha), key(rho), whether some texel passes both thresholds: neither is NaN and
+    # rho <= alpha), for _key_interval and _may_pass.
     ka = _key(alpha)
     kr = _key(rho)
-    count = tl.where((alpha == alpha) & (rho == rho) & (ka >= kr), ka - kr + 1, 0)
-    return -kr, count
+    return ka, kr, (alpha == alpha) & (rho == rho) & (ka >= kr)
 
 
 @triton.jit
@@ -769,8 +776,8 @@ def _quad_least(quads, l0, l1, l2, l3, WP: tl.constexpr, QUADS: tl.constexpr, ST
 @triton.jit
 def _may_pass(least, alpha, rho):
     # Some texel passes both thresholds (_key_interval's count is not 0) and least <= key(alpha).
-    ka = _key(alpha)
-    return (alpha == alpha) & (rho == rho) & (ka >= _key(rho)) & (least <= ka)
+    ka, _, some = _key_range(alpha, rho)
+    return some & (least <= ka)
 
 
 @triton.jit
