@@ -124,6 +124,7 @@ def _captured(call, kernel_name: str):
     finally:
         TK.usable, TK._launch_prepared, pcf_module._resolve_method = saved
         hdao_module._TRITON_CALLS.clear()
+        pcf_module._TRITON_CALLS.clear()
         TK._PCF_LAUNCHERS.clear()
     found = [(p, t) for p, t in seen if p[0].__name__ == kernel_name]
     return as_launched(*found[0])

@@ -366,6 +366,25 @@ def _is_separable(W: list[list[float]]) -> bool:
     return all(abs(wy[j] * wx[i] - W[j][i]) <= 1e-14 * abs(W[j][i]) for j in range(len(W)) for i in range(len(W)))
 
 
+# Repeated calls on the Triton path, by everything the checks and the method choice read: the
+# tensors' shapes, strides, dtypes and devices, and every option's value and type (as ``hdao``'s
+# call cache). A call whose key passed them before goes straight to the launches: on the 2-core
+# dev CPU the checks, the filter's constants and the launcher lookup took more host time than the
+# two launches (``scripts/host_cost.py``). Only calls that passed every check are kept, and none
+# with explicit weights (a tensor's == is elementwise; a list is unhashable).
+_TRITON_CALLS: dict = {}
+
+
+def _triton_call_key(shadow_map: Any, uvz: Any, options: tuple) -> tuple | None:
+    if type(shadow_map) is not torch.Tensor or type(uvz) is not torch.Tensor or options[3] is not None:
+        return None
+    types = tuple(map(type, options))
+    if torch.Tensor in types:
+        return None
+    return (shadow_map.shape, shadow_map.stride(), shadow_map.dtype, shadow_map.device, uvz.shape, uvz.stride(),
+            uvz.dtype, uvz.device, options, types)
+
+
 def pcf(
     shadow_map: torch.Tensor,
     uvz: torch.Tensor,
@@ -463,6 +482,16 @@ def pcf(
         >>> pcf(shadow_map, uvz, size=4).item()
         1.0
     """
+    options = (size, kernel, sigma, weights, depth_bias, receiver_plane_bias, method, skip, return_stats)
+    key = None
+    if not (tracing() or torch.jit.is_tracing()):
+        key = _triton_call_key(shadow_map, uvz, options)
+        try:
+            run = _TRITON_CALLS.get(key) if key is not None else None
+        except TypeError:  # an unhashable option: checked every time
+            key = run = None
+        if run is not None:
+            return run(shadow_map, uvz)
     opts = dict(size=size, kernel=kernel, sigma=sigma, weights=weights, depth_bias=depth_bias,
                 receiver_plane_bias=receiver_plane_bias, method=method, skip=skip)
     check_image(shadow_map, "shadow_map", channels=1)
@@ -483,10 +512,20 @@ def pcf(
     method = _resolve_method(method, separable, uvz.device, receiver_plane_bias, uvz.dtype, size)
     n_samples = samples_per_receiver(size, method if method != "triton" else "gather", separable)
     if method == "triton":  # uvz in, visibility out: the whole filter in the kernel
-        out, filtered = TK.pcf_triton(shadow_map, uvz, W, float(depth_bias), skip, factors)
-        if return_stats:
-            return out, PCFStats(uvz.shape[0] * uvz.shape[-2] * uvz.shape[-1], int(filtered.sum()), method, n_samples)
-        return out
+        launch = TK.pcf_launcher(shadow_map, uvz, W, float(depth_bias), skip, factors)
+        receivers = uvz.shape[0] * uvz.shape[-2] * uvz.shape[-1]
+
+        def run(shadow_map: torch.Tensor, uvz: torch.Tensor):
+            out, filtered = launch(shadow_map, uvz)
+            if return_stats:
+                return out, PCFStats(receivers, int(filtered.sum()), method, n_samples)
+            return out
+
+        if key is not None:
+            if len(_TRITON_CALLS) >= 256:
+                _TRITON_CALLS.clear()
+            _TRITON_CALLS[key] = run
+        return run(shadow_map, uvz)
 
     W = [list(row) for row in W]  # the torch paths build rows of W as lists
     work = working_dtype(uvz.dtype)

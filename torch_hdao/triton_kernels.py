@@ -585,6 +585,15 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
         Visibility (B, 1, H, W) in ``uvz``'s dtype, and the receivers filtered by each program of
         ``pcf_fused`` (an int32 tensor: its sum is the number filtered).
     """
+    return pcf_launcher(shadow_map, uvz, W, depth_bias, skip, separable_factors)(shadow_map, uvz)
+
+
+def pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
+                 separable_factors: tuple[list[float], list[float]] | None) -> Callable:
+    """:func:`pcf_triton` for every call with tensors like these (shapes, strides, dtype, device)
+    and this filter: a function ``(shadow_map, uvz) -> (visibility, counts)`` that allocates and
+    launches (``pcf``'s call cache keeps it). It prepares itself again where the module's layout
+    (:func:`pcf_layout`) changed since, as :func:`hdao_launcher` does for its settings."""
     wkey = W if isinstance(W, tuple) else tuple(tuple(map(float, row)) for row in W)
     fkey = None if separable_factors is None else (tuple(map(float, separable_factors[0])),
                                                    tuple(map(float, separable_factors[1])))
@@ -595,7 +604,14 @@ def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]]
         if len(_PCF_LAUNCHERS) >= 64:
             _PCF_LAUNCHERS.clear()
         launch = _PCF_LAUNCHERS[key] = _pcf_launcher(shadow_map, uvz, *key[6:11])
-    return launch(shadow_map, uvz)
+    layout = key[10]
+
+    def checked(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if pcf_layout() != layout:
+            return pcf_launcher(shadow_map, uvz, wkey, depth_bias, skip, fkey)(shadow_map, uvz)
+        return launch(shadow_map, uvz)
+
+    return checked
 
 
 # pcf_triton's launchers by everything they fix: shapes, strides, dtype, device, filter, layout.
