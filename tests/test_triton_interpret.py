@@ -23,6 +23,7 @@ SCRIPT = textwrap.dedent('''
     from torch_hdao import triton_kernels as TK
     from torch_hdao.pcf import tap_weights
     hdao_module = sys.modules["torch_hdao.hdao"]
+    pcf_module = sys.modules["torch_hdao.pcf"]
     from reference import pcf_reference
     from interpret_cases import interpret_cases
 
@@ -123,13 +124,35 @@ SCRIPT = textwrap.dedent('''
         if case is slope_opts:
             assert on_bounds.all() and not on_quads[0] and on_quads[-1]  # the top-left tile spared, the corner run
     # Launches split by batch (what int32 offsets need for huge batches) give the same output.
-    whole = hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton")
-    chunk_limit = TK._chunk_limit
-    TK._chunk_limit = lambda per_image: 1
-    TK._hdao_recipe.cache_clear()
-    assert torch.equal(hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton"), whole)
-    TK._chunk_limit = chunk_limit
-    TK._hdao_recipe.cache_clear()
+    # The call caches and the recipes are cleared so that the split is prepared anew, and the
+    # launches are counted: two a chunk.
+    launch_prepared, launches = TK._launch_prepared, []
+    def counted(prepared, tensors):
+        launches.append(prepared[0])
+        return launch_prepared(prepared, tensors)
+    def split_by_batch(call):  # (the output in one launch a kernel, in one a batch element, launches of each)
+        TK._launch_prepared = counted
+        chunk_limit = TK._chunk_limit
+        try:
+            counts = []
+            for limit in (chunk_limit, lambda per_image: 1):
+                TK._chunk_limit = limit
+                TK._hdao_recipe.cache_clear()
+                TK._PCF_LAUNCHERS.clear()
+                hdao_module._TRITON_CALLS.clear()
+                pcf_module._TRITON_CALLS.clear()
+                launches.clear()
+                counts.append((call(), len(launches)))
+        finally:
+            TK._launch_prepared, TK._chunk_limit = launch_prepared, chunk_limit
+            TK._hdao_recipe.cache_clear()
+            TK._PCF_LAUNCHERS.clear()
+            hdao_module._TRITON_CALLS.clear()
+            pcf_module._TRITON_CALLS.clear()
+        return counts
+    (whole, launched), (split, launched_split) = split_by_batch(
+        lambda: hdao(**(dict(near=s.near, far=s.far) | cases[-1]), engine="triton"))
+    assert torch.equal(split, whole) and (launched, launched_split) == (2, 4)
     g = torch.Generator().manual_seed(0)
     for size, kernel, bias in [(2, "uniform", 0.0), (5, "gaussian", 0.003), (4, "explicit", 0.01)]:
         sm = torch.rand(2, 1, 20, 24, generator=g)
@@ -181,10 +204,9 @@ SCRIPT = textwrap.dedent('''
             assert float((got.double() - want_inner)[defined_inner].abs().max()) < 1e-6, (size, kernel, skip)
         TK.PCF_TILE_X, TK.PCF_INSIDE = default_layout[0], default_inside
         if size == 2:  # PCF split by batch too
-            TK._chunk_limit = lambda per_image: 1
-            one = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts)
-            TK._chunk_limit = chunk_limit
-            assert torch.equal(one, pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))
+            (whole, launched), (split, launched_split) = split_by_batch(
+                lambda: pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))
+            assert torch.equal(split, whole) and (launched, launched_split) == (2, 4)
     print("ok")
 ''')
 
