@@ -25,8 +25,8 @@ class Compiled:
         self.src = type("Src", (), {"signature": dict.fromkeys(range(n))})()
         self.function, self.packed_metadata = 0, None
 
-    def run(self, *args):
-        pass
+    def run(self, *args):  # the direct launcher's C launch: when it would start, noted
+        LAUNCHED.append(time.perf_counter())
 
 
 class Kernel:
@@ -40,17 +40,27 @@ class Kernel:
         return launch
 
 
+LAUNCHED: list[float] = []
+
+
 def per_call_us(fn, calls=2000, repeats=5):
-    """The fastest of ``repeats`` runs of ``calls`` calls: this shared 2-core machine's noise only
-    ever adds time."""
+    """Microseconds from a call's start to its first and second launch, and to its return: the
+    fastest of ``repeats`` runs of ``calls`` calls (this shared 2-core machine's noise only ever
+    adds time). The launches' times say how long the GPU would wait for the host: the second
+    kernel cannot start before its launch, however fast the first ran."""
     for _ in range(5):
         fn()
-    best = float("inf")
+    best = (float("inf"),) * 3
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        first = second = total = 0.0
         for _ in range(calls):
+            LAUNCHED.clear()
+            t0 = time.perf_counter()
             fn()
-        best = min(best, (time.perf_counter() - t0) / calls * 1e6)
+            total += time.perf_counter() - t0
+            first, second = first + LAUNCHED[0] - t0, second + LAUNCHED[1] - t0
+        run = tuple(v / calls * 1e6 for v in (first, second, total))
+        best = min(best, run, key=lambda r: r[2])
     return best
 
 
@@ -63,11 +73,14 @@ def main():
     pcf_module._resolve_method = lambda *a, **k: "triton"
     d, n = torch.rand(1, 1, 1080, 1920), torch.randn(1, 3, 1080, 1920)
     sm, uvz = torch.rand(1, 1, 1024, 1024), torch.rand(1, 3, 1080, 1920)
-    print("hdao depth only   %.1f us" % per_call_us(lambda: hdao_module.hdao(d, engine="triton", near=0.1, far=100.0)))
-    print("hdao with normals %.1f us" % per_call_us(lambda: hdao_module.hdao(d, normals=n, engine="triton", near=0.1,
-                                                                              far=100.0)))
-    print("pcf 8x8 gaussian  %.1f us" % per_call_us(lambda: pcf_module.pcf(sm, uvz, size=8, kernel="gaussian",
-                                                                             depth_bias=2e-4)))
+    line = "%-18s first launch %5.1f us, second %5.1f us, call %5.1f us"
+    print(line % ("hdao depth only", *per_call_us(lambda: hdao_module.hdao(d, engine="triton", near=0.1, far=100.0))))
+    # (With normals the scratch is over 32 MB: on the CPU such an allocation maps fresh pages, ~13
+    # us more than the CUDA caching allocator's.)
+    print(line % ("hdao with normals", *per_call_us(lambda: hdao_module.hdao(d, normals=n, engine="triton", near=0.1,
+                                                                             far=100.0))))
+    print(line % ("pcf 8x8 gaussian", *per_call_us(lambda: pcf_module.pcf(sm, uvz, size=8, kernel="gaussian",
+                                                                            depth_bias=2e-4))))
     print("launches through kernel[grid]:", {k.name: k.slow for k in kernels})
 
 

@@ -193,8 +193,11 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
     shape, dtype, device = depth.shape, depth.dtype, depth.device
     tiles, scratch_size = recipe["tiles"], recipe["scratch"]
 
+    like = _output_template(shape, dtype, device)
+
     def outputs() -> tuple[torch.Tensor, torch.Tensor]:
-        return torch.empty(shape, dtype=dtype, device=device), torch.empty(b * tiles, dtype=torch.int8, device=device)
+        return (torch.empty_like(like, memory_format=torch.contiguous_format),
+                torch.empty(b * tiles, dtype=torch.int8, device=device))
 
     def launch(depth: torch.Tensor, normals: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         if build_settings() != build:
@@ -452,6 +455,14 @@ def _prepared(kernel, grid: tuple, scalars: tuple, meta: dict, config) -> tuple:
     return kernel, grid, scalars, meta, _LAUNCHES.setdefault(static, {})
 
 
+def _output_template(shape: tuple[int, ...], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """One element expanded to ``shape``: ``torch.empty_like(template, memory_format=
+    torch.contiguous_format)`` allocates a contiguous output of that shape, dtype and device with
+    no shape to parse, which on the 2-core dev CPU took 2.7 us against 6.2 for ``torch.empty(shape,
+    dtype=, device=)`` (a timing script, 2026-12-18; the allocator's own work is the same)."""
+    return torch.empty(1, dtype=dtype, device=device).expand(shape)
+
+
 def _launch_prepared(prepared: tuple, tensors: tuple) -> None:
     """:func:`_launch` of a :func:`_prepared` launch with these tensors."""
     kernel, grid, scalars, meta, launchers = prepared
@@ -648,8 +659,10 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                        _prepared(fused_k, (programs,), fused_args, recipe["fused_meta"], recipe["key"])))
         programs_total += programs
 
+    like = _output_template((b, 1, h, w), dtype, device)
+
     def outputs() -> tuple[torch.Tensor, torch.Tensor]:
-        return (torch.empty((b, 1, h, w), dtype=dtype, device=device),
+        return (torch.empty_like(like, memory_format=torch.contiguous_format),
                 torch.empty(max(programs_total, 1), dtype=torch.int32, device=device))
 
     def launch(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
