@@ -1,6 +1,7 @@
 """The direct-launch path of the Triton kernels (``triton_kernels._launch``), with stand-ins for a
 jitted kernel and its compiled form: no GPU needed. On CUDA every launch after a
-specialisation's first goes this way (``tests/test_gpu.py`` calls each case twice for that)."""
+specialisation's first goes this way (``tests/test_gpu.py`` calls each case twice for that). And
+the launchers that ``hdao`` and ``pcf`` keep, under kernel settings switched between calls."""
 
 import pytest
 import torch
@@ -113,3 +114,41 @@ def test_each_device_gets_its_own_launcher_and_stream(kernel, monkeypatch):
     assert len(kernel.slow) == 2
     # each direct launch goes to its tensors' device's current stream
     assert [run[3] for run in kernel.compiled.runs] == [1000, 1001]
+
+
+@pytest.fixture
+def captured(monkeypatch):
+    """hdao and pcf on CPU tensors down their Triton path, each launch recorded as (kernel name,
+    compile-time constants) instead of run; the launchers prepared are counted."""
+    import importlib
+
+    hdao_module, pcf_module = importlib.import_module("torch_hdao.hdao"), importlib.import_module("torch_hdao.pcf")
+    launches, prepared = [], []
+    monkeypatch.setattr(TK, "usable", lambda device: True)
+    monkeypatch.setattr(TK, "_launch_prepared", lambda p, tensors: launches.append((p[0].__name__, p[3])))
+    for name in ("hdao_launcher", "pcf_launcher"):
+        real = getattr(TK, name)
+        monkeypatch.setattr(TK, name, lambda *a, real=real, name=name, **k: (prepared.append(name), real(*a, **k))[1])
+    for cache in (hdao_module._TRITON_CALLS, pcf_module._TRITON_CALLS, TK._PCF_LAUNCHERS):
+        cache.clear()
+    yield hdao_module, pcf_module, launches, prepared
+    for cache in (hdao_module._TRITON_CALLS, pcf_module._TRITON_CALLS, TK._PCF_LAUNCHERS):
+        cache.clear()
+
+
+def test_settings_switched_back_and_forth_prepare_once_each(captured, monkeypatch):
+    hdao_module, pcf_module, launches, prepared = captured
+    depth = torch.rand(1, 1, 40, 70)
+    sm, uvz = torch.rand(1, 1, 16, 16), torch.rand(1, 3, 5, 7)
+    for quads, tile_x in [(True, 0), (True, 0), (False, 8), (False, 8), (True, 0), (False, 8)]:
+        monkeypatch.setattr(TK, "HDAO_QUAD_MINIMA", quads)
+        monkeypatch.setattr(TK, "PCF_TILE_X", tile_x)
+        launches.clear()
+        hdao_module.hdao(depth, engine="triton")
+        pcf_module.pcf(sm, uvz, size=4, method="triton")
+        # Each call launched under the settings of its time: hdao's two kernels, pcf's two.
+        (sources, s_meta), (rows, r_meta), (bounds, _), (fused, f_meta) = launches
+        assert (sources, rows, bounds, fused) == ("hdao_sources", "hdao_rows", "pcf_bounds", "pcf_fused")
+        assert s_meta["QUAD_MINIMA"] is quads and bool(r_meta["QUADS"]) is quads and f_meta["TX"] == tile_x
+    # One launcher each for the first settings and one for the second, however often they alternate.
+    assert prepared.count("hdao_launcher") == 2 and prepared.count("pcf_launcher") == 2

@@ -199,9 +199,18 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
         return (torch.empty_like(like, memory_format=torch.contiguous_format),
                 torch.empty(b * tiles, dtype=torch.int8, device=device))
 
+    rebuilt: dict = {}  # launchers prepared under other settings, by settings
+
     def launch(depth: torch.Tensor, normals: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        if build_settings() != build:
-            return hdao_launcher(depth, normals, planes, rings, kernel_scale, **options)(depth, normals)
+        settings = build_settings()
+        if settings != build:
+            # Prepared once per settings (an A/B switches them back and forth), not every call.
+            other = rebuilt.get(settings)
+            if other is None:
+                if len(rebuilt) >= 16:
+                    rebuilt.clear()
+                other = rebuilt[settings] = hdao_launcher(depth, normals, planes, rings, kernel_scale, **options)
+            return other(depth, normals)
         if device.index is not None and torch.cuda.current_device() != device.index:
             # Triton launches on the current device: make it the tensors' one, as torch's own ops do.
             with torch.cuda.device(device):
@@ -616,10 +625,18 @@ def pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float
             _PCF_LAUNCHERS.clear()
         launch = _PCF_LAUNCHERS[key] = _pcf_launcher(shadow_map, uvz, *key[6:11])
     layout = key[10]
+    rebuilt: dict = {}  # launchers prepared under other layouts, by layout
 
     def checked(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if pcf_layout() != layout:
-            return pcf_launcher(shadow_map, uvz, wkey, depth_bias, skip, fkey)(shadow_map, uvz)
+        now = pcf_layout()
+        if now != layout:
+            # Prepared once per layout (an A/B switches them back and forth), not every call.
+            other = rebuilt.get(now)
+            if other is None:
+                if len(rebuilt) >= 16:
+                    rebuilt.clear()
+                other = rebuilt[now] = pcf_launcher(shadow_map, uvz, wkey, depth_bias, skip, fkey)
+            return other(shadow_map, uvz)
         return launch(shadow_map, uvz)
 
     return checked
