@@ -23,7 +23,7 @@ import torch
 
 from .pattern import REJECTION_OFFSETS, RING_GATHER_COUNTS, valley_pairs
 
-__all__ = ["available", "interpreting", "usable", "hdao_triton", "hdao_launcher", "pcf_triton"]
+__all__ = ["available", "interpreting", "usable", "hdao_triton", "hdao_launcher", "pcf_triton", "pcf_launcher"]
 
 
 def interpreting() -> bool:
