@@ -204,13 +204,8 @@ def hdao_launcher(depth: torch.Tensor, normals: torch.Tensor | None, planes: tup
     def launch(depth: torch.Tensor, normals: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         settings = build_settings()
         if settings != build:
-            # Prepared once per settings (an A/B switches them back and forth), not every call.
-            other = rebuilt.get(settings)
-            if other is None:
-                if len(rebuilt) >= 16:
-                    rebuilt.clear()
-                other = rebuilt[settings] = hdao_launcher(depth, normals, planes, rings, kernel_scale, **options)
-            return other(depth, normals)
+            return _launcher_under(rebuilt, settings, lambda: hdao_launcher(depth, normals, planes, rings, kernel_scale,
+                                                                            **options))(depth, normals)
         if device.index is not None and torch.cuda.current_device() != device.index:
             # Triton launches on the current device: make it the tensors' one, as torch's own ops do.
             with torch.cuda.device(device):
@@ -464,6 +459,18 @@ def _prepared(kernel, grid: tuple, scalars: tuple, meta: dict, config) -> tuple:
     return kernel, grid, scalars, meta, _LAUNCHES.setdefault(static, {})
 
 
+def _launcher_under(rebuilt: dict, settings: tuple, prepare: Callable[[], Callable]) -> Callable:
+    """The launcher ``prepare()`` makes under ``settings``, made once and kept in ``rebuilt``: a
+    launcher whose module settings changed since it was made (an A/B switches them back and
+    forth) then prepares once per setting it meets, not on every call."""
+    other = rebuilt.get(settings)
+    if other is None:
+        if len(rebuilt) >= 16:
+            rebuilt.clear()
+        other = rebuilt[settings] = prepare()
+    return other
+
+
 def _output_template(shape: tuple[int, ...], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """One element expanded to ``shape``: ``torch.empty_like(template, memory_format=
     torch.contiguous_format)`` allocates a contiguous output of that shape, dtype and device with
@@ -630,13 +637,8 @@ def pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float
     def checked(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         now = pcf_layout()
         if now != layout:
-            # Prepared once per layout (an A/B switches them back and forth), not every call.
-            other = rebuilt.get(now)
-            if other is None:
-                if len(rebuilt) >= 16:
-                    rebuilt.clear()
-                other = rebuilt[now] = pcf_launcher(shadow_map, uvz, wkey, depth_bias, skip, fkey)
-            return other(shadow_map, uvz)
+            return _launcher_under(rebuilt, now, lambda: pcf_launcher(shadow_map, uvz, wkey, depth_bias, skip,
+                                                                      fkey))(shadow_map, uvz)
         return launch(shadow_map, uvz)
 
     return checked
