@@ -130,7 +130,7 @@ SCRIPT = textwrap.dedent('''
     def counted(prepared, tensors):
         launches.append(prepared[0])
         return launch_prepared(prepared, tensors)
-    def split_by_batch(call):  # (the output in one launch a kernel, in one a batch element, launches of each)
+    def split_by_batch(call):  # [(output, launches) as usual, (output, launches) a batch element a chunk]
         TK._launch_prepared = counted
         chunk_limit = TK._chunk_limit
         try:
