@@ -128,7 +128,7 @@ def _check_hdao_args(depth: torch.Tensor, normals: torch.Tensor | None, kw: dict
 # tensors' shapes, strides, dtypes and devices, and every option's value and type. A call whose key
 # passed them before goes straight to the kernels: the checks and the plan took more host time than
 # the two launches. Only calls that passed every check are kept, and none with near/far tensors.
-_TRITON_CALLS: dict = {}
+_TRITON_CALLS = TK.CallCache()
 
 
 def _triton_call_key(depth: Any, normals: Any, options: tuple) -> tuple | None:
@@ -309,10 +309,7 @@ def hdao(
     key = None
     if not (E.tracing() or torch.jit.is_tracing()):
         key = _triton_call_key(depth, normals, options)
-        try:
-            run = _TRITON_CALLS.get(key) if key is not None else None
-        except TypeError:  # an unhashable option (a list): checked every time
-            key = run = None
+        run = _TRITON_CALLS.find(key)  # (an unhashable option, a list: checked every time)
         if run is not None:
             return run(depth, normals)
     args = dict(
@@ -362,10 +359,7 @@ def hdao(
                 return ao, HDAOStats(tiles_total, computed, tile, "triton", computed, tile)
             return ao
 
-        if key is not None:  # (never with per-image planes: a tensor option makes no key)
-            if len(_TRITON_CALLS) >= 256:
-                _TRITON_CALLS.clear()
-            _TRITON_CALLS[key] = run
+        _TRITON_CALLS.keep(key, run)  # (never with per-image planes: a tensor option makes no key)
         return run(depth, normals)
 
     z = camera_z(depth, near, far, convention, dtype=work)[:, 0]

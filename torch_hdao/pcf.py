@@ -372,7 +372,7 @@ def _is_separable(W: list[list[float]]) -> bool:
 # dev CPU the checks, the filter's constants and the launcher lookup took more host time than the
 # two launches (``scripts/host_cost.py``). Only calls that passed every check are kept, and none
 # with explicit weights (a tensor's == is elementwise; a list is unhashable).
-_TRITON_CALLS: dict = {}
+_TRITON_CALLS = TK.CallCache()
 
 
 def _triton_call_key(shadow_map: Any, uvz: Any, options: tuple) -> tuple | None:
@@ -486,10 +486,7 @@ def pcf(
     key = None
     if not (tracing() or torch.jit.is_tracing()):
         key = _triton_call_key(shadow_map, uvz, options)
-        try:
-            run = _TRITON_CALLS.get(key) if key is not None else None
-        except TypeError:  # an unhashable option: checked every time
-            key = run = None
+        run = _TRITON_CALLS.find(key)
         if run is not None:
             return run(shadow_map, uvz)
     opts = dict(size=size, kernel=kernel, sigma=sigma, weights=weights, depth_bias=depth_bias,
@@ -521,10 +518,7 @@ def pcf(
                 return out, PCFStats(receivers, int(filtered.sum()), method, n_samples)
             return out
 
-        if key is not None:
-            if len(_TRITON_CALLS) >= 256:
-                _TRITON_CALLS.clear()
-            _TRITON_CALLS[key] = run
+        _TRITON_CALLS.keep(key, run)
         return run(shadow_map, uvz)
 
     W = [list(row) for row in W]  # the torch paths build rows of W as lists

@@ -459,6 +459,32 @@ def _prepared(kernel, grid: tuple, scalars: tuple, meta: dict, config) -> tuple:
     return kernel, grid, scalars, meta, _LAUNCHES.setdefault(static, {})
 
 
+class CallCache(dict):
+    """``hdao``'s and ``pcf``'s calls on the Triton path, by a key of everything their checks and
+    engine choice read (the tensors' shapes, strides, dtypes and devices, every option's value
+    and type): a call whose key passed them before goes straight to its launches. ``find`` gives
+    the run kept for a key (None for no key, or one that cannot be hashed: a list among the
+    options), ``keep`` keeps one (at most 256 keys, then all are dropped)."""
+
+    def find(self, key: tuple | None) -> Callable | None:
+        if key is None:
+            return None
+        try:
+            return self.get(key)
+        except TypeError:
+            return None
+
+    def keep(self, key: tuple | None, run: Callable) -> None:
+        try:
+            hash(key)
+        except TypeError:
+            return
+        if key is not None:
+            if len(self) >= 256:
+                self.clear()
+            self[key] = run
+
+
 def _launcher_under(rebuilt: dict, settings: tuple, prepare: Callable[[], Callable]) -> Callable:
     """The launcher ``prepare()`` makes under ``settings``, made once and kept in ``rebuilt``: a
     launcher whose module settings changed since it was made (an A/B switches them back and
@@ -620,7 +646,7 @@ def pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float
     """:func:`pcf_triton` for every call with tensors like these (shapes, strides, dtype, device)
     and this filter: a function ``(shadow_map, uvz) -> (visibility, counts)`` that allocates and
     launches (``pcf``'s call cache keeps it). It prepares itself again where the module's layout
-    (:func:`pcf_layout`) changed since, as :func:`hdao_launcher` does for its settings."""
+    (:func:`pcf_layout`) changed since, as :func:`hdao_launcher`'s does for its settings."""
     wkey = W if isinstance(W, tuple) else tuple(tuple(map(float, row)) for row in W)
     fkey = None if separable_factors is None else (tuple(map(float, separable_factors[0])),
                                                    tuple(map(float, separable_factors[1])))
@@ -631,17 +657,7 @@ def pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float
         if len(_PCF_LAUNCHERS) >= 64:
             _PCF_LAUNCHERS.clear()
         launch = _PCF_LAUNCHERS[key] = _pcf_launcher(shadow_map, uvz, *key[6:11])
-    layout = key[10]
-    rebuilt: dict = {}  # launchers prepared under other layouts, by layout
-
-    def checked(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        now = pcf_layout()
-        if now != layout:
-            return _launcher_under(rebuilt, now, lambda: pcf_launcher(shadow_map, uvz, wkey, depth_bias, skip,
-                                                                      fkey))(shadow_map, uvz)
-        return launch(shadow_map, uvz)
-
-    return checked
+    return launch
 
 
 # pcf_triton's launchers by everything they fix: shapes, strides, dtype, device, filter, layout.
@@ -684,7 +700,13 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
         return (torch.empty_like(like, memory_format=torch.contiguous_format),
                 torch.empty(max(programs_total, 1), dtype=torch.int32, device=device))
 
+    rebuilt: dict = {}  # launchers prepared under other layouts, by layout
+
     def launch(shadow_map: torch.Tensor, uvz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        now = pcf_layout()
+        if now != layout:
+            return _launcher_under(rebuilt, now, lambda: pcf_launcher(shadow_map, uvz, W, depth_bias, skip,
+                                                                      factors))(shadow_map, uvz)
         if device.index is not None and torch.cuda.current_device() != device.index:
             with torch.cuda.device(device):  # Triton launches on the current device (hdao_launcher)
                 return launch(shadow_map, uvz)
