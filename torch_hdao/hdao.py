@@ -255,8 +255,9 @@ def hdao(
             Non-integer offsets round as Gather does (main quad at ``floor(o + 0.5)``).
         convention: depth convention of :func:`torch_hdao.camera_z`.
         engine: ``"unfold"`` (Gather via unfold, readable, memory grows with the gathers),
-            ``"shift"`` (one pass per pair, or on the CPU per gather location for small images and
-            chunks of tiles; memory a small constant times the image),
+            ``"shift"`` (one pass per pair, each distinct pair once where the kernel scale makes
+            pairs coincide, or on the CPU per gather location for small images and chunks of
+            tiles; memory a small constant times the image),
             ``"index"`` (offsets computed at run time from the size, reads by clamped gathers:
             what an exported graph with the default kernel scale uses; no tile skipping),
             ``"triton"`` (CUDA: depth in, AO out in two kernels, float32; tiles with no possible

@@ -165,10 +165,20 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # slower than float arithmetic (18-23 us against 3-4 us at 144x192, torch 2.13), so there the
     # test is formed in floats: the same predicate, bit for bit (see _valley_indicator).
     in_floats = cpu_tuned(units.device) and not tracing()
+    # Below a kernel scale of 1 several pairs read the same two texels (43 distinct of 80 at
+    # 640x480's default scale): where at most _DISTINCT_SHARE are distinct, each goes through the
+    # loop once, with its weights added, a pair at a time (the quad loops below need the
+    # pattern's gather locations whole).
+    distinct = _reads_distinct(pairs)
     # A small window's operations cost mostly their fixed overhead (below torch's parallel grain
     # they also run on one core): up to _QUADS_UP_TO the four pairs of a gather location (or
     # the eight of two) go through every operation together.
-    by_quads = in_floats and units.numel() <= _QUADS_UP_TO
+    by_quads = in_floats and units.numel() <= _QUADS_UP_TO and not distinct
+    if distinct:
+        texel_pairs, weights = distinct_pairs(pairs)
+        loop = [(main, twin, weight) for (main, twin), weight in zip(texel_pairs, weights)]
+    else:
+        loop = list(zip(pairs.main, pairs.twin, pairs.weight_units))
     # The loop's temporaries are made once and written in place (out=): on the CPU a fresh
     # tensor of a strip (1 MB) is fresh pages, which cost about what the operation itself does.
     # Traced graphs keep plain operations.
@@ -188,7 +198,7 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
 
             def at(dx: int, dy: int, views: torch.Tensor = views) -> torch.Tensor:
                 return views[(reach + dy) * row_stride + (reach + dx) * col_stride]
-        for (mdx, mdy), (tdx, tdy), weight in zip(pairs.main, pairs.twin, pairs.weight_units):
+        for (mdx, mdy), (tdx, tdy), weight in loop:
             main, twin = at(mdx, mdy), at(tdx, tdy)
             if buffers is None:
                 to_main, to_twin = centre - main, centre - twin
@@ -353,7 +363,10 @@ def valley_units_shift(
     1920x1080 that is over twice as fast as passes over the whole image, whose temporaries (8 MB
     each) go to memory and back (BENCHMARKS.md). A strip of at most :data:`_QUADS_UP_TO`
     pixels (64 Ki) goes a gather location (four pairs) per pass instead, with temporaries of
-    four strips. Each pixel's arithmetic is the same either way, so the sums are the same bits.
+    four strips. Below a kernel scale of 1, where pairs coincide (at most ``_DISTINCT_SHARE`` of
+    them distinct: 43 of 80 at 640x480's default scale), each distinct pair is one pass with its
+    weights added, on any device. Each pixel's arithmetic is the same either way, and the sums
+    are integers (exact in any order), so they are the same bits.
 
     Args:
         sources: padded sources, each (N, h + 2 reach, w + 2 reach); their sums are added.
@@ -407,6 +420,11 @@ _TABLE_TEXELS_PER_PIXEL = 48
 # by one, each distinct pair once, they cost about their share of reading all 80 one by one,
 # which took 1.1-1.2 times the table's time (2-core CPU, 2026-12-18, the 3945 pixels run alone
 # of the built-in scene at 256x256, seed 1: 27 distinct pairs one by one 0.43-0.46 of the table).
+# The shift engine (_shift_sums) then loops over the distinct pairs too, a pair at a time: they
+# cost about their share of all 80 a pair at a time, at most 3/4, below the quad loops' 0.75-0.87
+# (session 25, 2026-12-18, skip=False on the bench's skipping scenes, before and after twice:
+# 256x256 7.8-8.8 -> 2.9-3.5 ms, 640x480 28.3-31.7 -> 15.6-17.8, 800x600 43-51 -> 28-32;
+# BENCHMARKS.md). From 1024x768's scale up all 80 are distinct and nothing changes.
 _DISTINCT_SHARE = 0.75
 
 
@@ -433,15 +451,10 @@ def _texel_rows(pairs: ValleyPairs, row_stride: int, dtype: torch.dtype,
 
 
 def _reads_distinct(pairs: ValleyPairs) -> bool:
-    """Whether :func:`valley_units_at` reads each distinct pair once, texel by texel, whatever its
-    pixels' span: where at most ``_DISTINCT_SHARE`` of the pattern's pairs are distinct."""
+    """Whether the shift engine and :func:`valley_units_at` test each distinct pair once (the
+    latter texel by texel, whatever its pixels' span): where at most ``_DISTINCT_SHARE`` of the
+    pattern's pairs are distinct."""
     return len(distinct_pairs(pairs)[1]) <= _DISTINCT_SHARE * len(pairs)
-
-
-def pair_tests_alone(pairs: ValleyPairs) -> int:
-    """The pair tests :func:`valley_units_at` makes a pixel (its table of quad rows tests every
-    pair; the span of very scattered pixels aside, which it also reads texel by texel)."""
-    return len(distinct_pairs(pairs)[1]) if _reads_distinct(pairs) else len(pairs)
 
 
 @functools.lru_cache(maxsize=64)

@@ -22,7 +22,6 @@ from .hdao_engines import (
     _valley_units_shift_last,
     cpu_tuned,
     pad_edge,
-    pair_tests_alone,
     rejection_factor,
     rejection_factor_padded,
     shifted_views,
@@ -81,8 +80,7 @@ _FACTOR_BAND_PIXELS = 1 << 17
 # where a 256 x 256 one took 4.7), and an apron value copied 1/50 of a pixel's pair loop
 # (_whole_tile_from), ~1.4 ns: 2**18 of them are about a run.
 _WHOLE_AS_BLOCKS_VALUES = 1 << 18
-# Where the blocks left to run hold at most _PIXELS_ALONE pixels (times the pattern's pairs over
-# the pair tests a pixel alone makes, hdao_engines.pair_tests_alone), their pixels that pass the
+# Where the blocks left to run hold at most _PIXELS_ALONE pixels, their pixels that pass the
 # block test run alone (hdao_engines.valley_units_at), with the whole tiles' where those hold at most
 # _WHOLE_ALONE_PIXELS; each chunk of them runs _PIXEL_CHUNK pixels at most (about 40 B a pair and
 # pixel of temporaries: 13 MB at ring 4 on the CPU). Set by hand on the 2-core CPU (2026-12-17):
@@ -102,7 +100,13 @@ _WHOLE_AS_BLOCKS_VALUES = 1 << 18
 # normals 0.34 -> 0.30; 256x256 to 384x384 (already below the limit) and 800x600 unchanged;
 # at 1024x768 the 30% columns 0.14-0.15 -> 0.15 (their 14.8 Ki blocks' pixels now run alone).
 # Forcing either path there: pixels alone took 0.84-1.01 of the blocks' time at 512x512 and
-# 640x480 with 16-32 Ki blocks' pixels, 0.92-1.22 at 800x600 from 24 Ki.
+# 640x480 with 16-32 Ki blocks' pixels, 0.92-1.22 at 800x600 from 24 Ki. Until session 25 the
+# limit grew by the pattern's pairs over the distinct ones (the blocks' runs tested all 80); since
+# the engine too tests each distinct pair once, it is 16 Ki at every scale (timing script,
+# 2026-12-18, skip=True / skip=False, the growing limit and the flat one alternated three times
+# in one process): scattered tiles at 512x512 0.65-0.66 -> 0.53-0.59, the built-in scene at
+# 640x480 0.55-0.57 -> 0.53-0.55, the other scenes of the bench from 256x256 to 800x600 within
+# the runs' spread.
 _PIXELS_ALONE = 1 << 14
 _WHOLE_ALONE_PIXELS = 1 << 11
 _PIXEL_CHUNK = 1 << 12
@@ -437,8 +441,7 @@ def valley_units_skipping(
     whole tiles and the blocks are gathered over the strips and chunks and run in chunks of
     their own, copied again from the sources, so that no run of the engine is small (its cost
     per operation is mostly fixed below a few 10**4 pixels). Where the blocks left hold at most
-    ``_PIXELS_ALONE`` pixels (more where pattern pairs coincide, which a pixel alone tests once),
-    their pixels that pass the test run alone instead
+    ``_PIXELS_ALONE`` pixels, their pixels that pass the test run alone instead
     (:func:`~torch_hdao.hdao_engines.valley_units_at`, the same arithmetic): on the built-in
     scene at 256x256, a third of the blocks' pixels. Both look at the blocks' top rows
     first while that settles their tiles. On the CPU, before a run on copies, the pair test
@@ -660,8 +663,7 @@ def valley_units_skipping(
         # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
         # engine's cost on so few blocks is mostly its fixed cost per operation.
         pixels = []  # as (batch, row, column)
-        alone_up_to = _PIXELS_ALONE * len(pairs) / pair_tests_alone(pairs)
-        if 0 < sum(int(r[0].numel()) for r in rest) * block * block <= alone_up_to:
+        if 0 < sum(int(r[0].numel()) for r in rest) * block * block <= _PIXELS_ALONE:
             rest = []
             for near, tested, at, whole in passing:
                 alone = ~whole if tested is None else ~whole[tested]
