@@ -110,20 +110,25 @@ def test_non_finite_camera_z_matches_reference(fresh_seed):
 
 
 @pytest.mark.parametrize("scale", [(1.37, 0.81), (0.45, 0.3)])
-@pytest.mark.parametrize("loop", ["pairs", "quads", "two quads", "distinct pairs"])
+@pytest.mark.parametrize("loop", ["pairs", "quads", "two quads", "distinct pairs", "stacks", "distinct stacks"])
 def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop, scale):
-    """The CPU shift engine runs small windows one or two gather locations (four or eight
-    pairs) at a time, larger ones a pair at a time, and where many pairs coincide each distinct
-    pair once with its weights added. Each loop forced on its own, whole image and tiled, depth
-    only and with normals, at non-integer scales and with NaN and infinite holes: against the
-    float64 reference, and float32 bit for bit alike across engines and tilings. At (1.37, 0.81)
-    every pair of locations has its twin quads in the other order and 68 of the 80 pairs are
-    distinct; at (0.45, 0.3) some locations share their quads and 31 pairs are distinct."""
+    """The CPU shift engine runs the smallest windows many pairs at a time from stacked copies,
+    small ones one or two gather locations (four or eight pairs) at a time, larger ones a pair
+    at a time, and where many pairs coincide each distinct pair once with its weights added.
+    Each loop forced on its own (the stacks in groups of a few pairs, the last one shorter),
+    whole image and tiled, depth only and with normals, at non-integer scales and with NaN and
+    infinite holes: against the float64 reference, and float32 bit for bit alike across
+    engines and tilings. At (1.37, 0.81) every pair of locations has its twin quads in the other
+    order and 68 of the 80 pairs are distinct; at (0.45, 0.3) some locations share their quads
+    and 31 pairs are distinct."""
     import torch_hdao.hdao_engines as E
 
+    stacks = loop.endswith("stacks")
+    monkeypatch.setattr(E, "_STACK_UP_TO", 1 << 62 if stacks else -1)
+    monkeypatch.setattr(E, "_STACK_VALUES", 1 << 16)
     monkeypatch.setattr(E, "_QUADS_UP_TO", -1 if loop == "pairs" else 1 << 62)
     monkeypatch.setattr(E, "_TWO_LOCATIONS_UP_TO", 1 << 62 if loop == "two quads" else 0)
-    monkeypatch.setattr(E, "_DISTINCT_SHARE", 1.0 if loop == "distinct pairs" else 0.0)
+    monkeypatch.setattr(E, "_DISTINCT_SHARE", 1.0 if loop.startswith("distinct") else 0.0)
     g = torch.Generator().manual_seed(fresh_seed)
     z = 5 + 0.3 * torch.rand(2, 1, 75, 101, generator=g, dtype=torch.float64)
     holes = torch.rand(z.shape, generator=g)

@@ -257,7 +257,8 @@ def hdao(
         engine: ``"unfold"`` (Gather via unfold, readable, memory grows with the gathers),
             ``"shift"`` (one pass per pair, each distinct pair once where the kernel scale makes
             pairs coincide, or on the CPU per gather location for small images and chunks of
-            tiles; memory a small constant times the image),
+            tiles, and many pairs a pass from copies of their texels for the smallest, such as
+            skipping's runs on a few blocks; memory a small constant times the image),
             ``"index"`` (offsets computed at run time from the size, reads by clamped gathers:
             what an exported graph with the default kernel scale uses; no tile skipping),
             ``"triton"`` (CUDA: depth in, AO out in two kernels, float32; tiles with no possible

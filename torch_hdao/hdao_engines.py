@@ -173,7 +173,10 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # A small window's operations cost mostly their fixed overhead (below torch's parallel grain
     # they also run on one core): up to _QUADS_UP_TO the four pairs of a gather location (or
     # the eight of two) go through every operation together.
-    by_quads = in_floats and units.numel() <= _QUADS_UP_TO and not distinct
+    # Smaller windows still, whose operations cost little more than their fixed overhead, go many
+    # pairs an operation, their texels copied into stacks (_stack_sums).
+    stacked = in_floats and units.numel() <= _STACK_UP_TO and units.is_contiguous()
+    by_quads = in_floats and units.numel() <= _QUADS_UP_TO and not distinct and not stacked
     if distinct:
         texel_pairs, weights = distinct_pairs(pairs)
         loop = [(main, twin, weight) for (main, twin), weight in zip(texel_pairs, weights)]
@@ -182,11 +185,20 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
     # The loop's temporaries are made once and written in place (out=): on the CPU a fresh
     # tensor of a strip (1 MB) is fresh pages, which cost about what the operation itself does.
     # Traced graphs keep plain operations.
-    buffers = None if tracing() or by_quads else [torch.empty_like(units) for _ in range(3)]
+    if stacked:  # a group of pairs' stacks, as many pairs as _STACK_VALUES holds
+        group = max(1, min(len(loop), _STACK_VALUES // max(1, units.numel())))
+        buffers = [units.new_empty((group, *units.shape)) for _ in range(3)]
+    else:
+        buffers = None if tracing() or by_quads else [torch.empty_like(units) for _ in range(3)]
     for src in sources:
         centre = window(src, reach, 0, 0, h, w)
         if by_quads:
             _quad_sums(src, centre, pairs, reach, accept, reject, units, window, yx_dims, h, w)
+            continue
+        if stacked:
+            _stack_sums(src, centre, _stack_index(pairs, distinct, src.stride(yx_dims[0]), src.stride(yx_dims[1]),
+                                                  reach, units.dtype, units.device),
+                        reach, accept, reject, units, window, h, w, buffers)
             continue
         if tracing():
             def at(dx: int, dy: int, src: torch.Tensor = src) -> torch.Tensor:
@@ -216,6 +228,69 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
             else:
                 units.add_((nearest > accept) & (farthest < reject), alpha=weight)
     return units
+
+
+# Windows up to this many elements go _STACK_VALUES // size pairs an operation (all of them up to
+# 9 Ki pixels at ring 4), copied into stacks (_stack_sums): skipping's runs on few blocks or tiles.
+# On the 2-core CPU (2026-12-18, session 26, the engine on copies of random blocks and tiles,
+# median of 15 calls, three rounds alternated), stacks took 0.39-0.65 of the pair loop's time at
+# 8-16 Ki pixels, 0.66-0.82 at 24-28 Ki, and 1.02-1.11 at 32 Ki (640x480's scale, 43 distinct
+# pairs); of the quad loops' 0.53-0.78 at 8-16 Ki, 0.67-0.92 at 24-28 Ki and 1.08-1.44 at 32 Ki
+# (1920x1080's, 80 pairs), where the loops' operations begin to split across the cores. The
+# stacks are three temporaries of _STACK_VALUES values (1 MB each in float32) whatever the image.
+_STACK_UP_TO = 28 << 10
+_STACK_VALUES = 1 << 18
+
+
+@functools.lru_cache(maxsize=64)
+def _stack_index(pairs: ValleyPairs, distinct: bool, row_stride: int, col_stride: int, reach: int,
+                 dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_stack_sums`' reads: the windows (as :func:`shifted_views` indices from the top-left
+    one, ``reach`` texels up and left of the centre) of the pairs' main texels and of their twins,
+    and the pairs' weights; each distinct pair once where ``distinct``
+    (:func:`~torch_hdao.pattern.distinct_pairs`)."""
+    if distinct:
+        texel_pairs, weights = distinct_pairs(pairs)
+    else:
+        texel_pairs, weights = tuple(zip(pairs.main, pairs.twin)), pairs.weight_units
+
+    def index(texels: Sequence[tuple[int, int]]) -> torch.Tensor:
+        return torch.tensor([(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in texels],
+                            dtype=torch.int64, device=device)
+
+    mains, twins = zip(*texel_pairs)
+    return index(mains), index(twins), torch.tensor(weights, dtype=dtype, device=device)
+
+
+def _stack_sums(src: torch.Tensor, centre: torch.Tensor, reads: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+                reach: int, accept: Scalar, reject: Scalar, units: torch.Tensor, window: Callable[..., torch.Tensor],
+                h: int, w: int, buffers: list[torch.Tensor]) -> None:
+    """Add one source's valley sums to ``units`` (CPU, contiguous, small), many pairs an operation.
+
+    Each group of pairs copies its main texels' windows into one stack and its twins' into
+    another (two ``index_select`` over the source's :func:`shifted_views`), so that each of the
+    loop's operations runs over the whole group, and the weighted sum over the group is one
+    matrix-vector product. A small window's operation costs mostly its fixed overhead, so the
+    copies cost less than the operations they save. Every pair's arithmetic is the one-by-one
+    loop's, and the weighted sums add integers of ``WEIGHT_UNITS`` (exact in any order), so the
+    sums are the same bits.
+    """
+    mains, twins, weights = reads
+    corner = window(src, reach, -reach, -reach, h, w)
+    views = shifted_views(corner, int(torch.maximum(mains.max(), twins.max())) + 1)
+    flat_units = units.view(-1)
+    group = buffers[0].shape[0]
+    for first in range(0, mains.numel(), group):
+        count = min(group, mains.numel() - first)
+        to_main, to_twin, nearest = (b[:count] for b in buffers)
+        torch.index_select(views, 0, mains[first : first + count], out=to_main)
+        torch.index_select(views, 0, twins[first : first + count], out=to_twin)
+        torch.sub(centre, to_main, out=to_main)
+        torch.sub(centre, to_twin, out=to_twin)
+        torch.minimum(to_main, to_twin, out=nearest)
+        farthest = torch.maximum(to_main, to_twin, out=to_main)
+        valley = _valley_indicator(nearest, farthest, accept, reject)
+        flat_units.addmv_(valley.view(count, -1).t(), weights[first : first + count])
 
 
 # Windows up to this many elements go a gather location (or two) an operation (_quad_sums),
@@ -363,10 +438,11 @@ def valley_units_shift(
     1920x1080 that is over twice as fast as passes over the whole image, whose temporaries (8 MB
     each) go to memory and back (BENCHMARKS.md). A strip of at most :data:`_QUADS_UP_TO`
     pixels (64 Ki) goes a gather location (four pairs) per pass instead, with temporaries of
-    four strips. Below a kernel scale of 1, where pairs coincide (at most ``_DISTINCT_SHARE`` of
-    them distinct: 43 of 80 at 640x480's default scale), each distinct pair is one pass with its
-    weights added, on any device. Each pixel's arithmetic is the same either way, and the sums
-    are integers (exact in any order), so they are the same bits.
+    four strips, and one of at most :data:`_STACK_UP_TO` (28 Ki) many pairs per pass, from
+    copies of their texels' windows. Below a kernel scale of 1, where pairs coincide (at most
+    ``_DISTINCT_SHARE`` of them distinct: 43 of 80 at 640x480's default scale), each distinct
+    pair is tested once with its weights added, on any device. Each pixel's arithmetic is the
+    same either way, and the sums are integers (exact in any order), so they are the same bits.
 
     Args:
         sources: padded sources, each (N, h + 2 reach, w + 2 reach); their sums are added.
