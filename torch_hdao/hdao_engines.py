@@ -300,13 +300,16 @@ def _stack_sums(src: torch.Tensor, centre: torch.Tensor, reads: tuple[torch.Tens
 # alternated) locations took 0.75-0.87 of the pairs' time at 16-32 Ki pixels, 0.78-0.89 at 48
 # Ki, 0.89-0.98 at 64 Ki, and 0.98-1.08 at 96 Ki, 1.12-1.21 at 128 Ki (the whole-image strips).
 _QUADS_UP_TO = 1 << 16
-# What a strip of the CPU shift engine's whole-image passes holds (valley_units_shift).
-# Calibrated on the 2-core CPU: strips of 2**16 to 2**18 pixels ran 2.2 to 2.6 times faster than
-# whole 1920x1080 images (session 15). Since the loop's temporaries are written in place, 2**17
-# (512 KB each) is the fastest: 2026-12-17, skip=False on the built-in scene, best of 5, against
-# 2**18: 0.86 of the time at 1920x1080, 0.92 at 512x512 and at batch 4 of 640x480; 2**16 took
-# 1.13-1.16.
-_CPU_STRIP_PIXELS = 1 << 17
+# What a strip of the CPU shift engine's whole-image passes holds (valley_units_shift): its
+# temporaries stay in the last-level cache, and each operation's fixed cost (about 5 us on 2
+# threads) is spread over many pixels. The best size depends on the machine. Session 17's 2-core
+# CPU ran 2**17 fastest (2026-12-17, skip=False on the built-in scene, best of 5: 0.86 of 2**18's
+# time at 1920x1080, 0.92 at 512x512). Session 26's (2-core AMD EPYC, 512 KB of L2 a core, 16 MB
+# of L3; 2026-12-18, skip=False on the built-in scene, median of 9 calls, two rounds alternated)
+# runs 2**19 (2 MB a float32 temporary) fastest: against 2**17, 0.71 of the time at 640x480, 0.78
+# at 800x600, 0.71 at 1024x768, 0.67 at 1920x1080 (2**18: 0.84, 0.81, 0.78, 0.78; a whole
+# 1920x1080 image a strip: 1.9).
+_CPU_STRIP_PIXELS = 1 << 19
 # Windows up to this many elements go two gather locations an operation, larger ones one: on
 # session 22's CPU (as above) two took 0.89-1.00 of one location's time at 8-32 Ki pixels and
 # 1.05-1.13 at 64 Ki, where their eight-window temporaries outgrow the cache.

@@ -39,18 +39,24 @@ __all__ = ["TILE_SIZE", "BLOCK_SIZE", "pad_to_tiles", "pad_to_whole_tiles", "squ
 TILE_SIZE = 32
 # What a chunk of blocks (or of tiles, for the apron test and the factor) holds at most
 # (_per_chunk): it bounds the engines' temporaries and the apron copies whatever the image size.
-# On the CPU 64 Ki pixels (about 1 MB per float32 temporary) stay in cache; on a GPU each chunk
-# costs a launch per operation and pair, so chunks are large: 4 Mi values of apron copy (16 MB
-# in float32).
-_CHUNK_PIXELS = 1 << 16
+# On the CPU 256 Ki pixels (at most 20 MB of apron copy: 8x8 blocks at reach 14); on a GPU each
+# chunk costs a launch per operation and pair, so chunks are large: 4 Mi values of apron copy
+# (16 MB in float32).
+_CHUNK_PIXELS = 1 << 18
 _CHUNK_PIXELS_GPU = 1 << 22
 # valley_units_skipping's chunks of tiles on the CPU: the tile copies and the block test run on
 # each chunk, and the engine on chunks of tiles to run whole, and of _CHUNK_PIXELS of blocks, in
-# between. Calibrated on the 2-core CPU at 1920x1080 (2026-12-17): against 256 Ki pixels, 128 Ki
-# (2 MB of tile copies at reach 14, which stay in cache beside the engine's temporaries) took
-# 0.91 of the time on the bench's noise tiles, where every tile runs whole, and 1.04 on its
-# scattered tiles; 64 Ki took 1.10 and 1.15.
-_TILE_CHUNK_PIXELS = 1 << 17
+# between. As the engine's strips (hdao_engines._CPU_STRIP_PIXELS), the best sizes depend on the
+# machine: on session 17's 2-core CPU (2026-12-17, 1920x1080) 128 Ki took 0.91 of 256 Ki's time
+# on the bench's noise tiles, where every tile runs whole, and 1.04 on its scattered tiles. On
+# session 26's (2026-12-18, skip=True on the bench's five scenes at 1024x768 and 1920x1080,
+# median of 9 calls, alternated), with the engine's strips of 2**19 both ways, 512 Ki chunks of
+# tiles and 256 Ki of blocks took against 128 Ki and 64 Ki 0.79-0.83 of the time on the noise
+# tiles at 1920x1080, 0.72-0.79 on the built-in scene, 0.85-0.90 on the scattered tiles,
+# 0.92-1.01 on the spheres; at 1024x768 0.77-0.78 on the noise tiles, 0.82-0.96 on the spheres
+# and the scene; at 640x480 0.86-1.10, within the runs' spread. 256 Ki of tiles and 128 Ki of
+# blocks fell in between.
+_TILE_CHUNK_PIXELS = 1 << 19
 # Side of the blocks that the block test (_blocks_test) splits active tiles into, and that the
 # pair loop then runs on. On the benchmark's scenes, 8x8 blocks leave the pair loop 0.1 of the
 # pixels where whole tiles leave it 0.3, and a block's apron copy stays a few per cent of its
@@ -140,9 +146,9 @@ def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
 def _per_chunk(device: torch.device, side: int, span: int, channels: int = 1, cpu_pixels: int | None = None) -> int:
     """How many tiles or blocks of ``side`` pixels, each copied with its apron (``span`` a side,
     ``channels`` planes), a chunk takes. On the CPU, ``cpu_pixels`` pixels (``_CHUNK_PIXELS``
-    unless given; the copies stay a few MB: 20 values a pixel at most, for 8x8 blocks at reach
-    14); on a GPU, as many as keep the copy within ``_CHUNK_PIXELS_GPU`` values (twice a
-    1920x1080 image), whatever the apron."""
+    unless given; the copies hold 20 values a pixel at most, for 8x8 blocks at reach 14: 20 MB
+    of float32 for a chunk of blocks, whatever the image); on a GPU, as many as keep the copy
+    within ``_CHUNK_PIXELS_GPU`` values (twice a 1920x1080 image), whatever the apron."""
     if cpu_tuned(device):
         return max(1, (_CHUNK_PIXELS if cpu_pixels is None else cpu_pixels) // (side * side))
     return max(1, _CHUNK_PIXELS_GPU // (channels * span * span))
