@@ -514,6 +514,12 @@ def valley_units_skipping(
     if bool(active.any()):
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
         blocked = [_tile_aprons(grid, reach, block) for grid in padded]  # (B, hb * k, wb * k, span, span)
+        # The tests read NaN as an infinity (below). Without NaN that takes no pass over the
+        # copies and strips: one reduction, which propagates NaN, tells.
+        nan_free = not any(bool(grid.amax().isnan()) for grid in padded)
+
+        def nan_as(value: float) -> float | None:
+            return None if nan_free else value
         whole_from = _whole_tile_from(reach, tile, block)
         per_chunk = _per_chunk(device, tile, span, len(padded), _TILE_CHUNK_PIXELS)
         blocks_per_chunk = _per_chunk(device, block, block_span, len(padded))
@@ -568,7 +574,7 @@ def valley_units_skipping(
             if copies is not None:
                 copies = [c[..., pick] for c in copies]
             else:
-                copies = _copies(views, tuple(i[pick] for i in squares_at), math.inf)
+                copies = _copies(views, tuple(i[pick] for i in squares_at), nan_as(math.inf))
 
             def survival(passed: torch.Tensor) -> float:  # the share of the squares' work left (a
                 # tile that stays whole keeps all of it, one that turns into blocks their share)
@@ -615,8 +621,10 @@ def valley_units_skipping(
         for bi, y0, y1, x0, x1 in strips:
             rows, cols = (y1 - y0) * tile, (x1 - x0) * tile
             # NaN as -inf, as in the tiles' copies below.
-            regions = [torch.nan_to_num(grid[bi, y0 * tile : y1 * tile + 2 * reach, x0 * tile : x1 * tile + 2 * reach],
-                                        nan=-math.inf, posinf=math.inf, neginf=-math.inf) for grid in padded]
+            regions = [grid[bi, y0 * tile : y1 * tile + 2 * reach, x0 * tile : x1 * tile + 2 * reach] for grid in padded]
+            if not nan_free:
+                regions = [torch.nan_to_num(region, nan=-math.inf, posinf=math.inf, neginf=-math.inf)
+                           for region in regions]
             quad_min = [_quad_minima(region) for region in regions]
             ty, tx = active[bi, y0:y1, x0:x1].nonzero().unbind(1)
             on = ty * (x1 - x0) + tx  # the strip's active tiles, in row-major order
@@ -647,7 +655,7 @@ def valley_units_skipping(
             chunk = tuple(i[start : start + per_chunk] for i in index)
             # NaN as -inf (see above; fmin would leave NaN out of the minima too, but runs 5x
             # slower on the CPU).
-            texels = _copies(tiled, chunk, -math.inf)
+            texels = _copies(tiled, chunk, nan_as(-math.inf))
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
             found, near, tested = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from,
                                                tile_top_rows)
@@ -702,7 +710,7 @@ def valley_units_skipping(
                 at = tuple(i[first : first + per_run] for i in squares_at)
                 # For the pair test NaN as +inf: a pair with either is no valley, and +inf leaves
                 # no NaN in the minima.
-                copies = _copies(views, at, math.inf if pair_test else None)
+                copies = _copies(views, at, nan_as(math.inf) if pair_test else None)
                 if pair_test:
                     copies, at = pairs_pass(copies, at, side)
                     if not at[0].numel():
