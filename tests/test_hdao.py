@@ -665,9 +665,11 @@ def test_rejection_factor_on_tiles_is_the_whole_images(monkeypatch, fresh_seed, 
 
 def test_skipping_in_small_chunks_matches_skip_false(monkeypatch, fresh_seed):
     """Chunks of one tile (the apron test, the factor on tiles), of three tiles (the block test
-    and whole tiles) and of three blocks (the blocks left) give skip=False's bits; on a GPU a
-    chunk's apron copy stays within its bound whatever the reach."""
+    and whole tiles) and of three blocks (the blocks left), their copies made a tile or three
+    blocks at a time, give skip=False's bits; on a GPU a chunk's apron copy stays within its
+    bound whatever the reach."""
     monkeypatch.setattr(S, "_CHUNK_PIXELS", 200)
+    monkeypatch.setattr(S, "_COPY_PIECE_VALUES", 2000)
     monkeypatch.setattr(S, "_TILE_CHUNK_PIXELS", 3 * S.TILE_SIZE**2)
     monkeypatch.setattr(S, "_WHOLE_IMAGE_FACTOR", 1.0)
     g = torch.Generator().manual_seed(fresh_seed)

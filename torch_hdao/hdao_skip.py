@@ -137,6 +137,13 @@ _PAIR_TEST_PIXELS = 1 << 15
 _PAIR_SAMPLE_PIXELS = 1 << 12
 _PAIR_SAMPLE_PAIRS = 8
 _PAIR_TEST_UP_TO = 0.6
+# _copies turns a copy of more than twice this many values squares innermost a piece of this many
+# at a time. On session 26's 2-core CPU (2026-12-18, copies of random blocks and tiles of a
+# 1920x1080 image at reach 14, median of 9, two rounds): 4096 blocks' 5.3 Mi values took 0.38-0.40
+# of the time of one turn, 2830 blocks' 3.7 Mi 0.46-0.52 (its reads and writes outgrow the 16 MB
+# L3 and the turn's time jumps: 1536 blocks took 5.7 ms, 2830 took 16); below 2 Mi values the
+# pieces cost as much as one turn or more (1536 blocks 0.82-0.94, 512 tiles 1.0-1.5).
+_COPY_PIECE_VALUES = 1 << 20
 
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
@@ -775,8 +782,22 @@ def _blocks_of(pixels: torch.Tensor, k: int, block: int) -> torch.Tensor:
 def _copies(views: Sequence[torch.Tensor], at: tuple[torch.Tensor, ...],
             nan: float | None = None) -> list[torch.Tensor]:
     """Copies (span, span, n) of the squares ``at`` (batch, row, column) of each of ``views``
-    (:func:`_tile_aprons`), squares innermost, NaN as ``nan`` if given (infinities kept)."""
-    copies = [v[at].permute(1, 2, 0).contiguous() for v in views]
+    (:func:`_tile_aprons`), squares innermost, NaN as ``nan`` if given (infinities kept).
+
+    The squares are gathered square by square and then turned squares innermost; a copy of
+    more than ``_COPY_PIECE_VALUES`` values does both a piece of that many at a time, which
+    keeps the turn's reads and writes in cache."""
+    n = at[0].numel()
+    area = views[0].shape[-1] * views[0].shape[-2]
+    if n * area <= 2 * _COPY_PIECE_VALUES:
+        copies = [v[at].permute(1, 2, 0).contiguous() for v in views]
+    else:
+        step = max(1, _COPY_PIECE_VALUES // area)
+        copies = [v.new_empty((*v.shape[-2:], n)) for v in views]
+        for first in range(0, n, step):
+            piece = tuple(i[first : first + step] for i in at)
+            for v, c in zip(views, copies):
+                c[..., first : first + step].copy_(v[piece].permute(1, 2, 0))
     if nan is not None:
         for c in copies:
             c.nan_to_num_(nan=nan, posinf=math.inf, neginf=-math.inf)
