@@ -304,7 +304,9 @@ def test_block_test_is_its_definition(fresh_seed):
     m = max(min(main quad), min(twin quad)), or, where the two quads share their rows, of
     m = min(max(main row dy's minimum, twin row 1 - dy's), max(main row 1 - dy's, twin row dy's));
     at scales where locations read the same quads (256x256's) and where some share their rows
-    (384x384's), on every row and on every 4th over the first 2 locations, with +-inf."""
+    (384x384's), with +-inf. Its first look, on every 4th row, passes exactly where
+    fl(c - max(a, b)) > accept for some pair (a, b) of the first 2 locations, and only where the
+    whole test passes."""
     g = torch.Generator().manual_seed(fresh_seed)
     accept = torch.tensor(0.00312)
     for scale, repeated, same_rows in (((0.25, 1 / 3), True, False), ((0.375, 0.5), False, True)):
@@ -323,19 +325,26 @@ def test_block_test_is_its_definition(fresh_seed):
             return x[reach + dy : reach + dy + rows : step, reach + dx : reach + dx + cols]
 
         row_min = torch.minimum(aprons[:, :-1], aprons[:, 1:])  # each texel's with its right neighbour
-        for step, locations in ((1, None), (4, 2)):
-            least = None
-            for (mx, my), (tx, ty) in located[:locations]:
-                if my != ty:
-                    bound = torch.maximum(at(quad_min, mx, my, step), at(quad_min, tx, ty, step))
-                else:
-                    bound = torch.minimum(torch.maximum(at(row_min, mx, my, step), at(row_min, tx, ty + 1, step)),
-                                          torch.maximum(at(row_min, mx, my + 1, step), at(row_min, tx, ty, step)))
-                least = bound if least is None else torch.minimum(least, bound)
-            want = (at(aprons, 0, 0, step) - least) > accept
-            assert want.any() and not want.all()
-            got = S._near_test(aprons, quad_min, pairs, reach, accept, (rows, cols), step, locations)
-            assert torch.equal(got, want), (scale, step)
+        least = None
+        for (mx, my), (tx, ty) in located:
+            if my != ty:
+                bound = torch.maximum(at(quad_min, mx, my), at(quad_min, tx, ty))
+            else:
+                bound = torch.minimum(torch.maximum(at(row_min, mx, my), at(row_min, tx, ty + 1)),
+                                      torch.maximum(at(row_min, mx, my + 1), at(row_min, tx, ty)))
+            least = bound if least is None else torch.minimum(least, bound)
+        want = (at(aprons, 0, 0) - least) > accept
+        assert want.any() and not want.all()
+        whole = S._near_test(aprons, quad_min, pairs, reach, accept, (rows, cols))
+        assert torch.equal(whole, want), scale
+        first = torch.zeros(rows // 4, cols, n, dtype=torch.bool)
+        for a, b, location in zip(pairs.main, pairs.twin, pairs.gather_index):
+            if location < 2:
+                first |= (at(aprons, 0, 0, 4) - torch.maximum(at(aprons, *a, 4), at(aprons, *b, 4))) > accept
+        assert first.any() and not first.all()
+        got = S._top_rows_pass([aprons], pairs, reach, accept, None, (rows, cols), 4)
+        assert torch.equal(got, first), scale
+        assert not (got & ~whole[::4]).any(), scale
 
 
 @pytest.mark.parametrize("scene", ["spheres", "dome"])

@@ -70,9 +70,14 @@ BLOCK_SIZE = 8
 # _STRIP_PIXELS) took 1.15 on noise tiles at 512x512.
 _DENSE_ROWS = 0.75
 _STRIP_PIXELS = 1 << 15
-# The gather locations the block test's top-row pass looks at (_blocks_test): ring 1's two. On
-# noise nearly every pixel passes on any of them; elsewhere the pass mostly settles nothing, and
-# on the first two it costs a tenth of what it did on all twenty.
+# The gather locations whose pairs the block test's first look reads (_top_rows_pass): ring 1's
+# two. On noise nearly every pixel passes on any of them; elsewhere the look mostly settles
+# nothing, and on the first two it costs a tenth of what it did on all twenty. Since session 26
+# it reads the pairs' texels (the pair test's bound) where it read the quads' minima, which are
+# now made only where the whole test runs, and a chunk it settles whole skips the pair test's
+# sample (the pair test could drop none of its tiles). On session 26's CPU (2026-12-18, skip=True,
+# both trees in one process, median of 9, three rounds): the noise tiles at 1024x768 22.8-23.6
+# -> 22.0-22.4 ms, at 640x480 8.9-9.2 -> 8.7-8.8; the other scenes within the runs' spread.
 _TOP_ROW_LOCATIONS = 2
 # Above this fraction of active tiles, rejection_factor_on_tiles computes the whole image: on the
 # 2-core CPU, the tiles' pass costs about what the whole image's does at three quarters of them.
@@ -632,7 +637,6 @@ def valley_units_skipping(
             if not nan_free:
                 regions = [torch.nan_to_num(region, nan=-math.inf, posinf=math.inf, neginf=-math.inf)
                            for region in regions]
-            quad_min = [_quad_minima(region) for region in regions]
             ty, tx = active[bi, y0:y1, x0:x1].nonzero().unbind(1)
             on = ty * (x1 - x0) + tx  # the strip's active tiles, in row-major order
 
@@ -642,8 +646,11 @@ def valley_units_skipping(
                 """The strip's pixels that pass, of every ``step``-th row (and, for the top rows,
                 of the first gather locations), and the blocks (k, k, n) of its active tiles with
                 one."""
-                near = _pixels_pass(regions, quad_min, pairs, reach, accept, accepted_strip, (rows, cols), step,
-                                    _TOP_ROW_LOCATIONS if step > 1 else None)
+                if step > 1:
+                    near = _top_rows_pass(regions, pairs, reach, accept, accepted_strip, (rows, cols), step)
+                else:
+                    near = _pixels_pass(regions, [_quad_minima(region) for region in regions], pairs, reach, accept,
+                                        accepted_strip, (rows, cols))
                 found = near.view((y1 - y0) * k, block // step, (x1 - x0) * k, block).any(3).any(1)
                 return near, found.view(y1 - y0, k, x1 - x0, k).permute(1, 3, 0, 2).reshape(k, k, -1)[..., on]
 
@@ -673,7 +680,10 @@ def valley_units_skipping(
                 blocks_run[chunk] = True
                 # The copies hold NaN as -inf, which the pair test reads as a texel nearer than
                 # any centre: a pass where a NaN pair could be none, and never a NaN centre's.
-                if pays_to_test(list(chunk), tiled, tile, texels):
+                # Where the first look settled every tile (near is None), each had passes of a
+                # pair's bound in enough blocks to run whole, and the pair test, on every pair
+                # and row of the same copies, passes them too: it could drop nothing.
+                if near is not None and pays_to_test(list(chunk), tiled, tile, texels):
                     texels, chunk = pairs_pass(texels, chunk, tile)
                 if chunk[0].numel():
                     write(run(texels), chunk, tile)
@@ -805,11 +815,11 @@ def _copies(views: Sequence[torch.Tensor], at: tuple[torch.Tensor, ...],
 
 
 @functools.lru_cache(maxsize=64)
-def _quad_pairs(pairs: ValleyPairs, locations: int | None) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
-    """The first ``locations`` gather locations' (main quad, twin quad) offsets (all without
-    it), each once, in either order: the block test's bound is symmetric in the two quads, and
-    at small kernel scales several locations read the same quads (at 256x256, 14 of the 20)."""
-    quads = zip(pairs.main_quads[:locations], pairs.twin_quads[:locations])
+def _quad_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
+    """The gather locations' (main quad, twin quad) offsets, each once, in either order: the
+    block test's bound is symmetric in the two quads, and at small kernel scales several
+    locations read the same quads (at 256x256, 14 of the 20)."""
+    quads = zip(pairs.main_quads, pairs.twin_quads)
     return tuple(dict.fromkeys((min(a, b), max(a, b)) for a, b in quads))
 
 
@@ -832,26 +842,23 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
     the tiles ``tested`` (m,) (None: all n), which hold every tile that does not run whole (both
     None where the top rows settle every tile).
 
-    With ``top_rows_first``, the test looks at each block's top row first, on the first
-    ``_TOP_ROW_LOCATIONS`` gather locations: a pass there is a pass (the least over some
-    locations is at least the least over all), and a tile with passes in ``whole_from`` blocks is
-    settled whatever its other rows hold; on noise, where nearly every pixel passes, that is an
-    eighth of the rows on a tenth of the locations. The other tiles get the whole test."""
+    With ``top_rows_first``, the test looks at each block's top row first, with the pair test's
+    bound on the pairs of the first ``_TOP_ROW_LOCATIONS`` gather locations (:func:`_top_rows_pass`):
+    a pass there is a pass, and a tile with passes in ``whole_from`` blocks is settled whatever
+    its other rows hold; on noise, where nearly every pixel passes, that is an eighth of the rows
+    on a tenth of the pairs, and no quads' minima. The other tiles get the whole test."""
     k = tile // block
-    quad_min = [_quad_minima(t) for t in texels]
 
-    def test(select: torch.Tensor | None, step: int) -> torch.Tensor:
-        locations = _TOP_ROW_LOCATIONS if step > 1 else None
-        if select is None:
-            return _pixels_pass(texels, quad_min, pairs, reach, accept, accepted, (tile, tile), step, locations)
-        return _pixels_pass([t[..., select] for t in texels], [q[..., select] for q in quad_min], pairs, reach,
-                            accept, None if accepted is None else accepted[..., select], (tile, tile), step,
-                            locations)
+    def test(select: torch.Tensor | None) -> torch.Tensor:
+        aprons = texels if select is None else [t[..., select] for t in texels]
+        return _pixels_pass(aprons, [_quad_minima(t) for t in aprons], pairs, reach, accept,
+                            accepted if accepted is None or select is None else accepted[..., select], (tile, tile))
 
     if not top_rows_first:
-        near = test(None, 1)
+        near = test(None)
         return _blocks_of(near, k, block), near, None
-    found = test(None, block).view(k, k, block, -1).any(2)  # (block row, block column, n)
+    found = _top_rows_pass(texels, pairs, reach, accept, accepted, (tile, tile), block)
+    found = found.view(k, k, block, -1).any(2)  # (block row, block column, n)
     settled = found.sum((0, 1)) >= whole_from
     rest = (~settled).nonzero()[:, 0]
     found[:, :, settled] = True
@@ -860,26 +867,54 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
     # The whole test where the top rows leave it open; on all the tiles when that is most of
     # them (no copies of the tiles to test).
     select = None if 2 * rest.numel() > found.shape[-1] else rest
-    near = test(select, 1)
+    near = test(select)
     blocks = _blocks_of(near, k, block)
     found[..., rest] = blocks[..., rest] if select is None else blocks
     return found, near, select
 
 
 def _pixels_pass(aprons: list[torch.Tensor], quad_min: list[torch.Tensor], pairs: ValleyPairs, reach: int,
-                 accept: Scalar, accepted: torch.Tensor | None, size: tuple[int, int], step: int,
-                 locations: int | None = None) -> torch.Tensor:
-    """The block test's pixels that pass (:func:`_near_test`, on the first ``locations`` gather
-    locations: all without it) in one of the sources' ``aprons`` (their :func:`_quad_minima`
-    beside), and that the early-rejection test accepts where ``accepted`` (``size``, ...) is
-    given, on every ``step``-th row."""
+                 accept: Scalar, accepted: torch.Tensor | None, size: tuple[int, int]) -> torch.Tensor:
+    """The block test's pixels that pass (:func:`_near_test`) in one of the sources' ``aprons``
+    (their :func:`_quad_minima` beside), and that the early-rejection test accepts where
+    ``accepted`` (``size``, ...) is given."""
     near = None
     for a, q in zip(aprons, quad_min):
-        passed = _near_test(a, q, pairs, reach, accept, size, step, locations)
+        passed = _near_test(a, q, pairs, reach, accept, size)
+        near = passed if near is None else near.logical_or_(passed)
+    if accepted is not None:
+        near &= accepted
+    return near
+
+
+def _top_rows_pass(aprons: list[torch.Tensor], pairs: ValleyPairs, reach: int, accept: Scalar,
+                   accepted: torch.Tensor | None, size: tuple[int, int], step: int) -> torch.Tensor:
+    """The block test's first look (:func:`_blocks_test`): the pixels of every ``step``-th row
+    of ``aprons`` ((rows + 2 reach, columns + 2 reach, ...) each, NaN as -inf or none, ``size =
+    (rows, columns)``) that pass the pair test's bound (:func:`_pairs_pass`) on the pairs of the
+    first ``_TOP_ROW_LOCATIONS`` gather locations in some source, and that the early-rejection
+    test accepts where ``accepted`` is given. A pixel that passes a pair's bound passes its
+    quads' (each texel is at least its quad's least), so this passes no pixel the block test
+    would not; read from the texels, it needs no quads' minima. NaN as -inf passes any bound:
+    more passes, never fewer."""
+    rows, cols = size
+    texel_pairs = _top_row_pairs(pairs)
+    near = None
+    for a in aprons:
+        least = _least_of_maxima(a, a[0:rows:step, 0:cols], reach, texel_pairs)
+        passed = (a[reach : reach + rows : step, reach : reach + cols] - least) > accept
         near = passed if near is None else near.logical_or_(passed)
     if accepted is not None:
         near &= accepted[::step]
     return near
+
+
+@functools.lru_cache(maxsize=64)
+def _top_row_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
+    """:func:`_top_rows_pass`' pairs: those of the first ``_TOP_ROW_LOCATIONS`` gather
+    locations, each distinct pair of texels once."""
+    first = [(a, b) for a, b, g in zip(pairs.main, pairs.twin, pairs.gather_index) if g < _TOP_ROW_LOCATIONS]
+    return tuple(dict.fromkeys((min(a, b), max(a, b)) for a, b in first))
 
 
 def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
@@ -944,13 +979,12 @@ def _quad_minima(aprons: torch.Tensor) -> torch.Tensor:
 
 
 def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs, reach: int, accept: Scalar,
-               size: tuple[int, int], step: int = 1, locations: int | None = None) -> torch.Tensor:
+               size: tuple[int, int]) -> torch.Tensor:
     """:func:`_blocks_test`'s pixel test on (rows + 2 reach, columns + 2 reach, ...) aprons
     without NaN (tiles innermost, or one strip of an image), ``size = (rows, columns)``, and their
-    :func:`_quad_minima`, on every ``step``-th row, over the first ``locations`` gather locations
-    (all without it: a pass on some is a pass on all); returns (rows / step, columns, ...) bool."""
+    :func:`_quad_minima`, over every gather location; returns (rows, columns, ...) bool."""
     rows, cols = size
-    located = _quad_pairs(pairs, locations)
+    located = _quad_pairs(pairs)
     # Where a location's main and twin quads share their rows, as where the pattern's y offset
     # is -0.5 texel (floor(o + 0.5) = floor(-o - 0.5); its x offsets are never negative), both
     # quads' minima lie in the row nearer the viewer, and along a slope across those rows they
@@ -959,11 +993,11 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
     # row 1 - dy), so the minima of each row's two texels, paired so, bound them there instead
     # (0.05 passed).
     quads = [(m, t) for m, t in located if m[1] != t[1]]
-    least = _least_of_maxima(quad_min, quad_min[0 : rows : step, 0:cols], reach, quads) if quads else None
+    least = _least_of_maxima(quad_min, quad_min[0:rows, 0:cols], reach, quads) if quads else None
     row_min = None  # each texel's minimum with its right neighbour, made where needed
 
     def row_pair(dx: int, dy: int) -> torch.Tensor:
-        return row_min[reach + dy : reach + dy + rows : step, reach + dx : reach + dx + cols]
+        return row_min[reach + dy : reach + dy + rows, reach + dx : reach + dx + cols]
 
     for (mx, my), (tx, ty) in located:
         if my != ty:
@@ -972,7 +1006,7 @@ def _near_test(aprons: torch.Tensor, quad_min: torch.Tensor, pairs: ValleyPairs,
         bound = torch.minimum(torch.maximum(row_pair(mx, my), row_pair(tx, ty + 1)),
                               torch.maximum(row_pair(mx, my + 1), row_pair(tx, ty)))
         least = bound if least is None else torch.minimum(least, bound)
-    centre = aprons[reach : reach + rows : step, reach : reach + cols]
+    centre = aprons[reach : reach + rows, reach : reach + cols]
     return (centre - least) > accept
 
 
