@@ -55,8 +55,13 @@ _CHUNK_PIXELS_GPU = 1 << 22
 # tiles at 1920x1080, 0.72-0.79 on the built-in scene, 0.85-0.90 on the scattered tiles,
 # 0.92-1.01 on the spheres; at 1024x768 0.77-0.78 on the noise tiles, 0.82-0.96 on the spheres
 # and the scene; at 640x480 0.86-1.10, within the runs' spread. 256 Ki of tiles and 128 Ki of
-# blocks fell in between.
-_TILE_CHUNK_PIXELS = 1 << 19
+# blocks fell in between. With the block test's first look on the pairs' texels, 1 Mi pixels of
+# tiles against 512 Ki (the same day, 1920x1080, three rounds alternated in one process): the
+# noise tiles, where the 512 Ki chunks left a run of a sixth of the tiles, 53.2-55.7 -> 47.5-52.9
+# ms, the columns, scattered tiles and the scene 1-7% faster, the spheres 0-5% slower. The tile
+# copies of a chunk then hold at most 3.5 values a pixel at reach 14 (14 MB, 1.75 times a
+# 1920x1080 image; the whole call's peak RSS grew 72 MB, against 61 MB and skip=False's 64 MB).
+_TILE_CHUNK_PIXELS = 1 << 20
 # Side of the blocks that the block test (_blocks_test) splits active tiles into, and that the
 # pair loop then runs on. On the benchmark's scenes, 8x8 blocks leave the pair loop 0.1 of the
 # pixels where whole tiles leave it 0.3, and a block's apron copy stays a few per cent of its
