@@ -231,7 +231,8 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
 
 
 # Windows up to this many elements go _STACK_VALUES // size pairs an operation (all of them up to
-# 9 Ki pixels at ring 4), copied into stacks (_stack_sums): skipping's runs on few blocks or tiles.
+# 3 Ki pixels with 80 pairs, 6 Ki with 640x480's 43), copied into stacks (_stack_sums): skipping's
+# runs on few blocks or tiles.
 # On the 2-core CPU (2026-12-18, session 26, the engine on copies of random blocks and tiles,
 # median of 15 calls, three rounds alternated), stacks took 0.39-0.65 of the pair loop's time at
 # 8-16 Ki pixels, 0.66-0.82 at 24-28 Ki, and 1.02-1.11 at 32 Ki (640x480's scale, 43 distinct

@@ -648,9 +648,9 @@ def valley_units_skipping(
             accepted_strip = None if accepted_image is None else accepted_image[bi, y0 * tile : y1 * tile, x0 * tile : x1 * tile]
 
             def strip_test(step: int) -> tuple[torch.Tensor, torch.Tensor]:
-                """The strip's pixels that pass, of every ``step``-th row (and, for the top rows,
-                of the first gather locations), and the blocks (k, k, n) of its active tiles with
-                one."""
+                """The strip's pixels that pass, of every ``step``-th row (the first look,
+                :func:`_top_rows_pass`, where ``step`` > 1), and the blocks (k, k, n) of its
+                active tiles with one."""
                 if step > 1:
                     near = _top_rows_pass(regions, pairs, reach, accept, accepted_strip, (rows, cols), step)
                 else:
@@ -800,8 +800,8 @@ def _copies(views: Sequence[torch.Tensor], at: tuple[torch.Tensor, ...],
     (:func:`_tile_aprons`), squares innermost, NaN as ``nan`` if given (infinities kept).
 
     The squares are gathered square by square and then turned squares innermost; a copy of
-    more than ``_COPY_PIECE_VALUES`` values does both a piece of that many at a time, which
-    keeps the turn's reads and writes in cache."""
+    more than twice ``_COPY_PIECE_VALUES`` values does both a piece of that many at a time,
+    which keeps the turn's reads and writes in cache."""
     n = at[0].numel()
     area = views[0].shape[-1] * views[0].shape[-2]
     if n * area <= 2 * _COPY_PIECE_VALUES:
