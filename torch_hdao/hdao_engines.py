@@ -196,7 +196,7 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
             _quad_sums(src, centre, pairs, reach, accept, reject, units, window, yx_dims, h, w)
             continue
         if stacked:
-            _stack_sums(src, centre, _stack_index(pairs, distinct, src.stride(yx_dims[0]), src.stride(yx_dims[1]),
+            _stack_sums(src, centre, _stack_index(tuple(loop), src.stride(yx_dims[0]), src.stride(yx_dims[1]),
                                                   reach, units.dtype, units.device),
                         reach, accept, reject, units, window, h, w, buffers)
             continue
@@ -244,26 +244,23 @@ _STACK_VALUES = 1 << 18
 
 
 @functools.lru_cache(maxsize=64)
-def _stack_index(pairs: ValleyPairs, distinct: bool, row_stride: int, col_stride: int, reach: int,
-                 dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`_stack_sums`' reads: the windows (as :func:`shifted_views` indices from the top-left
-    one, ``reach`` texels up and left of the centre) of the pairs' main texels and of their twins,
-    and the pairs' weights; each distinct pair once where ``distinct``
-    (:func:`~torch_hdao.pattern.distinct_pairs`)."""
-    if distinct:
-        texel_pairs, weights = distinct_pairs(pairs)
-    else:
-        texel_pairs, weights = tuple(zip(pairs.main, pairs.twin)), pairs.weight_units
+def _stack_index(loop: tuple[tuple[tuple[int, int], tuple[int, int], int], ...], row_stride: int, col_stride: int,
+                 reach: int, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """:func:`_stack_sums`' reads of ``_shift_sums``' loop ((main, twin, weight units) per pair):
+    the windows (as :func:`shifted_views` indices from the top-left one, ``reach`` texels up and
+    left of the centre) of the pairs' main texels and of their twins, the pairs' weights, and the
+    views' extent (every window within ``reach``)."""
 
     def index(texels: Sequence[tuple[int, int]]) -> torch.Tensor:
         return torch.tensor([(reach + dy) * row_stride + (reach + dx) * col_stride for dx, dy in texels],
                             dtype=torch.int64, device=device)
 
-    mains, twins = zip(*texel_pairs)
-    return index(mains), index(twins), torch.tensor(weights, dtype=dtype, device=device)
+    mains, twins, weights = zip(*loop)
+    extent = 2 * reach * (row_stride + col_stride) + 1
+    return index(mains), index(twins), torch.tensor(weights, dtype=dtype, device=device), extent
 
 
-def _stack_sums(src: torch.Tensor, centre: torch.Tensor, reads: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+def _stack_sums(src: torch.Tensor, centre: torch.Tensor, reads: tuple[torch.Tensor, torch.Tensor, torch.Tensor, int],
                 reach: int, accept: Scalar, reject: Scalar, units: torch.Tensor, window: Callable[..., torch.Tensor],
                 h: int, w: int, buffers: list[torch.Tensor]) -> None:
     """Add one source's valley sums to ``units`` (CPU, contiguous, small), many pairs an operation.
@@ -276,9 +273,8 @@ def _stack_sums(src: torch.Tensor, centre: torch.Tensor, reads: tuple[torch.Tens
     loop's, and the weighted sums add integers of ``WEIGHT_UNITS`` (exact in any order), so the
     sums are the same bits.
     """
-    mains, twins, weights = reads
-    corner = window(src, reach, -reach, -reach, h, w)
-    views = shifted_views(corner, int(torch.maximum(mains.max(), twins.max())) + 1)
+    mains, twins, weights, extent = reads
+    views = shifted_views(window(src, reach, -reach, -reach, h, w), extent)
     flat_units = units.view(-1)
     group = buffers[0].shape[0]
     for first in range(0, mains.numel(), group):
