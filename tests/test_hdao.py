@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from reference import PATTERN, TOTALS, WEIGHTS, hdao_reference
+from reference import PATTERN, TOTALS, WEIGHTS, _loader, hdao_reference
 from torch_hdao import HDAO, hdao, scenes
 from torch_hdao import hdao_skip as S
 from torch_hdao.pattern import valley_pairs
@@ -148,6 +148,115 @@ def test_cpu_pair_and_quad_loops_match_reference(monkeypatch, fresh_seed, loop, 
                                **kw))
         for out in outs32[1:]:
             assert torch.equal(out, outs32[0]), loop
+
+
+def _valley_units_float32(sources, pairs, accept, reject):
+    """The valley sums of HDAO.md step 3 in float32, straight from the text: each pair's two
+    differences ``c - a`` compared with the radii, texels clamped to the edge; sources (B, H, W)."""
+    acc, rej = torch.tensor(accept, dtype=torch.float32), torch.tensor(reject, dtype=torch.float32)
+    units = torch.zeros_like(sources[0])
+    for src in sources:
+        load = _loader(src)
+        for main, twin, weight in zip(pairs.main, pairs.twin, pairs.weight_units):
+            to_main, to_twin = src - load(*main), src - load(*twin)
+            valley = (acc < to_main) & (to_main < rej) & (acc < to_twin) & (to_twin < rej)
+            units = units + weight * valley.float()
+    return units
+
+
+_UP, _DOWN = torch.tensor(math.inf), torch.tensor(-math.inf)
+
+
+@pytest.mark.parametrize("radii", [(0.00312, 0.43), (0.0, 0.43), (1 / 64, 3 / 64), (1e-40, 2e-40), (0.3, 0.3000001),
+                                   (5.0, 1e30)])
+def test_valley_texel_range_is_the_valley_test(fresh_seed, radii):
+    """``valley_texel_range``: ``lowest <= a <= highest`` exactly where ``accept < fl(c - a) <
+    reject``, for centres from the regime's edge (four times the reject radius) to near the
+    float32 maximum, and texels at the range's ends and one float either side of them, at
+    ``c - accept`` and ``c - reject``, at random, and NaN and infinite; None where a centre is
+    below the edge, NaN or infinite."""
+    from torch_hdao.hdao_engines import valley_texel_range
+
+    accept, reject = radii
+    acc, rej = torch.tensor(accept), torch.tensor(reject)
+    edge = 4 * float(rej)
+    g = torch.Generator().manual_seed(fresh_seed)
+    n = 1 << 16
+    scales = 10.0 ** torch.randint(0, 38, (n,), generator=g).float()
+    centres = [edge + 1000 * torch.rand(n, generator=g) ** 3,
+               (edge * (1 + torch.rand(n, generator=g)) * scales).clamp(max=3e38),
+               torch.nextafter(torch.full((n,), edge), _UP) * torch.randint(0, 2, (n,), generator=g)
+               + torch.full((n,), edge) * torch.randint(0, 2, (n,), generator=g)]
+    passes = 0
+    for c in centres:
+        c = c.clamp(min=edge)
+        lowest, highest = valley_texel_range(c, accept, reject)
+        texels = [highest, lowest, torch.nextafter(highest, _UP), torch.nextafter(lowest, _DOWN),
+                  torch.nextafter(highest, _DOWN), torch.nextafter(lowest, _UP), c - acc, c - rej, c,
+                  c * torch.rand(n, generator=g), torch.zeros(n), torch.full((n,), math.nan),
+                  torch.full((n,), math.inf), torch.full((n,), -math.inf)]
+        for a in texels:
+            want = (acc < c - a) & (c - a < rej)
+            assert torch.equal((lowest <= a) & (a <= highest), want)
+            passes += int(want.sum())
+    assert passes > n
+    for bad in (torch.tensor([edge, torch.nextafter(torch.tensor(edge), _DOWN)]), torch.tensor([edge, math.nan]),
+                torch.tensor([edge, math.inf])):
+        assert valley_texel_range(bad, accept, reject) is None
+
+
+@pytest.mark.parametrize("case", ["grid", "ulps", "edge", "mixed strips"])
+def test_cpu_pair_loop_on_texel_ranges_is_the_spec(monkeypatch, fresh_seed, case):
+    """The CPU pair loop tests each pair's texels against the range its centre accepts
+    (``valley_texel_range``) where every centre of a strip lies in the range's regime, and
+    forms the differences elsewhere. Against the spec's float32 differences, bit for bit, with
+    two sources: camera Z on a grid of 1/64 where every difference is a multiple of the radii
+    1/64 and 3/64 (the strict comparisons' equalities); the same moved by a float either way at
+    random (one float either side of them); the sample's radii with centres at the regime's edge;
+    and strips of a few rows, some with a NaN, so that both loops run."""
+    import torch_hdao.hdao_engines as E
+
+    monkeypatch.setattr(E, "_STACK_UP_TO", -1)
+    monkeypatch.setattr(E, "_QUADS_UP_TO", -1)
+    ranged = []
+    real = E.valley_texel_range
+
+    def spy(*args, **kwargs):
+        found = real(*args, **kwargs)
+        ranged.append(found is not None)
+        return found
+
+    monkeypatch.setattr(E, "valley_texel_range", spy)
+    g = torch.Generator().manual_seed(fresh_seed)
+    shape = (2, 40, 57)
+    accept, reject = (1 / 64, 3 / 64) if case != "edge" else (0.00312, 0.43)
+    if case == "edge":
+        z = 4 * float(torch.tensor(0.43)) * (1 + 0.3 * torch.rand(shape, generator=g))
+    else:
+        z = 2 + torch.randint(0, 5, shape, generator=g).float() / 64
+    if case in ("ulps", "mixed strips"):
+        nudge = torch.randint(-1, 2, shape, generator=g)
+        z = torch.where(nudge > 0, torch.nextafter(z, _UP), torch.where(nudge < 0, torch.nextafter(z, _DOWN), z))
+    if case == "mixed strips":
+        monkeypatch.setattr(E, "_CPU_STRIP_PIXELS", 7 * shape[2])
+        z[0, 3, 5] = z[1, 30, 40] = float("nan")
+    sources = [z, z + 0.3 * torch.rand(shape, generator=g) - 0.15]
+    pairs = valley_pairs(4, (1.0, 1.0))
+    reach = pairs.reach
+    padded = [E.pad_edge(s, reach, reach, reach, reach) for s in sources]
+    got = E.valley_units_shift(padded, pairs, reach, torch.tensor(accept), torch.tensor(reject))
+    want = _valley_units_float32(sources, pairs, accept, reject)
+    assert (want > 0).any() and (want == 0).any()
+    assert torch.equal(got, want)
+    assert any(ranged)
+    if case == "mixed strips":
+        assert not all(ranged)
+    # Skipping's runs on the tiles' and blocks' copies go through the same loop.
+    ranged.clear()
+    kw = dict(convention="linear", kernel_scale=(1.0, 1.0), accept_radius=accept, reject_radius=reject)
+    skipping = hdao(z[:, None], engine="shift", skip=True, **kw)
+    assert any(ranged) or case == "mixed strips"  # (a copy with a NaN centre forms the differences)
+    assert torch.equal(skipping, hdao(z[:, None], engine="unfold", skip=False, **kw))
 
 
 @pytest.mark.parametrize("strip", ["rows", "images"])

@@ -3,7 +3,8 @@
 Every engine returns the occlusion sum of each pixel in integer ``WEIGHT_UNITS`` (see
 ``pattern.py``): sums of integers below 2**24 are exact in float32, so engines, reduction orders and
 tile layouts agree bit for bit. The comparisons themselves are the spec's, in the working precision:
-``acc < c - a < rej`` with ``c - a`` formed as one subtraction.
+``acc < c - a < rej`` with ``c - a`` formed as one subtraction (or, in the CPU's float32 pair loop,
+the range of texels ``a`` that this passes, :func:`valley_texel_range`: the same predicate).
 
 Sources are camera Z (and, for the normal test, ``z + n.z * normal_scale``) padded by ``reach`` with
 edge replication, which is the spec's clamp-to-edge addressing.
@@ -27,6 +28,7 @@ __all__ = [
     "valley_units_unfold",
     "valley_units_index",
     "valley_units_at",
+    "valley_texel_range",
     "tracing",
     "exporting",
     "REJECTION_REACH",
@@ -190,6 +192,12 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
         buffers = [units.new_empty((group, *units.shape)) for _ in range(3)]
     else:
         buffers = None if tracing() or by_quads else [torch.empty_like(units) for _ in range(3)]
+    # In float32 the pair loop tests each pair's texels against the range the centre accepts
+    # (valley_texel_range, where it is found): seven operations a pair where the differences
+    # take nine, for 15 a window to find the range. Small windows, whose operations cost mostly
+    # their fixed overhead, keep the differences (the stacks and quad loops pay few a pair).
+    ranged = in_floats and not stacked and not by_quads and units.dtype == torch.float32
+    range_buffers = [torch.empty_like(units) for _ in range(2)] if ranged else []
     for src in sources:
         centre = window(src, reach, 0, 0, h, w)
         if by_quads:
@@ -210,6 +218,20 @@ def _shift_sums(sources: Sequence[torch.Tensor], pairs: ValleyPairs, reach: int,
 
             def at(dx: int, dy: int, views: torch.Tensor = views) -> torch.Tensor:
                 return views[(reach + dy) * row_stride + (reach + dx) * col_stride]
+        texel_range = valley_texel_range(centre, accept, reject, range_buffers + buffers[:2]) if ranged else None
+        if texel_range is not None:
+            lowest, highest = texel_range
+            farthest, nearest, margin = buffers
+            for (mdx, mdy), (tdx, tdy), weight in loop:
+                main, twin = at(mdx, mdy), at(tdx, tdy)
+                # Both texels in the range: ``highest - max >= 0`` and ``min - lowest >= 0`` (an
+                # IEEE subtraction is zero only for equal operands, and has the exact
+                # difference's sign); NaN, in a texel or the range, propagates and fails.
+                torch.maximum(main, twin, out=farthest)
+                torch.minimum(main, twin, out=nearest)
+                torch.minimum(torch.sub(highest, farthest, out=farthest), nearest.sub_(lowest), out=margin)
+                units.add_(margin.ge_(_zero(margin.dtype)), alpha=weight)
+            continue
         for (mdx, mdy), (tdx, tdy), weight in loop:
             main, twin = at(mdx, mdy), at(tdx, tdy)
             if buffers is None:
@@ -406,6 +428,58 @@ def _quad_sums(src: torch.Tensor, centre: torch.Tensor, pairs: ValleyPairs, reac
         flat_units.addmv_(valley.view(4 * count, -1).t(), weights)
 
 
+def valley_texel_range(centre: torch.Tensor, accept: Scalar, reject: Scalar,
+                       out: Sequence[torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The texel values the valley test accepts at each centre, as a closed range: for every
+    texel ``a``, ``accept < fl(c - a) < reject`` exactly when ``lowest <= a <= highest``. Found
+    where every centre is finite and at least four times the reject radius (camera Z of a scene
+    in front of the camera, usually); elsewhere None, and the caller forms the differences.
+
+    For a centre ``c >= 4 reject`` the texels near ``c - accept`` and ``c - reject`` lie in
+    ``[c / 2, 2 c]``, where ``fl(c - a)`` is ``c - a`` exactly (Sterbenz), so the test passes
+    the floats below the real ``c - accept`` and above the real ``c - reject``. ``u = fl(c -
+    accept)`` is the float nearest the first: the largest float below it is ``u`` where ``fl(c -
+    u) > accept`` (exact, so ``u`` lies below), else the float before ``u``; likewise for
+    ``reject``. The one-step moves are exact: adjacent floats differ by a representable power
+    of two. (The Triton kernels find the same range for any centre, ``triton_jit._thresholds``.)
+
+    Args:
+        centre: the centres' camera Z (or offset Z), float32, any shape.
+        accept, reject: the radii (Python floats or 0-d tensors), as float32; ``accept < reject``.
+        out: if given, four contiguous float32 tensors of ``centre``'s shape: the first two
+            receive ``lowest`` and ``highest``, the others are scratch (on the CPU a fresh
+            tensor is fresh pages, which cost about what an operation does).
+
+    Returns:
+        ``(lowest, highest)``, float32, of ``centre``'s shape; or None.
+    """
+    acc = torch.as_tensor(accept, dtype=torch.float32, device=centre.device)
+    rej = torch.as_tensor(reject, dtype=torch.float32, device=centre.device)
+    least, most = torch.aminmax(centre)  # NaN propagates, and fails both
+    if not (float(least) >= 4 * float(rej) and float(most) < float("inf")):
+        return None
+    up, down = _infinities(centre.device)
+    zero = _zero(torch.float32) if centre.device.type == "cpu" else centre.new_zeros(())
+    lowest, highest, beside, step = out if out is not None else [torch.empty_like(centre) for _ in range(4)]
+    torch.sub(centre, acc, out=highest)
+    torch.nextafter(highest, down, out=beside)
+    # 1.0 where fl(c - u) <= accept (u not below c - accept): then the float before it.
+    torch.sub(centre, highest, out=step).sub_(acc).le_(zero)
+    highest.addcmul_(torch.sub(highest, beside, out=beside), step, value=-1)
+    torch.sub(centre, rej, out=lowest)
+    torch.nextafter(lowest, up, out=beside)
+    # 1.0 where fl(c - v) >= reject (v not above c - reject): then the float after it.
+    torch.sub(centre, lowest, out=step).sub_(rej).ge_(zero)
+    lowest.addcmul_(torch.sub(beside, lowest, out=beside), step)
+    return lowest, highest
+
+
+@functools.lru_cache(maxsize=8)
+def _infinities(device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """+inf and -inf as float32 0-d tensors on ``device``, for ``nextafter``."""
+    return torch.tensor(float("inf"), device=device), torch.tensor(float("-inf"), device=device)
+
+
 def _valley_indicator(nearest: torch.Tensor, farthest: torch.Tensor, accept: Scalar, reject: Scalar) -> torch.Tensor:
     """``((nearest > accept) & (farthest < reject))`` as 1.0 / 0.0 of their dtype, in float ops,
     written over ``nearest`` (and ``farthest`` used as scratch).
@@ -439,7 +513,10 @@ def valley_units_shift(
     each) go to memory and back (BENCHMARKS.md). A strip of at most :data:`_QUADS_UP_TO`
     pixels (64 Ki) goes a gather location (four pairs) per pass instead, with temporaries of
     four strips, and one of at most :data:`_STACK_UP_TO` (28 Ki) many pairs per pass, from
-    copies of their texels' windows. Below a kernel scale of 1, where pairs coincide (at most
+    copies of their texels' windows. A larger float32 strip whose centres lie in
+    :func:`valley_texel_range`'s regime tests each pair's texels against the centre's range
+    instead of forming their differences (seven operations a pair instead of nine). Below a
+    kernel scale of 1, where pairs coincide (at most
     ``_DISTINCT_SHARE`` of them distinct: 43 of 80 at 640x480's default scale), each distinct
     pair is tested once with its weights added, on any device. Each pixel's arithmetic is the
     same either way, and the sums are integers (exact in any order), so they are the same bits.
