@@ -171,15 +171,15 @@ _UP, _DOWN = torch.tensor(math.inf), torch.tensor(-math.inf)
                                    (5.0, 1e30)])
 def test_valley_texel_range_is_the_valley_test(fresh_seed, radii):
     """``valley_texel_range``: ``lowest <= a <= highest`` exactly where ``accept < fl(c - a) <
-    reject``, for centres from the regime's edge (four times the reject radius) to near the
-    float32 maximum, and texels at the range's ends and one float either side of them, at
-    ``c - accept`` and ``c - reject``, at random, and NaN and infinite; None where a centre is
-    below the edge, NaN or infinite."""
+    reject``, for centres from the regime's edge (twice the reject radius or four times the
+    accept radius, whichever is larger) to near the float32 maximum, and texels at the range's
+    ends and one float either side of them, at ``c - accept`` and ``c - reject``, at random,
+    and NaN and infinite; None where a centre is below the edge, NaN or infinite."""
     from torch_hdao.hdao_engines import valley_texel_range
 
     accept, reject = radii
     acc, rej = torch.tensor(accept), torch.tensor(reject)
-    edge = 4 * float(rej)
+    edge = max(2 * float(rej), 4 * float(acc))
     g = torch.Generator().manual_seed(fresh_seed)
     n = 1 << 16
     scales = 10.0 ** torch.randint(0, 38, (n,), generator=g).float()
@@ -212,8 +212,8 @@ def test_cpu_pair_loop_on_texel_ranges_is_the_spec(monkeypatch, fresh_seed, case
     forms the differences elsewhere. Against the spec's float32 differences, bit for bit, with
     two sources: camera Z on a grid of 1/64 where every difference is a multiple of the radii
     1/64 and 3/64 (the strict comparisons' equalities); the same moved by a float either way at
-    random (one float either side of them); the sample's radii with centres at the regime's edge;
-    and strips of a few rows, some with a NaN, so that both loops run."""
+    random (one float either side of them); the sample's radii with centres from the regime's
+    edge up; and strips of a few rows, some with a NaN, so that both loops run."""
     import torch_hdao.hdao_engines as E
 
     monkeypatch.setattr(E, "_STACK_UP_TO", -1)
@@ -231,7 +231,7 @@ def test_cpu_pair_loop_on_texel_ranges_is_the_spec(monkeypatch, fresh_seed, case
     shape = (2, 40, 57)
     accept, reject = (1 / 64, 3 / 64) if case != "edge" else (0.00312, 0.43)
     if case == "edge":
-        z = 4 * float(torch.tensor(0.43)) * (1 + 0.3 * torch.rand(shape, generator=g))
+        z = 2 * float(torch.tensor(0.43)) * (1 + 0.3 * torch.rand(shape, generator=g))
     else:
         z = 2 + torch.randint(0, 5, shape, generator=g).float() / 64
     if case in ("ulps", "mixed strips"):

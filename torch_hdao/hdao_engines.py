@@ -432,16 +432,20 @@ def valley_texel_range(centre: torch.Tensor, accept: Scalar, reject: Scalar,
                        out: Sequence[torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor] | None:
     """The texel values the valley test accepts at each centre, as a closed range: for every
     texel ``a``, ``accept < fl(c - a) < reject`` exactly when ``lowest <= a <= highest``. Found
-    where every centre is finite and at least four times the reject radius (camera Z of a scene
-    in front of the camera, usually); elsewhere None, and the caller forms the differences.
+    where every centre is finite and at least twice the reject radius and four times the accept
+    radius (camera Z of a scene not right at the camera: 0.86 with the sample's radii);
+    elsewhere None, and the caller forms the differences.
 
-    For a centre ``c >= 4 reject`` the texels near ``c - accept`` and ``c - reject`` lie in
-    ``[c / 2, 2 c]``, where ``fl(c - a)`` is ``c - a`` exactly (Sterbenz), so the test passes
-    the floats below the real ``c - accept`` and above the real ``c - reject``. ``u = fl(c -
-    accept)`` is the float nearest the first: the largest float below it is ``u`` where ``fl(c -
-    u) > accept`` (exact, so ``u`` lies below), else the float before ``u``; likewise for
-    ``reject``. The one-step moves are exact: adjacent floats differ by a representable power
-    of two. (The Triton kernels find the same range for any centre, ``triton_jit._thresholds``.)
+    ``fl(c - a)`` falls as ``a`` grows (rounding is monotonic), so the texels that pass lie
+    below some ``highest`` and above some ``lowest``. ``u = fl(c - accept)`` is the float
+    nearest the real ``c - accept``: where ``fl(c - u) > accept``, ``u`` passes and the float
+    after it lies above ``c - accept``, so that ``fl(c - a) <= accept`` there (monotonic
+    rounding again); elsewhere the float before ``u`` lies below ``c - accept``, and passes
+    because ``c - a`` is exact there (Sterbenz: ``a`` within ``[c / 2, 2 c]``, which ``c >= 4
+    accept`` ensures). Likewise ``lowest`` from ``fl(c - reject)``, where ``c >= 2 reject`` keeps
+    the float after it within ``[c / 2, 2 c]``. The one-float moves are exact: adjacent floats
+    differ by a representable power of two. (The Triton kernels find the same range for any
+    centre, ``triton_jit._thresholds``.)
 
     Args:
         centre: the centres' camera Z (or offset Z), float32, any shape.
@@ -456,7 +460,7 @@ def valley_texel_range(centre: torch.Tensor, accept: Scalar, reject: Scalar,
     acc = torch.as_tensor(accept, dtype=torch.float32, device=centre.device)
     rej = torch.as_tensor(reject, dtype=torch.float32, device=centre.device)
     least, most = torch.aminmax(centre)  # NaN propagates, and fails both
-    if not (float(least) >= 4 * float(rej) and float(most) < float("inf")):
+    if not (float(least) >= max(2 * float(rej), 4 * float(acc)) and float(most) < float("inf")):
         return None
     up, down = _infinities(centre.device)
     zero = _zero(torch.float32) if centre.device.type == "cpu" else centre.new_zeros(())
