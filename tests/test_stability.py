@@ -90,6 +90,15 @@ def test_empty_batch():
         assert hdao(torch.rand(0, 1, 8, 8), engine=engine, skip=False).shape == (0, 1, 8, 8), engine
     assert hdao(torch.rand(0, 1, 8, 8), normals=torch.rand(0, 3, 8, 8)).shape == (0, 1, 8, 8)
     assert pcf(torch.rand(0, 1, 8, 8), torch.rand(0, 3, 4, 4)).shape == (0, 1, 4, 4)
+    # No rows or no columns: an empty AO too (and stats of no tiles), depth's dtype kept.
+    for shape in ((2, 1, 0, 8), (2, 1, 8, 0)):
+        for engine in ("shift", "unfold", "index"):
+            for skip in (True, False):
+                ao, stats = hdao(torch.rand(shape, dtype=torch.float64), engine=engine, skip=skip, return_stats=True)
+                assert ao.shape == shape and ao.dtype == torch.float64, (shape, engine, skip)
+                assert stats.tiles_total == 0 and stats.active_fraction == 1.0
+        normals = torch.rand(shape[0], 3, *shape[2:])
+        assert hdao(torch.rand(shape), normals=normals).shape == shape
 
 
 def test_non_contiguous_and_channels_last():

@@ -291,8 +291,8 @@ def hdao(
         return_stats: also return an :class:`HDAOStats` with the tiles computed.
 
     Returns:
-        AO in [0, 1], 1 = unoccluded, shape (B, 1, H, W), dtype and device of ``depth``; with
-        ``return_stats``, the tuple ``(ao, stats)``.
+        AO in [0, 1], 1 = unoccluded, shape (B, 1, H, W), dtype and device of ``depth`` (empty
+        where B, H or W is 0); with ``return_stats``, the tuple ``(ao, stats)``.
 
     Shape:
         - depth: :math:`(B, 1, H, W)`
@@ -332,6 +332,9 @@ def hdao(
 
     tile, block = S.TILE_SIZE, S.BLOCK_SIZE
     tiles_total = b * math.ceil(h / tile) * math.ceil(w / tile)
+    if h == 0 or w == 0:  # no pixels: an empty AO, as for an empty batch (edge padding needs a texel)
+        ao = depth.new_ones((b, 1, h, w))
+        return (ao, HDAOStats(0, 0, tile, engine, 0, tile)) if return_stats else ao
     scale = default_kernel_scale(h, w) if kernel_scale is None else (float(kernel_scale[0]), float(kernel_scale[1]))
     if engine == "triton" and b * h * w > 0:
         # Depth in, AO out, in two kernels (camera Z, then everything else per tile).
