@@ -459,7 +459,9 @@ def valley_texel_range(centre: torch.Tensor, accept: Scalar, reject: Scalar,
     """
     acc = torch.as_tensor(accept, dtype=torch.float32, device=centre.device)
     rej = torch.as_tensor(reject, dtype=torch.float32, device=centre.device)
-    least, most = torch.aminmax(centre)  # NaN propagates, and fails both
+    if not centre.numel():
+        return None
+    least, most = torch.aminmax(centre)  # NaN propagates, and fails the regime's test
     if not (float(least) >= max(2 * float(rej), 4 * float(acc)) and float(most) < float("inf")):
         return None
     up, down = _infinities(centre.device)
@@ -520,9 +522,9 @@ def valley_units_shift(
     copies of their texels' windows. A larger float32 strip whose centres lie in
     :func:`valley_texel_range`'s regime tests each pair's texels against the centre's range
     instead of forming their differences (seven operations a pair instead of nine). Below a
-    kernel scale of 1, where pairs coincide (at most
-    ``_DISTINCT_SHARE`` of them distinct: 43 of 80 at 640x480's default scale), each distinct
-    pair is tested once with its weights added, on any device. Each pixel's arithmetic is the
+    kernel scale of 1, where pairs coincide (at most ``_DISTINCT_SHARE`` of them distinct: 43
+    of 80 at 640x480's default scale), each distinct pair is tested once with its weights
+    added, on any device. Each pixel's arithmetic is the
     same either way, and the sums are integers (exact in any order), so they are the same bits.
 
     Args:
