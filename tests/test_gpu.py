@@ -54,17 +54,15 @@ def test_reduced_precision_equals_its_definition(hw, batch, with_normals):
     assert bool((want <= exact.cpu()).all()) and (want < 1).any()
 
 
-@pytest.mark.parametrize("pixels_alone, texel_reads", [(0, False), (1 << 40, False), (1 << 40, True)])
-def test_torch_engines_skip_on_cuda_equals_skip_false(monkeypatch, pixels_alone, texel_reads):
-    """The torch engines with skipping on CUDA (the tile and block tests, whole tiles, and the
-    blocks left run as blocks or their passing pixels alone, from the table of texel pairs or
-    texel by texel): skip=False's bits, depth only and with normals."""
-    from torch_hdao import hdao_engines as E
+@pytest.mark.parametrize("tiles_a_chunk", [None, 3])
+def test_torch_engines_skip_on_cuda_equals_skip_false(monkeypatch, tiles_a_chunk):
+    """The torch engines with skipping on CUDA (the tile test, then the active tiles run whole
+    from their copies, in one chunk or in chunks of three tiles): skip=False's bits, depth only
+    and with normals."""
     from torch_hdao import hdao_skip as S
 
-    monkeypatch.setattr(S, "_PIXELS_ALONE", pixels_alone)
-    if texel_reads:
-        monkeypatch.setattr(E, "_TABLE_TEXELS_PER_PIXEL", 0)
+    if tiles_a_chunk:
+        monkeypatch.setattr(S, "_CHUNK_PIXELS_GPU", tiles_a_chunk * 60 * 60)  # (a tile's span is at most 60 here)
     depth, normals, s = _scene(300, 410, seed=3, batch=2)
     for engine in ("shift", "unfold"):
         for nrm in (None, normals):

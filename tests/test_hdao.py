@@ -666,11 +666,11 @@ def test_block_stage_on_random_patches_matches_skip_false(fresh_seed, with_norma
 @pytest.mark.parametrize("scene", ["built-in", "built-in with normals", "noise tiles", "spheres"])
 def test_gpu_tuning_on_cpu_equals_cpu_tuning(monkeypatch, fresh_seed, scene):
     """The branches the GPU takes (the valley test as comparisons, whole-image passes without the
-    quad loop, no pair test, the GPU's chunk and strip sizes: ``hdao_engines._CPU_TUNING`` off),
-    run on the CPU, where CI has no GPU: skip=True and skip=False give the CPU tuning's
-    skip=False bits, on the built-in scene at 256x256 (depth only, where few blocks are left and
-    their pixels run alone, and with its normals and early rejection), noise tiles (tiles run
-    whole) and spheres (blocks run), in float32."""
+    quad loop, the active tiles run whole without the block stage, the GPU's chunk sizes:
+    ``hdao_engines._CPU_TUNING`` off), run on the CPU, where CI has no GPU: skip=True and
+    skip=False give the CPU tuning's skip=False bits, on the built-in scene at 256x256 (depth
+    only, and with its normals and early rejection), noise tiles and spheres, in float32; with
+    chunks of three tiles too (several runs of the engine)."""
     from torch_hdao import bench
     from torch_hdao import hdao_engines as E
 
@@ -688,8 +688,11 @@ def test_gpu_tuning_on_cpu_equals_cpu_tuning(monkeypatch, fresh_seed, scene):
     monkeypatch.setattr(E, "_CPU_TUNING", False)
     ao, stats = hdao(depth, normals=normals, return_stats=True)
     assert torch.equal(ao, want)
-    assert 0 < stats.blocks_computed < stats.tiles_total * 16
+    assert 0 < stats.tiles_computed < stats.tiles_total
+    assert stats.blocks_computed == stats.tiles_computed * 16  # whole tiles: no block stage
     assert torch.equal(hdao(depth, normals=normals, skip=False), want)
+    monkeypatch.setattr(S, "_CHUNK_PIXELS_GPU", 3 * 60 * 60)  # a few tiles a chunk (their span is at most 60)
+    assert torch.equal(hdao(depth, normals=normals), want)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

@@ -274,10 +274,11 @@ def hdao(
             size) and says so.
         skip: skip tiles of ``TILE_SIZE`` pixels where no valley can exist (see
             :func:`torch_hdao.hdao_skip.active_tiles`) and tiles the early-rejection test rejects
-            whole; the torch engines then also skip the ``BLOCK_SIZE`` blocks of the tiles left
-            where no pixel has texels nearer than itself on both sides of a pair
-            (:func:`torch_hdao.hdao_skip.valley_units_skipping`). ``skip=False`` computes every tile;
-            the output is bit-identical.
+            whole; on the CPU the torch engines then also skip the ``BLOCK_SIZE`` blocks of the
+            tiles left where no pixel has texels nearer than itself on both sides of a pair
+            (:func:`torch_hdao.hdao_skip.valley_units_skipping`; on a GPU, where each of their
+            operations is a launch, they run the active tiles whole). ``skip=False`` computes
+            every tile; the output is bit-identical.
         precision: ``"exact"`` (the spec's float32 comparisons) or ``"reduced"``, opt-in and on
             ``engine="triton"`` only (``"auto"`` resolving to it; elsewhere a ``ValueError``): the
             valley test on camera Z quantised to ``2**-k`` units (:func:`torch_hdao.reduced.step_log2`:

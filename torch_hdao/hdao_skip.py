@@ -126,7 +126,6 @@ _WHOLE_AS_BLOCKS_VALUES = 1 << 18
 _PIXELS_ALONE = 1 << 14
 _WHOLE_ALONE_PIXELS = 1 << 11
 _PIXEL_CHUNK = 1 << 12
-_PIXEL_CHUNK_GPU = 1 << 16
 
 # The pair test (_pairs_pass) before a run of the engine on copies of tiles or blocks (on the CPU;
 # untimed on a GPU, where each of its operations is a launch). It costs about a quarter of the
@@ -454,7 +453,9 @@ def valley_units_skipping(
     background: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The valley sums of the active tiles: their blocks are tested, and ``engine`` runs on a
-    tile whole where most of its blocks pass, else on the blocks that pass.
+    tile whole where most of its blocks pass, else on the blocks that pass. On a GPU (not
+    :func:`~torch_hdao.hdao_engines.cpu_tuned`) the active tiles run whole, without the stages
+    below: each of their operations is a launch that costs more than the pixels it spares.
 
     The test runs on the sources themselves, strip by strip, along rows of tiles that are mostly
     active (:func:`_dense_strips`: the built-in scene, where most tiles pass the tile stage and
@@ -524,22 +525,13 @@ def valley_units_skipping(
     b, hb, wb = active.shape
     k, span, block_span = tile // block, tile + 2 * reach, block + 2 * reach
     device = active.device
-    h, w = size
     # Written in place, tile by tile and block by block, in the image's layout.
     units = padded[0].new_full((b, hb * tile, wb * tile), background)
     blocks_run = torch.zeros(b, hb, wb, k, k, dtype=torch.bool, device=device)
     if bool(active.any()):
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
         blocked = [_tile_aprons(grid, reach, block) for grid in padded]  # (B, hb * k, wb * k, span, span)
-        # The tests read NaN as an infinity (below). Without NaN that takes no pass over the
-        # copies and strips: one reduction, which propagates NaN, tells.
-        nan_free = not any(bool(grid.amax().isnan()) for grid in padded)
-
-        def nan_as(value: float) -> float | None:
-            return None if nan_free else value
-        whole_from = _whole_tile_from(reach, tile, block)
         per_chunk = _per_chunk(device, tile, span, len(padded), _TILE_CHUNK_PIXELS)
-        blocks_per_chunk = _per_chunk(device, block, block_span, len(padded))
 
         def run(sources: list[torch.Tensor]) -> torch.Tensor:  # (side, side, n) from (span, span, n)
             if engine is valley_units_shift:
@@ -557,6 +549,30 @@ def valley_units_skipping(
             # Squares outermost first: the scattered write then reads its source in order (on
             # the CPU a third of the time of reading it with the squares innermost).
             squares(units, side)[at[0], at[1], :, at[2]] = sums.permute(2, 0, 1).contiguous()
+
+        if not cpu_tuned(device):
+            # On a GPU each operation of these stages is a launch whose host cost (~10 us on the
+            # H100's host, whatever its size) outweighs the pixels it spares, and their tests read
+            # counts back to the host: with the block stage the shift engine took 17.6 ms on the
+            # built-in 1080p scene and 25.8 on the scattered tiles against skip=False's 10.2 and
+            # 9.4 (session 28, BENCHMARKS.md). So there the active tiles run whole, in chunks of
+            # their copies (one at 1920x1080: as many launches as skip=False's, plus the test's),
+            # NaN as it is (the engine does not mind it). The Triton engine is the GPU's skipping.
+            index = active.nonzero().unbind(1)
+            for start in range(0, index[0].numel(), per_chunk):
+                chunk = tuple(i[start : start + per_chunk] for i in index)
+                write(run(_copies(tiled, chunk)), chunk, tile)
+            blocks_run[active] = True
+            return _image_units(units, blocks_run, size)
+
+        # The tests read NaN as an infinity (below). Without NaN that takes no pass over the
+        # copies and strips: one reduction, which propagates NaN, tells.
+        nan_free = not any(bool(grid.amax().isnan()) for grid in padded)
+
+        def nan_as(value: float) -> float | None:
+            return None if nan_free else value
+        whole_from = _whole_tile_from(reach, tile, block)
+        blocks_per_chunk = _per_chunk(device, block, block_span, len(padded))
 
         whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
         rest = []  # the blocks of the tiles not run whole, as (batch, block row, block column)
@@ -584,7 +600,7 @@ def valley_units_skipping(
             (on the CPU), judged on a sample of them (see _PAIR_TEST), taken from their ``copies`` if given
             (span, span, n, NaN as -inf or +inf), else copied from ``views``."""
             n = squares_at[0].numel()
-            if not cpu_tuned(device) or not _PAIR_TEST or n * side * side < _PAIR_TEST_PIXELS:
+            if not _PAIR_TEST or n * side * side < _PAIR_TEST_PIXELS:
                 return False
             pick = torch.linspace(0, n - 1, min(n, max(1, _PAIR_SAMPLE_PIXELS // (side * side))),
                                   device=device).round().long()
@@ -632,7 +648,7 @@ def valley_units_skipping(
 
         # Rows of tiles most of whose tiles are active (between their first and last) are tested
         # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
-        dense_rows, strips = _dense_strips(active, tile, _TILE_CHUNK_PIXELS if cpu_tuned(device) else None)
+        dense_rows, strips = _dense_strips(active, tile, _TILE_CHUNK_PIXELS)
         accepted_image = None if accepted is None else accepted.permute(0, 1, 3, 2, 4).reshape(units.shape)
         strip_top_rows = True  # as _blocks_test, while that settles whole strips (noise)
         for bi, y0, y1, x0, x1 in strips:
@@ -742,13 +758,22 @@ def valley_units_skipping(
             bi, py, px = (torch.cat(parts) for parts in zip(*pixels))
             hp, wp = padded[0].shape[1:]
             sums = valley_units_at(padded, (bi * hp + py + reach) * wp + px + reach, pairs, accept, reject,
-                                   _PIXEL_CHUNK if cpu_tuned(device) else _PIXEL_CHUNK_GPU)
+                                   _PIXEL_CHUNK)
             flat = (bi * units.shape[1] + py) * units.shape[2] + px
             if finish is not None:
                 sums = finish(sums, None if factor is None else factor.reshape(-1)[flat])
             units.view(-1)[flat] = sums
+    return _image_units(units, blocks_run, size)
+
+
+def _image_units(units: torch.Tensor, blocks_run: torch.Tensor,
+                 size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`valley_units_skipping`'s return: the sums cut to the image's ``size`` and the blocks
+    run (B, hb, wb, k, k) in the image's layout (B, hb * k, wb * k)."""
+    h, w = size
     if (h, w) != units.shape[1:]:
         units = units[:, :h, :w].contiguous()
+    b, hb, wb, k, _ = blocks_run.shape
     return units, blocks_run.permute(0, 1, 3, 2, 4).reshape(b, hb * k, wb * k)
 
 
