@@ -530,7 +530,6 @@ def valley_units_skipping(
     blocks_run = torch.zeros(b, hb, wb, k, k, dtype=torch.bool, device=device)
     if bool(active.any()):
         tiled = [_tile_aprons(grid, reach, tile) for grid in padded]
-        blocked = [_tile_aprons(grid, reach, block) for grid in padded]  # (B, hb * k, wb * k, span, span)
         per_chunk = _per_chunk(device, tile, span, len(padded), _TILE_CHUNK_PIXELS)
 
         def run(sources: list[torch.Tensor]) -> torch.Tensor:  # (side, side, n) from (span, span, n)
@@ -551,13 +550,14 @@ def valley_units_skipping(
             squares(units, side)[at[0], at[1], :, at[2]] = sums.permute(2, 0, 1).contiguous()
 
         if not cpu_tuned(device):
-            # On a GPU each operation of these stages is a launch whose host cost (~10 us on the
-            # H100's host, whatever its size) outweighs the pixels it spares, and their tests read
-            # counts back to the host: with the block stage the shift engine took 17.6 ms on the
-            # built-in 1080p scene and 25.8 on the scattered tiles against skip=False's 10.2 and
-            # 9.4 (session 28, BENCHMARKS.md). So there the active tiles run whole, in chunks of
-            # their copies (one at 1920x1080: as many launches as skip=False's, plus the test's),
-            # NaN as it is (the engine does not mind it). The Triton engine is the GPU's skipping.
+            # On a GPU each operation of these stages is a launch whose host cost (~12 us on the
+            # H100's host, whatever its size: skip=False's ~830 took 9.4-10.2 ms) outweighs the
+            # pixels it spares, and their tests read counts back to the host: with the block
+            # stage the shift engine took 17.6 ms on the built-in 1080p scene and 25.8 on the
+            # scattered tiles against skip=False's 10.2 and 9.4 (session 28, BENCHMARKS.md). So
+            # there the active tiles run whole, in chunks of their copies (one at 1920x1080: as
+            # many launches as skip=False's, plus the test's), NaN as it is (the engine does not
+            # mind it). The Triton engine is the GPU's skipping.
             index = active.nonzero().unbind(1)
             for start in range(0, index[0].numel(), per_chunk):
                 chunk = tuple(i[start : start + per_chunk] for i in index)
@@ -572,6 +572,7 @@ def valley_units_skipping(
         def nan_as(value: float) -> float | None:
             return None if nan_free else value
         whole_from = _whole_tile_from(reach, tile, block)
+        blocked = [_tile_aprons(grid, reach, block) for grid in padded]  # (B, hb * k, wb * k, span, span)
         blocks_per_chunk = _per_chunk(device, block, block_span, len(padded))
 
         whole_tiles = []  # tiles to run whole, as (batch, tile row, tile column)
