@@ -551,13 +551,14 @@ def valley_units_skipping(
 
         if not cpu_tuned(device):
             # On a GPU each operation of these stages is a launch whose host cost (~12 us on the
-            # H100's host, whatever its size: skip=False's ~830 took 9.4-10.2 ms) outweighs the
-            # pixels it spares, and their tests read counts back to the host: with the block
-            # stage the shift engine took 17.6 ms on the built-in 1080p scene and 25.8 on the
-            # scattered tiles against skip=False's 10.2 and 9.4 (session 28, BENCHMARKS.md). So
-            # there the active tiles run whole, in chunks of their copies (one at 1920x1080: as
-            # many launches as skip=False's, plus the test's), NaN as it is (the engine does not
-            # mind it). The Triton engine is the GPU's skipping.
+            # H100's host, whatever its size: skip=False's ~830, counted by torch.profiler with
+            # the GPU's tuning on the CPU, took 9.4-10.2 ms) outweighs the pixels it spares, and
+            # their tests read counts back to the host: with the block stage the shift engine
+            # took 17.6 ms on the built-in 1080p scene and 25.8 on the scattered tiles against
+            # skip=False's 10.2 and 9.4 (session 28, BENCHMARKS.md). So there the active tiles
+            # run whole, in chunks of their copies (one at 1920x1080: as many launches as
+            # skip=False's, plus the test's), NaN as it is (the engine does not mind it). The
+            # Triton engine is the GPU's skipping.
             index = active.nonzero().unbind(1)
             for start in range(0, index[0].numel(), per_chunk):
                 chunk = tuple(i[start : start + per_chunk] for i in index)
@@ -948,10 +949,10 @@ def _top_row_pairs(pairs: ValleyPairs) -> tuple[tuple[tuple[int, int], tuple[int
     return tuple(dict.fromkeys((min(a, b), max(a, b)) for a, b in first))
 
 
-def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
+def _dense_strips(active: torch.Tensor, tile: int, pixels: int) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
     """The rows of tiles that :func:`valley_units_skipping` tests on the sources, and their
     strips: bands of rows (:func:`_row_bands`) at least ``_DENSE_ROWS`` of whose tiles are
-    active, of at most ``pixels`` pixels (None: no limit) or one row, and of at least
+    active, of at most ``pixels`` pixels or one row, and of at least
     ``_STRIP_PIXELS``. Returns the rows (B, hb) and the strips as (batch, first row, end row,
     first column, end column), in tiles."""
     strips = _row_bands(active, tile * tile, pixels, lambda area, count: count >= _DENSE_ROWS * area)
@@ -964,13 +965,13 @@ def _dense_strips(active: torch.Tensor, tile: int, pixels: int | None) -> tuple[
     return dense.to(active.device), strips
 
 
-def _row_bands(active: torch.Tensor, tile_pixels: int, pixels: int | None,
+def _row_bands(active: torch.Tensor, tile_pixels: int, pixels: int,
                dense: Callable[[int, int], bool]) -> list[tuple[int, ...]]:
     """Bands of consecutive rows of tiles of one image, each spanning the columns of its rows'
     active tiles (so it holds every active tile of its rows), as (batch, first row, end row,
     first column, end column) in tiles. A row joins the band above it where the joined band is
-    ``dense(tiles, active tiles)`` and of at most ``pixels`` pixels (None: no limit; a tile is
-    ``tile_pixels``); the bands returned are those that are dense."""
+    ``dense(tiles, active tiles)`` and of at most ``pixels`` pixels (a tile is ``tile_pixels``);
+    the bands returned are those that are dense."""
     rows = active.cpu()
     columns = torch.arange(active.shape[2])
     first = torch.where(rows, columns, active.shape[2]).amin(2).tolist()
@@ -986,7 +987,7 @@ def _row_bands(active: torch.Tensor, tile_pixels: int, pixels: int | None,
                 _, y0, _, s0, s1, m = bands[-1]
                 u0, u1 = min(s0, x0), max(s1, x1)
                 area = (ty + 1 - y0) * (u1 - u0)
-                if dense(area, m + n) and (pixels is None or area * tile_pixels <= pixels):
+                if dense(area, m + n) and area * tile_pixels <= pixels:
                     bands[-1] = (bi, y0, ty + 1, u0, u1, m + n)
                     continue
             bands.append((bi, ty, ty + 1, x0, x1, n))
