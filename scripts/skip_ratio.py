@@ -1,9 +1,11 @@
 """skip=True against skip=False on the CPU, calls alternated in one process (session 28): the
 bench's skipping scenes and denser ones, which the bench does not sweep (scattered tiles of the
-built-in scene drawn with probability 0.6 and 0.9, spheres at 0.2 a tile), with the active and
-computed fractions. The outputs are checked equal first.
+built-in scene drawn with probability 0.6 and 0.9, spheres at 0.2 a tile; `scene`, the built-in
+scene itself, on request), with the active and computed fractions. The outputs are checked equal first. ``--device cuda --engine shift``: the torch
+engines' skipping on a GPU (each call synchronised).
 
     python scripts/skip_ratio.py [--shapes 1080x1920,768x1024] [--scenes s3,s6,s9,noise,sph,sph2] [--calls 9]
+        [--device cpu] [--engine auto]
 """
 
 import argparse
@@ -15,7 +17,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from torch_hdao import hdao  # noqa: E402
+from torch_hdao import hdao, scenes  # noqa: E402
 from torch_hdao.bench import noise_tiles_depth, scattered_tiles_depth, spheres_depth  # noqa: E402
 
 SCENES = {
@@ -25,32 +27,41 @@ SCENES = {
     "noise": lambda h, w: noise_tiles_depth(0.3, h, w),
     "sph": lambda h, w: spheres_depth(0.07, h, w),
     "sph2": lambda h, w: spheres_depth(0.2, h, w),
+    "scene": lambda h, w: scenes.render(h, w, seed=0).depth,
 }
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--shapes", default="1080x1920")
-    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--scenes", default="s3,s6,s9,noise,sph,sph2")
     ap.add_argument("--calls", type=int, default=9)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--engine", default="auto")
     args = ap.parse_args()
     n = args.calls
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+
+    def timed(fn):
+        sync()
+        t = time.perf_counter()
+        fn()
+        sync()
+        return time.perf_counter() - t
+
     for shape in args.shapes.split(","):
         h, w = map(int, shape.split("x"))
         for name in args.scenes.split(","):
-            d = SCENES[name](h, w).float()
-            _, st = hdao(d, return_stats=True)
-            assert torch.equal(hdao(d), hdao(d, skip=False))
+            d = SCENES[name](h, w).float().to(device)
+            _, st = hdao(d, engine=args.engine, return_stats=True)
+            assert torch.equal(hdao(d, engine=args.engine), hdao(d, engine=args.engine, skip=False))
             on, off = [], []
             for _ in range(n):
-                t = time.perf_counter()
-                hdao(d)
-                on.append(time.perf_counter() - t)
-                t = time.perf_counter()
-                hdao(d, skip=False)
-                off.append(time.perf_counter() - t)
+                on.append(timed(lambda: hdao(d, engine=args.engine)))
+                off.append(timed(lambda: hdao(d, engine=args.engine, skip=False)))
             a, b = sorted(on)[n // 2] * 1e3, sorted(off)[n // 2] * 1e3
-            print(f"{shape} {name:6s} active {st.active_fraction:.2f} computed {st.computed_fraction:.3f} "
+            print(f"{shape} {args.engine} {name:6s} active {st.active_fraction:.2f} computed {st.computed_fraction:.3f} "
                   f"skip=True {a:7.2f} ms  skip=False {b:7.2f} ms  ratio {a / b:.3f}", flush=True)
 
 
