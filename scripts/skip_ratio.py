@@ -1,8 +1,9 @@
 """skip=True against skip=False on the CPU, calls alternated in one process (session 28): the
 bench's skipping scenes and denser ones, which the bench does not sweep (scattered tiles of the
 built-in scene drawn with probability 0.6 and 0.9, spheres at 0.2 a tile; `scene`, the built-in
-scene itself, on request), with the active and computed fractions. The outputs are checked equal first. ``--device cuda --engine shift``: the torch
-engines' skipping on a GPU (each call synchronised).
+scene itself, on request), with the active and computed fractions. The outputs are checked equal
+first. ``--device cuda --engine shift``: the torch engines' skipping on a GPU (each call
+synchronised).
 
     python scripts/skip_ratio.py [--shapes 1080x1920,768x1024] [--scenes s3,s6,s9,noise,sph,sph2] [--calls 9]
         [--device cpu] [--engine auto]
