@@ -70,7 +70,7 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     compiled = _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources,
                                         PER_BATCH=False, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift,
                                         FACTORS=factors, REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale,
-                                        RB=TK.HDAO_SOURCES_ROWS, QUAD_MINIMA=quads),
+                                        RB=TK.HDAO_SOURCES_ROWS, QUAD_MINIMA=quads and skip),
                         {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     assert _stack_bytes(compiled) <= 256
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,

@@ -223,3 +223,100 @@ def test_kernels_under_the_interpreter(keys):
     # interpreter run took 362 s, the float test's 218 s.
     r = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+
+
+QUADS_SCRIPT = textwrap.dedent('''
+    import torch
+    from torch_hdao import hdao, scenes
+    from torch_hdao import triton_kernels as TK
+    from torch_hdao.depth import camera_z
+    hdao_module = __import__("sys").modules["torch_hdao.hdao"]
+
+    def key(z):  # the kernels' order keys of float32 values (HDAO_KEYS: the copies hold them)
+        bits = z.contiguous().view(torch.int32)
+        return torch.where(bits < 0, bits ^ 0x7FFFFFFF, bits)
+
+    def least(*texels):  # the least key, NaN left out (2**31 - 1 where all are NaN: the quads' "no value")
+        keys = [torch.where(t.isnan(), torch.tensor(2**31 - 1, dtype=torch.int32), key(t)) for t in texels]
+        return torch.minimum(torch.minimum(keys[0], keys[1]), torch.minimum(keys[2], keys[3]))
+
+    def padded(x, r, hp, wp):  # x (H, W) at every padded position (py, px): x[clamp(py - r), clamp(px - r)]
+        ys = (torch.arange(hp + 1) - r).clamp(0, x.shape[0] - 1)
+        xs = (torch.arange(wp + 1) - r).clamp(0, x.shape[1] - 1)
+        return x[ys[:, None], xs[None, :]]  # (hp + 1, wp + 1): one row and column past the map for the quads
+
+    s = scenes.render(40, 70, seed=2)
+    g = torch.Generator().manual_seed(5)
+    depth = (s.depth + 1e-3 * torch.rand(s.depth.shape, generator=g)).clamp(0, 1)
+    depth[..., 5:12, 9:20] = float("nan")
+    depth[..., 30:33, 0:4] = float("nan")  # at the left edge: quads of NaN only beyond it
+    depth[..., 20:26, 40:47] = 1.0  # camera Z at the far plane
+    normals = s.normals.clone()
+    normals[:, 2, 14:16, 50:60] = float("nan")
+    captured = []
+    launch = TK._launch_prepared
+
+    def spy(prepared, tensors):
+        launch(prepared, tensors)
+        if prepared[0].__name__ == "hdao_sources":
+            captured.append((prepared[2], prepared[3], tensors[3].clone()))
+
+    TK._launch_prepared = spy
+    for normals_in, rings in [(None, 4), (normals, 4), (normals, 2)]:
+        for skip in (True, False):
+            captured.clear()
+            hdao_module._TRITON_CALLS.clear()
+            ao = hdao(depth, normals=normals_in, near=s.near, far=s.far, rings=rings, engine="triton", skip=skip)
+            assert torch.equal(ao, hdao(depth, normals=normals_in, near=s.near, far=s.far, rings=rings, engine="shift",
+                                        skip=False))
+            (scalars, meta, scratch), = captured
+            h, w, hp, plane, copy_stride, source_stride = scalars[:6]
+            wp, r, sources = meta["WP"], meta["R"], meta["SOURCES"]
+            assert meta["QUAD_MINIMA"] is skip and meta["RB"] == 1  # the quads only with skipping
+            z = camera_z(depth, s.near, s.far)[0, 0]
+            zs = [z]
+            if normals_in is not None:  # the second source, z + n.z * normal_scale, as hdao_sources adds it
+                zs.append(z + normals[0, 2] * torch.tensor(scalars[13], dtype=torch.float32))
+            bits = scratch.view(torch.int32)
+            for source, zz in enumerate(zs):
+                # The camera-Z copy (order keys: HDAO_KEYS) and, with skipping, the quad minima.
+                texels = padded(zz, r, hp, wp)
+                copy = bits[source * source_stride : source * source_stride + plane].view(hp, wp)
+                assert torch.equal(copy, key(texels[:hp, :wp])), (source, skip)
+                if skip:
+                    quads_offset = scalars[-1]
+                    got = bits[quads_offset + source * copy_stride : quads_offset + source * copy_stride + plane]
+                    want = least(texels[:-1, :-1], texels[:-1, 1:], texels[1:, :-1], texels[1:, 1:])
+                    assert torch.equal(got.view(hp, wp), want), (source, rings)
+                    assert bool((want == 2**31 - 1).any())  # quads of NaN alone
+    TK._launch_prepared = launch
+    # A skipped tile writes AO 1 without the epilogue only where a sum of 0 gives 1: an intensity
+    # infinite in float32 makes it 0 * inf, NaN, in the engines and in every tile of the kernel.
+    flat_top = depth.clone()
+    flat_top[..., :32, :] = 0.5
+    for normals_in in (None, normals):
+        for intensity in (2.14, 1e39):
+            opts = dict(normals=normals_in, near=s.near, far=s.far, rings=4, intensity=intensity)
+            want = hdao(flat_top, engine="shift", skip=False, **opts)
+            for skip in (True, False):
+                got, stats = hdao(flat_top, engine="triton", skip=skip, return_stats=True, **opts)
+                assert torch.equal(got.isnan(), want.isnan()) and torch.equal(got.nan_to_num(), want.nan_to_num())
+                assert (stats.tiles_computed < stats.tiles_total) == skip
+            assert bool(want.isnan().any()) == (intensity > 1e38)
+            if normals_in is None:  # (with normals, z + n.z * normal_scale holds valleys on the flat rows)
+                assert bool((want[..., :32, :] == 1).all()) == (intensity < 1e38)
+    print("ok")
+''')
+
+
+def test_sources_planes_and_skipped_tiles_under_the_interpreter():
+    """hdao_sources' camera-Z copies and quad minima (the row below carried to the next row),
+    texel for texel, against the padded map built in torch: clamp-to-edge addressing,
+    ``camera_z``, the order keys, the least of each 2 x 2 quad with NaN left out. Then the
+    tiles hdao_rows skips, which write 1 without the epilogue: where an intensity infinite in
+    float32 makes a sum of 0 NaN, they do not."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    r = subprocess.run([sys.executable, "-c", QUADS_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=1800)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]

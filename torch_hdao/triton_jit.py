@@ -11,11 +11,11 @@ import triton
 import triton.language as tl
 
 
-@triton.jit(do_not_specialize=["write_bounds", "write_quads"])
+@triton.jit(do_not_specialize=["write_bounds"])
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
                  bounds_offset, bounds_source, write_bounds, factor_offset, accept_angle, packed_offset,
-                 quads_offset, write_quads,
+                 quads_offset,
                  WP: tl.constexpr, R: tl.constexpr, V: tl.constexpr, CONVENTION: tl.constexpr,
                  SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
                  KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
@@ -39,10 +39,13 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # reduction never crosses a warp (no shared memory, no barrier) and a thread holds one texel
     # a row rather than eight (the H100's Triton 3.6 gave the one-pass form with normals 188
     # registers; TRITON_NOTES.md).
-    # QUAD_MINIMA (write_quads, a run-time flag, on with skipping): also, at
-    # quads_offset, the least key of every 2 x 2 quad of the padded map (the texel and those right
-    # of and below it; NaN left out, _quad_minimum), from which hdao_rows bounds each pixel's
-    # pairs before it runs them (_quads_may_hold_valley).
+    # QUAD_MINIMA (compiled in with skipping only): also, at quads_offset, the least key of every
+    # 2 x 2 quad of the padded map (the texel and those right of and below it; NaN left out,
+    # _quad_minimum), from which hdao_rows bounds each pixel's pairs before it runs them
+    # (_quads_may_hold_valley). With RB = 1 the row below is carried to the next row, where it is
+    # the row itself (CARRY): two texels' camera Z a texel (below, below right) and the row right
+    # of the first, instead of the row's own and three more.
+    CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
     if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
@@ -56,14 +59,26 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     lo_n = tl.full((BX,), least, bound_type)
     hi_n = tl.full((BX,), greatest, bound_type)
     bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)  # only copy 0 writes them
+    db = depth_ptr + b * sd_b
+    n_z = normal_ptr + b * sn_b + 2 * sn_c
+    if CARRY:  # the first row and the row right of it (zn: their second source)
+        py = tl.program_id(1) * BY + tl.arange(0, RB)[:, None] - SHIFT
+        z_c = _padded_z(db, py, px, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
+        z_cr = _padded_z(db, py, px + 1, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
+        if SOURCES == 2:
+            zn_c = z_c + _padded_texel(n_z, py, px, H, W, sn_y, sn_x, R) * normal_scale
+            zn_cr = z_cr + _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R) * normal_scale
     for r0 in range(0, BY, RB):
         py = tl.program_id(1) * BY + r0 + tl.arange(0, RB)[:, None] - SHIFT
         m = (py >= 0) & (py < HP) & (px >= 0) & (px < WP)
         y = tl.minimum(tl.maximum(py - R, 0), H - 1)  # clamp-to-edge addressing
         for k in tl.static_range(V):
             x = tl.minimum(tl.maximum(px - R + k, 0), W - 1)
-            d = tl.load(depth_ptr + b * sd_b + y * sd_y + x * sd_x).to(tl.float32)
-            z = _camera_z(d, near_far, span, near, CONVENTION)
+            if CARRY:  # (the same address and operations as below: the same bits)
+                z = z_c
+            else:
+                d = tl.load(db + y * sd_y + x * sd_x).to(tl.float32)
+                z = _camera_z(d, near_far, span, near, CONVENTION)
             dst = out_ptr + b * plane + k * copy_stride + py * WP + px
             tl.store(dst, _stored(z, KEYS), mask=m)
             if QSCALE != 0.0:  # (the row kernels read one copy: V is 1)
@@ -79,8 +94,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                                    REJECT_PAIRS)
                     tl.store(out_ptr + factor_offset + b * plane + py * WP + px, f, mask=m)
             if SOURCES == 2:
-                nz = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y * sn_y + x * sn_x).to(tl.float32)
-                zn = z + nz * normal_scale
+                if CARRY:
+                    zn = zn_c
+                else:
+                    zn = z + tl.load(n_z + y * sn_y + x * sn_x).to(tl.float32) * normal_scale
                 tl.store(dst + source_stride, _stored(zn, KEYS), mask=m)
                 if QSCALE != 0.0:
                     nz1 = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y1 * sn_y + x * sn_x).to(tl.float32)
@@ -88,29 +105,47 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                 if k == 0:
                     lo_n, hi_n = _gather_bounds(lo_n, hi_n, _quantised(zn, QSCALE), m, KEYS)
             if QUAD_MINIMA:
-                if k == 0 and write_quads != 0:
+                if k == 0:
                     # The quad's other three texels, as their own rows and columns store them
                     # (the same clamp-to-edge addressing and operations: the same bits).
-                    yb = tl.minimum(tl.maximum(py + 1 - R, 0), H - 1)
-                    xr = tl.minimum(tl.maximum(px + 1 - R, 0), W - 1)
-                    d_r = depth_ptr + b * sd_b + y * sd_y + xr * sd_x
-                    d_b = depth_ptr + b * sd_b + yb * sd_y + x * sd_x
-                    d_br = depth_ptr + b * sd_b + yb * sd_y + xr * sd_x
-                    z_r = _camera_z(tl.load(d_r).to(tl.float32), near_far, span, near, CONVENTION)
-                    z_b = _camera_z(tl.load(d_b).to(tl.float32), near_far, span, near, CONVENTION)
-                    z_br = _camera_z(tl.load(d_br).to(tl.float32), near_far, span, near, CONVENTION)
+                    if CARRY:
+                        z_r = z_cr
+                    else:
+                        z_r = _padded_z(db, py, px + 1, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
+                    z_b = _padded_z(db, py + 1, px, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
+                    z_br = _padded_z(db, py + 1, px + 1, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
                     quads = out_ptr + quads_offset + b * plane + py * WP + px
                     tl.store(quads, _quad_minimum(z, z_r, z_b, z_br), mask=m)
                     if SOURCES == 2:
-                        n_z = normal_ptr + b * sn_b + 2 * sn_c
-                        zn_r = z_r + tl.load(n_z + y * sn_y + xr * sn_x).to(tl.float32) * normal_scale
-                        zn_b = z_b + tl.load(n_z + yb * sn_y + x * sn_x).to(tl.float32) * normal_scale
-                        zn_br = z_br + tl.load(n_z + yb * sn_y + xr * sn_x).to(tl.float32) * normal_scale
+                        if CARRY:
+                            zn_r = zn_cr
+                        else:
+                            zn_r = z_r + _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R) * normal_scale
+                        zn_b = z_b + _padded_texel(n_z, py + 1, px, H, W, sn_y, sn_x, R) * normal_scale
+                        zn_br = z_br + _padded_texel(n_z, py + 1, px + 1, H, W, sn_y, sn_x, R) * normal_scale
                         tl.store(quads + copy_stride, _quad_minimum(zn, zn_r, zn_b, zn_br), mask=m)
+                        if CARRY:
+                            zn_c, zn_cr = zn_b, zn_br
+                    if CARRY:  # the next row's own texels
+                        z_c, z_cr = z_b, z_br
     if write_bounds != 0:
         _write_bounds(bounds, lo, hi, BX, NSY, NSX, KEYS)
         if SOURCES == 2:
             _write_bounds(bounds + bounds_source, lo_n, hi_n, BX, NSY, NSX, KEYS)
+
+
+@triton.jit
+def _padded_texel(ptr, py, px, H, W, s_y, s_x, R: tl.constexpr):
+    # The float32 texel of a (H, W) map at padded position (py, px): clamp-to-edge addressing.
+    y = tl.minimum(tl.maximum(py - R, 0), H - 1)
+    x = tl.minimum(tl.maximum(px - R, 0), W - 1)
+    return tl.load(ptr + y * s_y + x * s_x).to(tl.float32)
+
+
+@triton.jit
+def _padded_z(depth_ptr, py, px, H, W, sd_y, sd_x, R: tl.constexpr, near_far, span, near, CONVENTION: tl.constexpr):
+    # Camera Z at padded position (py, px) (_padded_texel, _camera_z).
+    return _camera_z(_padded_texel(depth_ptr, py, px, H, W, sd_y, sd_x, R), near_far, span, near, CONVENTION)
 
 
 @triton.jit
@@ -563,6 +598,23 @@ def _finish(units, factor, out_ptr, b, ys, xs, H, W, so_b, so_y, so_x, norm, int
     tl.store(out_ptr + b * so_b + ys * so_y + xs * so_x, ao.to(out_ptr.dtype.element_ty), mask=(ys < H) & (xs < W))
 
 
+@triton.jit
+def _empty_ao(norm, intensity):
+    # _finish's output for a sum of 0 (accepted by the early rejection), operation for operation.
+    occlusion = tl.math.div_rn(norm * 0.0, norm) * intensity  # (norm is positive and finite)
+    return 1.0 - tl.minimum(tl.maximum(occlusion, 0.0, propagate_nan=tl.PropagateNan.ALL), 1.0,
+                            propagate_nan=tl.PropagateNan.ALL)
+
+
+@triton.jit
+def _fill_ao(out_ptr, b, gy, xs, H, W, so_b, so_y, so_x):
+    # AO 1 at the four pixel rows gy .. gy + 3 of hdao_rows' tile.
+    ones = tl.full(xs.shape, 1.0, tl.float32) + tl.zeros(gy.shape, tl.float32)
+    for k in tl.static_range(4):
+        tl.store(out_ptr + b * so_b + (gy + k) * so_y + xs * so_x, ones.to(out_ptr.dtype.element_ty),
+                 mask=(gy + k < H) & (xs < W))
+
+
 # skip_tiles is a run-time flag (not specialised on), so skip=True and skip=False share one compile;
 # `one` is 1, kept a run-time value (see _valley_keys).
 @triton.jit(do_not_specialize=["skip_tiles", "one"])
@@ -711,19 +763,26 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                                          ASM)
                         if FENCE > 0 and q % FENCE == FENCE - 1:
                             u0, u1, u2, u3 = _fence(u0), _fence(u1), _fence(u2), _fence(u3)
-    f0 = tl.zeros((T // 4, T), dtype=tl.float32)
-    f1, f2, f3 = f0, f0, f0
-    if REJECT:
-        f0 = _factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
-        f1 = _factor(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
-        f2 = _factor(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
-        f3 = _factor(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
-    _finish(u0, f0, out_ptr, b, gy, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
-    _finish(u1, f1, out_ptr, b, gy + 1, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
-    _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
-    _finish(u3, f3, out_ptr, b, gy + 3, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     if QUADS is not None and QSCALE == 0.0:
-        go = go & ran
+        go = go & ran  # (the tile's flag: whether any of its pairs ran)
+    # Where no pair ran every sum is 0, and so is the epilogue's output that of a sum of 0 at
+    # every pixel the early rejection accepts (f > 0.5 is finite: 0 * f = 0), 1 where it rejects:
+    # a skipped tile writes 1 without the division and the factors when that output is 1 (it
+    # is, unless the intensity is infinite in float32: then 0 * inf is NaN, as the engines give).
+    if (go.to(tl.int32) == 0) & (_empty_ao(norm, intensity) == 1.0):
+        _fill_ao(out_ptr, b, gy, xs, H, W, so_b, so_y, so_x)
+    else:
+        f0 = tl.zeros((T // 4, T), dtype=tl.float32)
+        f1, f2, f3 = f0, f0, f0
+        if REJECT:
+            f0 = _factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+            f1 = _factor(nb, gy + 1, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+            f2 = _factor(nb, gy + 2, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+            f3 = _factor(nb, gy + 3, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+        _finish(u0, f0, out_ptr, b, gy, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+        _finish(u1, f1, out_ptr, b, gy + 1, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+        _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
+        _finish(u3, f3, out_ptr, b, gy + 3, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     tl.store(flag_ptr + tile, go.to(tl.int8))
 
 

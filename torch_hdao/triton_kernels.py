@@ -333,8 +333,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
     # The reduced test's packed keys (one plane per source), then the quad minima (one plane per
-    # source; the exact test only, written and read with skipping only, so skip=False keeps the
-    # same compile without their planes).
+    # source; the exact test only, written and read with skipping only: hdao_sources compiles them
+    # in with skip=True alone, hdao_rows keeps one compile for both, skip=False without the planes).
     quads = quads and not qscale
     scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0) + (sources * plane if qscale else 0) \
         + (sources * plane if quads and skip else 0)
@@ -342,7 +342,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
-                        REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads,
+                        REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
                         num_warps=4, enable_fp_fusion=False)
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
@@ -367,7 +367,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         sources_args = (h, w, hp, plane, copy_stride, source_stride, d_stride[0], d_stride[2], d_stride[3],
                         n_stride[0], n_stride[1], n_stride[2], n_stride[3], normal_scale, *scalars, bounds_offset,
                         bounds_source, int(bounds and skip), factor_offset, accept_angle, packed_offset,
-                        quads_offset, int(quads and skip))
+                        quads_offset)
         ao_args = (h, w, plane, copy_stride, source_stride, plan["tiles_x"], tiles, n_stride[0], n_stride[1],
                    n_stride[2], n_stride[3], o_stride[0], o_stride[2], o_stride[3], accept, reject)
         if layout == "rows":  # skipping is a run-time flag there: one compile serves both

@@ -1,0 +1,64 @@
+"""Two trees' Triton HDAO in one process on CUDA (session 29): this tree's ``torch_hdao`` against an
+older one copied under another name, in rounds that alternate them: exactness against the shift
+engine, each kernel's time (torch.profiler), the call (synchronised), back-to-back calls and the
+call as a CUDA graph, at 1920x1080 ring 4.
+
+    git archive REV torch_hdao | tar -x -C DIR && mv DIR/torch_hdao DIR/torch_hdao_old
+    python scripts/tree_ab.py --old DIR [--rounds 2]
+"""
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from gpu_targets import graph_time, kernel_times, pipelined_time, timed  # noqa: E402
+from torch_hdao import hdao, scenes  # noqa: E402
+from torch_hdao.bench import noise_tiles_depth  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--old", required=True, help="the folder holding torch_hdao_old")
+    ap.add_argument("--rounds", type=int, default=2)
+    args = ap.parse_args()
+    sys.path.insert(0, args.old)
+    old = importlib.import_module("torch_hdao_old").hdao
+    dev = torch.device("cuda")
+    s = scenes.render(1080, 1920, seed=0)
+    d1, n1 = s.depth.to(dev), s.normals.to(dev)
+    d8 = d1.expand(8, -1, -1, -1).contiguous()
+    noise = noise_tiles_depth(0.3, 1080, 1920).float().to(dev)
+    kw = dict(near=s.near, far=s.far, engine="triton")
+    cases = [("depth b1 skip=True", d1, None, True), ("depth b1 skip=False", d1, None, False),
+             ("normals b1 skip=True", d1, n1, True), ("normals b1 skip=False", d1, n1, False),
+             ("noise tiles b1 skip=True", noise, None, True), ("noise tiles b1 skip=False", noise, None, False),
+             ("depth b8 skip=True", d8, None, True)]
+    for name, d, n, skip in cases:
+        want = hdao(d, normals=n, near=s.near, far=s.far, engine="shift", skip=False)
+        for tree, op in (("new", hdao), ("old", old)):
+            assert torch.equal(op(d, normals=n, skip=skip, **kw), want), (tree, name)
+    rows = []
+    for round_ in range(args.rounds):
+        for name, d, n, skip in cases:
+            for tree, op in (("new", hdao), ("old", old)):
+                fn = lambda op=op, d=d, n=n, skip=skip: op(d, normals=n, skip=skip, **kw)  # noqa: E731
+                reps = 20 if d.shape[0] > 1 else 50
+                row = {"round": round_, "case": name, "tree": tree, "call_us": round(timed(fn, reps), 1),
+                       "pipelined_us": round(pipelined_time(fn), 1), "graph_us": graph_time(fn, reps),
+                       "kernels_us": {k: v for k, v in kernel_times(fn).items() if k.startswith("hdao_")}}
+                if row["graph_us"] is not None:
+                    row["graph_us"] = round(row["graph_us"], 1)
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    print(json.dumps({"device": torch.cuda.get_device_name(), "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()
