@@ -4,6 +4,8 @@
 # below); the GPU tests (SIGINT at TESTS_S); Nsight Compute on hdao_sources with normals (the
 # normals call's largest kernel, never profiled); the torch engines' skipping on CUDA (b99d65d,
 # untimed); the PCF layouts' A/B; Nsight Compute on pcf_fused (70.7 us against a ~25 us floor).
+# Each part's limit is an environment variable (AB_S, TESTS_S, NCU_S, TORCH_S, LAYOUTS_S; the
+# last 0: no PCF parts).
 set -u
 . "$(dirname "$0")/gpu_env.sh"
 nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
@@ -27,6 +29,7 @@ grep -E "$keep" "$OUT/ncu_sources_normals.txt" | head -30
 timeout ${TORCH_S:-45} python3 scripts/skip_ratio.py --device cuda --engine shift --scenes scene,s3,noise --calls 5 \
   > "$OUT/torch_skip.txt" 2>&1; tail -4 "$OUT/torch_skip.txt"
 date -u | tee -a "$OUT/gpu.txt"
+[ "${LAYOUTS_S:-100}" -gt 0 ] || exit 0  # LAYOUTS_S=0: stop before the PCF parts
 timeout ${LAYOUTS_S:-100} python3 scripts/gpu_targets.py --parts pcf \
   --pcf-layouts 128:0:4:0,128:0:4:4,128:8:4:0,128:16:4:0,256:16:8:0,64:8:2:0 \
   --json "$OUT/targets_pcf.json" > "$OUT/targets_pcf.txt" 2>&1
