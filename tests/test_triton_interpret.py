@@ -270,8 +270,8 @@ QUADS_SCRIPT = textwrap.dedent('''
             assert torch.equal(ao, hdao(depth, normals=normals_in, near=s.near, far=s.far, rings=rings, engine="shift",
                                         skip=False))
             (scalars, meta, scratch), = captured
-            h, w, hp, plane, copy_stride, source_stride = scalars[:6]
-            wp, r, sources = meta["WP"], meta["R"], meta["SOURCES"]
+            hp, plane, copy_stride, source_stride = scalars[2:6]  # (hdao_sources' arguments after H, W)
+            wp, r = meta["WP"], meta["R"]
             assert meta["QUAD_MINIMA"] is skip and meta["RB"] == 1  # the quads only with skipping
             z = camera_z(depth, s.near, s.far)[0, 0]
             zs = [z]
@@ -284,7 +284,7 @@ QUADS_SCRIPT = textwrap.dedent('''
                 copy = bits[source * source_stride : source * source_stride + plane].view(hp, wp)
                 assert torch.equal(copy, key(texels[:hp, :wp])), (source, skip)
                 if skip:
-                    quads_offset = scalars[-1]
+                    quads_offset = scalars[-1]  # (its last argument)
                     got = bits[quads_offset + source * copy_stride : quads_offset + source * copy_stride + plane]
                     want = least(texels[:-1, :-1], texels[:-1, 1:], texels[1:, :-1], texels[1:, 1:])
                     assert torch.equal(got.view(hp, wp), want), (source, rings)
