@@ -44,6 +44,7 @@ def main():
         want = hdao(d, normals=n, near=s.near, far=s.far, engine="shift", skip=False)
         for tree, op in (("new", hdao), ("old", old)):
             assert torch.equal(op(d, normals=n, skip=skip, **kw), want), (tree, name)
+        print(f"equal to shift, both trees: {name}", flush=True)  # compiles dominate this stage
     rows = []
     for round_ in range(args.rounds):
         for name, d, n, skip in cases:
