@@ -44,8 +44,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # _quad_minimum), from which hdao_rows bounds each pixel's pairs before it runs them
     # (_quads_may_hold_valley). With RB = 1 the row below is carried to the next row, where it is
     # the row itself (CARRY): two texels' camera Z a texel (below, below right) and the row right
-    # of the first, instead of the row's own and three more.
-    CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1
+    # of the first, instead of the row's own and three more. Depth only: on the H200 (session 30,
+    # scripts/tree_ab.py) it took hdao_sources from 17.0 to 14.1 us there, but with normals from
+    # 52.1 to 53.6-54.0 (not profiled: ncu found no launch to measure there).
+    CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1 and SOURCES == 1
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
     if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
@@ -61,13 +63,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)  # only copy 0 writes them
     db = depth_ptr + b * sd_b
     n_z = normal_ptr + b * sn_b + 2 * sn_c
-    if CARRY:  # the first row and the row right of it (zn: their second source)
+    if CARRY:  # the first row and the row right of it
         py = tl.program_id(1) * BY + tl.arange(0, RB)[:, None] - SHIFT
         z_c = _padded_z(db, py, px, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
         z_cr = _padded_z(db, py, px + 1, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
-        if SOURCES == 2:
-            zn_c = z_c + _padded_texel(n_z, py, px, H, W, sn_y, sn_x, R) * normal_scale
-            zn_cr = z_cr + _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R) * normal_scale
     for r0 in range(0, BY, RB):
         py = tl.program_id(1) * BY + r0 + tl.arange(0, RB)[:, None] - SHIFT
         m = (py >= 0) & (py < HP) & (px >= 0) & (px < WP)
@@ -94,10 +93,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                                    REJECT_PAIRS)
                     tl.store(out_ptr + factor_offset + b * plane + py * WP + px, f, mask=m)
             if SOURCES == 2:
-                if CARRY:
-                    zn = zn_c
-                else:
-                    zn = z + tl.load(n_z + y * sn_y + x * sn_x).to(tl.float32) * normal_scale
+                zn = z + tl.load(n_z + y * sn_y + x * sn_x).to(tl.float32) * normal_scale
                 tl.store(dst + source_stride, _stored(zn, KEYS), mask=m)
                 if QSCALE != 0.0:
                     nz1 = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y1 * sn_y + x * sn_x).to(tl.float32)
@@ -117,15 +113,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                     quads = out_ptr + quads_offset + b * plane + py * WP + px
                     tl.store(quads, _quad_minimum(z, z_r, z_b, z_br), mask=m)
                     if SOURCES == 2:
-                        if CARRY:
-                            zn_r = zn_cr
-                        else:
-                            zn_r = z_r + _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R) * normal_scale
+                        zn_r = z_r + _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R) * normal_scale
                         zn_b = z_b + _padded_texel(n_z, py + 1, px, H, W, sn_y, sn_x, R) * normal_scale
                         zn_br = z_br + _padded_texel(n_z, py + 1, px + 1, H, W, sn_y, sn_x, R) * normal_scale
                         tl.store(quads + copy_stride, _quad_minimum(zn, zn_r, zn_b, zn_br), mask=m)
-                        if CARRY:
-                            zn_c, zn_cr = zn_b, zn_br
                     if CARRY:  # the next row's own texels
                         z_c, z_cr = z_b, z_br
     if write_bounds != 0:
