@@ -40,10 +40,14 @@ TILE_SIZE = 32
 # What a chunk of blocks (or of tiles, for the apron test and the factor) holds at most
 # (_per_chunk): it bounds the engines' temporaries and the apron copies whatever the image size.
 # On the CPU 256 Ki pixels (at most 20 MB of apron copy: 8x8 blocks at reach 14); on a GPU each
-# chunk costs a launch per operation and pair, so chunks are large: 4 Mi values of apron copy
-# (16 MB in float32).
+# chunk costs a launch per operation and pair, so chunks are large: 8 Mi values of apron copy
+# (32 MB in float32, four times a 1920x1080 image). With 4 Mi the built-in 1080p scene's 1620
+# active tiles at its reach of 14 (60 x 60 values each, 5.8 Mi) took two chunks, which doubled
+# the shift engine's operations (1369 against skip=False's 656, counted by torch.profiler with
+# the GPU's tuning on the CPU) where its time on the H200 is the host's (session 30: skip=True
+# 14.6 ms against 6.3); one chunk makes them 722 (untimed).
 _CHUNK_PIXELS = 1 << 18
-_CHUNK_PIXELS_GPU = 1 << 22
+_CHUNK_PIXELS_GPU = 1 << 23
 # valley_units_skipping's chunks of tiles on the CPU: the tile copies and the block test run on
 # each chunk, and the engine on chunks of tiles to run whole, and of _CHUNK_PIXELS of blocks, in
 # between. As the engine's strips (hdao_engines._CPU_STRIP_PIXELS), the best sizes depend on the
@@ -164,7 +168,7 @@ def _per_chunk(device: torch.device, side: int, span: int, channels: int = 1, cp
     ``channels`` planes), a chunk takes. On the CPU, ``cpu_pixels`` pixels (``_CHUNK_PIXELS``
     unless given; the copies hold 20 values a pixel at most, for 8x8 blocks at reach 14: 20 MB
     of float32 for a chunk of blocks, whatever the image); on a GPU, as many as keep the copy
-    within ``_CHUNK_PIXELS_GPU`` values (twice a 1920x1080 image), whatever the apron."""
+    within ``_CHUNK_PIXELS_GPU`` values (four times a 1920x1080 image), whatever the apron."""
     if cpu_tuned(device):
         return max(1, (_CHUNK_PIXELS if cpu_pixels is None else cpu_pixels) // (side * side))
     return max(1, _CHUNK_PIXELS_GPU // (channels * span * span))
@@ -557,8 +561,12 @@ def valley_units_skipping(
             # took 17.6 ms on the built-in 1080p scene and 25.8 on the scattered tiles against
             # skip=False's 10.2 and 9.4 (session 28, BENCHMARKS.md). So there the active tiles
             # run whole, in chunks of their copies (one at 1920x1080: as many launches as
-            # skip=False's, plus the test's), NaN as it is (the engine does not mind it). The
-            # Triton engine is the GPU's skipping.
+            # skip=False's, plus the test's), NaN as it is (the engine does not mind it). Even
+            # so they save nothing where the launches' host cost sets the time: on the H200
+            # (session 30, 1920x1080) skip=True took 1.21 and 1.34 times skip=False's time on the
+            # noise and scattered tiles at 30% active, 2.3 on the built-in scene in two chunks
+            # (see _CHUNK_PIXELS_GPU). They pay where the operations are large (batches, larger
+            # images); the Triton engine is the GPU's skipping.
             index = active.nonzero().unbind(1)
             for start in range(0, index[0].numel(), per_chunk):
                 chunk = tuple(i[start : start + per_chunk] for i in index)
