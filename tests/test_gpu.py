@@ -138,13 +138,13 @@ def test_pcf_triton_matches_reference(size, kind):
     sm32, uvz32 = sm.float(), uvz.float()
     want = pcf_reference(sm32.double(), uvz32.double(), size, w, 0.003)
     default_layout = TK.PCF_TILE_X, TK.PCF_VECTOR
-    # Receivers in raster order and in tiles 8 and 16 receivers wide (PCF_TILE_X), footprint rows
-    # as vector loads of 4 and 2 (PCF_VECTOR, separable filters; the map is 92 wide, so the
-    # receivers at its edges take the clamped path); the tiles and vectors not at N = 16, whose
-    # unrolled footprint compiles for ~50 s a configuration on the H100's host.
-    layouts = [(True, 0, 0), (False, 0, 0)]
+    # Receivers in tiles 16 wide (PCF_TILE_X, the default) and 8 wide and in raster order,
+    # footprint rows as vector loads of 4 and 2 (PCF_VECTOR, separable filters; the map is 92
+    # wide, so the receivers at its edges take the clamped path); at N = 16, whose unrolled
+    # footprint compiles for ~50 s a configuration on the H100's host, the default and raster.
+    layouts = [(True, 16, 0), (False, 0, 0)]
     if size < 16:
-        layouts += [(True, 8, 0), (False, 16, 0), (True, 0, 4), (False, 8, 2)]
+        layouts += [(True, 0, 0), (True, 8, 0), (False, 16, 0), (True, 0, 4), (False, 8, 2)]
     try:
         for skip, tile_x, vector in layouts:
             TK.PCF_TILE_X, TK.PCF_VECTOR = tile_x, vector

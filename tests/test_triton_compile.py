@@ -94,7 +94,7 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
 
 @pytest.mark.parametrize("size, separable, tile_x, vector, inside", [(8, True, 0, 0, True), (5, False, 0, 0, True),
                                                                       (8, True, 8, 0, False), (8, True, 0, 4, False),
-                                                                      (5, True, 8, 2, False)])
+                                                                      (5, True, 8, 2, False), (8, True, 16, 0, True)])
 def test_pcf_kernels_compile(size, separable, tile_x, vector, inside):
     _, _, bounds_k, fused_k, _ = TK._kernels()
     ptr = "*fp32"

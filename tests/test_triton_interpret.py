@@ -173,8 +173,8 @@ SCRIPT = textwrap.dedent('''
         # misaligned rows, every receiver on the clamped path.
         odd = torch.zeros(2, 1, 20, 25)
         odd[..., 1:] = sm
-        for skip, tile_x, vector, shadow in [(True, 0, 0, sm), (False, 0, 0, sm), (True, 8, 0, sm), (False, 4, 0, sm),
-                                             (True, 0, 4, sm), (False, 0, 2, sm), (True, 8, 4, sm),
+        for skip, tile_x, vector, shadow in [(True, 0, 0, sm), (False, 0, 0, sm), (True, 16, 0, sm), (True, 8, 0, sm),
+                                             (False, 4, 0, sm), (True, 0, 4, sm), (False, 0, 2, sm), (True, 8, 4, sm),
                                              (True, 0, 4, odd[..., 1:])]:
             TK.PCF_TILE_X, TK.PCF_VECTOR = tile_x, vector
             got, stats = pcf(shadow, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True,
@@ -195,7 +195,7 @@ SCRIPT = textwrap.dedent('''
             assert bool(((start >= 0) & (start + size - 1 <= extent - 1)).all())
         want_inner = pcf_reference(sm.double(), inner.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined_inner = ~torch.isnan(inner).any(1, keepdim=True)  # (the NaN receiver keeps its NaN depth)
-        for skip, tile_x in [(True, 0), (False, 0), (False, 8)]:
+        for skip, tile_x in [(True, 16), (False, 0), (False, 8)]:
             TK.PCF_TILE_X = tile_x
             TK.PCF_INSIDE = size
             got = pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts)

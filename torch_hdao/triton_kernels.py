@@ -592,8 +592,12 @@ def _device_scalar(value: float, device: torch.device) -> torch.Tensor:
 PCF_BLOCK = 128
 PCF_WARPS = 4
 # pcf_fused's receivers a program: PCF_BLOCK in raster order (0) or tiles of PCF_BLOCK / PCF_TILE_X
-# rows of PCF_TILE_X (TRITON_NOTES.md).
-PCF_TILE_X = 0
+# rows of PCF_TILE_X (TRITON_NOTES.md). The kernel waits on its footprints' gathers in L1 (Nsight
+# Compute: L1/TEX 80% busy, the SMs 44%, 6.5 of 32 bytes a sector used), so receivers whose
+# footprints share cache lines should share a warp: on the H200 (session 30, 8x8 Gaussian at
+# 1920x1080, `scripts/gpu_targets.py --pcf-layouts`, twice) tiles 16 wide took pcf_fused from
+# 70.4-70.6 us (raster) to 64.6-64.7, against 67.9 at 8, 69.4 at 32 and 70.6 at 64.
+PCF_TILE_X = 16
 # Separable filters on float32 maps: a footprint row as aligned loads of PCF_VECTOR texels (4 or 2),
 # or one load a texel (0). At 8 x 8, 3 loads of 4 a row (or 5 of 2) instead of 8, but 125-160
 # registers instead of 48 (scripts/compile_report.py --pcf --pcf-vector 4): fewer L1 requests
