@@ -45,7 +45,7 @@ TILE_SIZE = 32
 # active tiles at its reach of 14 (60 x 60 values each, 5.8 Mi) took two chunks, which doubled
 # the shift engine's operations (1369 against skip=False's 656, counted by torch.profiler with
 # the GPU's tuning on the CPU) where its time on the H200 is the host's (session 30: skip=True
-# 14.6 ms against 6.3); one chunk makes them 722 (untimed).
+# 14.6 ms against 6.3, 2.3 times); one chunk makes them 722 (on another H200: 1.29 times).
 _CHUNK_PIXELS = 1 << 18
 _CHUNK_PIXELS_GPU = 1 << 23
 # valley_units_skipping's chunks of tiles on the CPU: the tile copies and the block test run on
@@ -565,7 +565,7 @@ def valley_units_skipping(
             # so they save nothing where the launches' host cost sets the time: on the H200
             # (session 30, 1920x1080) skip=True took 1.21 and 1.34 times skip=False's time on the
             # noise and scattered tiles at 30% active, 2.3 on the built-in scene in two chunks
-            # (see _CHUNK_PIXELS_GPU). They pay where the operations are large (batches, larger
+            # and 1.29 in one (see _CHUNK_PIXELS_GPU). They pay where the operations are large (batches, larger
             # images); the Triton engine is the GPU's skipping.
             index = active.nonzero().unbind(1)
             for start in range(0, index[0].numel(), per_chunk):
