@@ -13,6 +13,4 @@ timeout ${TARGETS_S:-200} python3 scripts/gpu_targets.py --parts ${PARTS:-source
 grep -v "^{\"device" "$OUT/targets.txt" | cut -c1-400 | tail -60
 timeout -s INT ${TESTS_S:-200} python3 -m pytest -v -n ${WORKERS:-12} -m gpu tests/test_gpu.py -p no:cacheprovider \
   --durations=0 > "$OUT/gpu_tests.txt" 2>&1
-tail -3 "$OUT/gpu_tests.txt"
-grep -oE "(PASSED|FAILED|ERROR|SKIPPED) +tests/test_gpu.py::[^ ]+|tests/test_gpu.py::[^ ]+ (PASSED|FAILED|ERROR|SKIPPED)" \
-  "$OUT/gpu_tests.txt" | sort | head -40
+gpu_test_results "$OUT/gpu_tests.txt"

@@ -16,16 +16,9 @@ grep -v '^{"device' "$OUT/tree_ab.txt" | cut -c1-330 | tail -30
 date -u | tee -a "$OUT/gpu.txt"
 timeout -s INT ${TESTS_S:-180} python3 -m pytest -v -n ${WORKERS:-14} -m gpu tests/test_gpu.py -p no:cacheprovider \
   --durations=0 > "$OUT/gpu_tests.txt" 2>&1
-tail -3 "$OUT/gpu_tests.txt"
-grep -oE "(PASSED|FAILED|ERROR|SKIPPED) +tests/test_gpu.py::[^ ]+|tests/test_gpu.py::[^ ]+ (PASSED|FAILED|ERROR|SKIPPED)" \
-  "$OUT/gpu_tests.txt" | sort | head -40
+gpu_test_results "$OUT/gpu_tests.txt"
 date -u | tee -a "$OUT/gpu.txt"
-sections="--section SpeedOfLight --section ComputeWorkloadAnalysis --section InstructionStats --section SchedulerStats
-  --section WarpStateStats --section Occupancy --section LaunchStats --section MemoryWorkloadAnalysis_Tables"
-keep="Duration|Throughput|Registers|Achieved|Stall|Block Size|Grid Size|spill|Executed Ipc|Issue Slots|Eligible|Issued Warp|Waves|Instructions|L1/TEX Hit|L2 Hit|Mem Busy|Max Bandwidth|Active Warps"
-timeout ${NCU_S:-70} ncu --kernel-name regex:hdao_sources --launch-skip 2 --launch-count 1 $sections \
-  python3 scripts/ncu_call.py normals --skip > "$OUT/ncu_sources_normals.txt" 2>&1
-grep -E "$keep" "$OUT/ncu_sources_normals.txt" | head -30
+ncu_profile hdao_sources normals ${NCU_S:-70} "$OUT/ncu_sources_normals.txt"
 timeout ${TORCH_S:-45} python3 scripts/skip_ratio.py --device cuda --engine shift --scenes scene,s3,noise --calls 5 \
   > "$OUT/torch_skip.txt" 2>&1; tail -4 "$OUT/torch_skip.txt"
 date -u | tee -a "$OUT/gpu.txt"
@@ -34,6 +27,4 @@ timeout ${LAYOUTS_S:-100} python3 scripts/gpu_targets.py --parts pcf \
   --pcf-layouts 128:0:4:0,128:0:4:4,128:8:4:0,128:16:4:0,256:16:8:0,64:8:2:0 \
   --json "$OUT/targets_pcf.json" > "$OUT/targets_pcf.txt" 2>&1
 grep -v "^{\"device" "$OUT/targets_pcf.txt" | cut -c1-300 | tail -12
-timeout ${NCU_S:-70} ncu --kernel-name regex:pcf_fused --launch-skip 2 --launch-count 1 $sections \
-  python3 scripts/ncu_call.py pcf --skip >> "$OUT/ncu_sources_normals.txt" 2>&1
-grep -E "$keep" "$OUT/ncu_sources_normals.txt" | tail -30
+ncu_profile pcf_fused pcf ${NCU_S:-70} "$OUT/ncu_sources_normals.txt"

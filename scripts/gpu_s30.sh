@@ -21,13 +21,6 @@ grep -v '^{"device' "$OUT/tree_ab.txt" | grep normals | cut -c1-330
 date -u | tee -a "$OUT/gpu.txt"
 timeout -s INT ${TESTS_S:-100} python3 -m pytest -v -n ${WORKERS:-14} -m gpu tests/test_gpu.py -p no:cacheprovider \
   -k "pcf_triton_matches_reference or triton_equals_shift" --durations=0 > "$OUT/gpu_tests.txt" 2>&1
-tail -3 "$OUT/gpu_tests.txt"
-grep -oE "(PASSED|FAILED|ERROR|SKIPPED) +tests/test_gpu.py::[^ ]+|tests/test_gpu.py::[^ ]+ (PASSED|FAILED|ERROR|SKIPPED)" \
-  "$OUT/gpu_tests.txt" | sort | head -40
+gpu_test_results "$OUT/gpu_tests.txt"
 date -u | tee -a "$OUT/gpu.txt"
-sections="--section SpeedOfLight --section ComputeWorkloadAnalysis --section InstructionStats --section SchedulerStats
-  --section WarpStateStats --section Occupancy --section LaunchStats --section MemoryWorkloadAnalysis_Tables"
-keep="Duration|Throughput|Registers|Achieved|Stall|Block Size|Grid Size|spill|Executed Ipc|Issue Slots|Eligible|Issued Warp|Waves|Instructions|L1/TEX Hit|L2 Hit|Mem Busy|Max Bandwidth|Active Warps"
-timeout ${NCU_S:-60} ncu --kernel-name regex:hdao_sources --launch-skip 2 --launch-count 1 $sections \
-  python3 scripts/ncu_call.py normals --skip > "$OUT/ncu_sources_normals.txt" 2>&1
-grep -E "$keep" "$OUT/ncu_sources_normals.txt" | head -30
+ncu_profile hdao_sources normals ${NCU_S:-60} "$OUT/ncu_sources_normals.txt"
