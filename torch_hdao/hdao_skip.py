@@ -563,10 +563,10 @@ def valley_units_skipping(
             # run whole, in chunks of their copies (one at 1920x1080: as many launches as
             # skip=False's, plus the test's), NaN as it is (the engine does not mind it). Even
             # so they save nothing where the launches' host cost sets the time: on the H200
-            # (session 30, 1920x1080) skip=True took 1.21 and 1.34 times skip=False's time on the
+            # (session 30, 1920x1080) skip=True took 1.21-1.34 times skip=False's time on the
             # noise and scattered tiles at 30% active, 2.3 on the built-in scene in two chunks
-            # and 1.29 in one (see _CHUNK_PIXELS_GPU). They pay where the operations are large (batches, larger
-            # images); the Triton engine is the GPU's skipping.
+            # and 1.29 in one (see _CHUNK_PIXELS_GPU). They pay where the operations are large
+            # (batches, larger images); the Triton engine is the GPU's skipping.
             index = active.nonzero().unbind(1)
             for start in range(0, index[0].numel(), per_chunk):
                 chunk = tuple(i[start : start + per_chunk] for i in index)

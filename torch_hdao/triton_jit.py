@@ -45,8 +45,8 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # (_quads_may_hold_valley). With RB = 1 the row below is carried to the next row, where it is
     # the row itself (CARRY): two texels' camera Z a texel (below, below right) and the row right
     # of the first, instead of the row's own and three more. Depth only: on the H200 (session 30,
-    # scripts/tree_ab.py) it took hdao_sources from 17.0 to 14.1 us there, but with normals from
-    # 52.1 to 53.6-54.0 (not profiled: ncu found no launch to measure there).
+    # scripts/tree_ab.py) it took hdao_sources from 17.0 to 14.1 us, but with normals from 52.1
+    # to 53.6-54.0 (why is not known: that call's Nsight Compute run ran out of time).
     CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1 and SOURCES == 1
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
