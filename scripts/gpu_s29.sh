@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Session 29's device call (carry `.whl` and `.ab`, the old tree: scripts/tree_ab.py), in order of
 # need: the A/B of this tree's kernels against the old tree's (v13: hdao_sources carries the row
-# below, hdao_rows' skipped tiles write 1 without the epilogue); the GPU tests (SIGINT at TESTS_S); Nsight Compute on hdao_sources with normals (the
-# normals call's largest kernel, never profiled); the torch engines' skipping on CUDA (b99d65d,
+# below, hdao_rows' skipped tiles write 1 without the epilogue); the GPU tests (SIGINT at
+# TESTS_S); Nsight Compute on hdao_sources with normals (the normals call's largest kernel,
+# never profiled); the torch engines' skipping on CUDA (b99d65d,
 # untimed); the PCF layouts' A/B; Nsight Compute on pcf_fused (70.7 us against a ~25 us floor).
 # Each part's limit is an environment variable (AB_S, TESTS_S, NCU_S, TORCH_S, LAYOUTS_S; the
 # last 0: no PCF parts; the others at least 1, since `timeout 0` sets no limit).
