@@ -128,9 +128,11 @@ def main():
     ap.add_argument("--exact-apron", action="store_true",
                     help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
     ap.add_argument("--pcf-layouts", default="",
-                    help="comma-separated pcf_fused layouts to time first, BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE]]]] "
+                    help="comma-separated pcf_fused layouts to time first, "
+                         "BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE[:RECEIVERS[:SPREAD]]]]]] "
                          "(TILE_X 0: raster order; VECTOR 0/2/4, PCF_VECTOR; MAXNREG 0: none; FENCE, PCF_ROW_FENCE; "
-                         "INSIDE, PCF_INSIDE: the largest N unclamped inside the map, 0 none)")
+                         "INSIDE, PCF_INSIDE: the largest N unclamped inside the map, 0 none; RECEIVERS, SPREAD: "
+                         "PCF_RECEIVERS and PCF_SPREAD, pcf_window over 1)")
     args = ap.parse_args()
     if args.exact_apron:
         TK.HDAO_BOUNDS = False
@@ -337,9 +339,9 @@ def pcf_part(add, s, dev, rows):
 
 
 def set_pcf_layout(layout):
-    """BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE]]]] into PCF_BLOCK, PCF_TILE_X, PCF_WARPS,
-    PCF_VECTOR, PCF_MAXNREG (0: none), PCF_ROW_FENCE and PCF_INSIDE; the fields left out keep the
-    module's values."""
+    """BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE[:RECEIVERS[:SPREAD]]]]]] into PCF_BLOCK,
+    PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG (0: none), PCF_ROW_FENCE, PCF_INSIDE,
+    PCF_RECEIVERS and PCF_SPREAD; the fields left out keep the module's values."""
     fields = [int(f) for f in layout.split(":")]
     TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = fields[:3]
     if len(fields) > 3:
@@ -350,25 +352,33 @@ def set_pcf_layout(layout):
         TK.PCF_ROW_FENCE = fields[5]
     if len(fields) > 6:
         TK.PCF_INSIDE = fields[6]
+    if len(fields) > 7:
+        TK.PCF_RECEIVERS = fields[7]
+    if len(fields) > 8:
+        TK.PCF_SPREAD = fields[8]
 
 
 def pcf_layouts(layouts, s, dev, rows):
-    """pcf_fused's layouts (set_pcf_layout): each one's kernel times and call; the fastest exact
-    one is kept for the rest of the run."""
+    """pcf_fused's (and pcf_window's) layouts (set_pcf_layout): each one's kernel times and call,
+    and whether its output is the first layout's bit for bit; the fastest exact one is kept for
+    the rest of the run."""
     light = scenes.default_light_view_proj()
     sm = scenes.render_shadow_map(s, light, size=2048).to(dev)
     uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
     pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
     want = pcf(sm, uvz, method="gather", skip=False, **pk)
-    best = None
-    defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE
+    best = first = None
+    defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_RECEIVERS, TK.PCF_SPREAD
     for layout in layouts.split(","):
-        TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = defaults
+        TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_RECEIVERS, TK.PCF_SPREAD = defaults
         set_pcf_layout(layout)
-        err = float((pcf(sm, uvz, method="triton", **pk) - want).abs().max())
+        got = pcf(sm, uvz, method="triton", **pk)
+        first = got if first is None else first
+        err = float((got - want).abs().max())
         kern = kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))
-        fused = sum(t for k, t in kern.items() if k.startswith("pcf_fused"))
-        rows.append({"case": f"pcf 8x8 gaussian layout {layout} skip=True", "err": err, "kernels_us": kern,
+        fused = sum(t for k, t in kern.items() if k.startswith(("pcf_fused", "pcf_window")))
+        rows.append({"case": f"pcf 8x8 gaussian layout {layout} skip=True", "err": err,
+                     "equals_first_layout": bool(torch.equal(got, first)), "kernels_us": kern,
                      "call_us": round(timed(lambda: pcf(sm, uvz, method="triton", **pk)), 1),
                      "graph_us": graph_time(lambda: pcf(sm, uvz, method="triton", **pk))})
         print(rows[-1], flush=True)
@@ -376,7 +386,7 @@ def pcf_layouts(layouts, s, dev, rows):
             best = (fused, layout)
     if best is None:
         raise SystemExit("no PCF layout matched the gather method within 1e-6")
-    TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = defaults
+    TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_RECEIVERS, TK.PCF_SPREAD = defaults
     set_pcf_layout(best[1])
     rows.append({"case": "pcf best layout", "layout": best[1]})
     print(rows[-1], flush=True)

@@ -108,3 +108,20 @@ def test_pcf_kernels_compile(size, separable, tile_x, vector, inside):
                         {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
                          "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
     assert _stack_bytes(compiled) <= 256
+
+
+@pytest.mark.parametrize("size, tile_x, receivers, spread", [(8, 8, 2, 1), (5, 4, 4, 2)])
+def test_pcf_window_compiles(size, tile_x, receivers, spread):
+    """pcf_window (PCF_RECEIVERS > 1) for sm_90: no more than a small stack (its window's loads
+    wait for each row's sum, so ptxas does not hoist them all)."""
+    window_k = TK._pcf_window_kernel()
+    ptr = "*fp32"
+    taps = tuple(tuple(0.5 for _ in range(size + 1)) for _ in range(size + 1))
+    factors = (0.0, *([0.5] * (size - 1)), 0.0)
+    compiled = _compile(window_k, dict(SIZE=size, TAPS=taps, GX=factors, GY=factors, SEPARABLE=True, INV_TOTAL=0.1,
+                                       HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2,
+                                       BLOCK=TK.PCF_BLOCK, TX=tile_x, RX=receivers, SPREAD=spread, ASM=True),
+                        {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
+                         "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
+    assert _stack_bytes(compiled) <= 256
+
