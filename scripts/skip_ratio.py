@@ -3,10 +3,12 @@ bench's skipping scenes and denser ones, which the bench does not sweep (scatter
 built-in scene drawn with probability 0.6 and 0.9, spheres at 0.2 a tile; `scene`, the built-in
 scene itself, on request), with the active and computed fractions. The outputs are checked equal
 first. ``--device cuda --engine shift``: the torch engines' skipping on a GPU (each call
-synchronised).
+synchronised). ``--whole-from 0,8``: skip=True under each setting of the active blocks that make a
+tile run whole (``hdao_skip._whole_tile_from``; 0 is the module's cost model), the settings
+alternated call by call, each against the same skip=False calls.
 
     python scripts/skip_ratio.py [--shapes 1080x1920,768x1024] [--scenes s3,s6,s9,noise,sph,sph2] [--calls 9]
-        [--device cpu] [--engine auto]
+        [--device cpu] [--engine auto] [--whole-from 0,8]
 """
 
 import argparse
@@ -18,6 +20,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import torch_hdao.hdao_skip as S  # noqa: E402
 from torch_hdao import hdao, scenes  # noqa: E402
 from torch_hdao.bench import noise_tiles_depth, scattered_tiles_depth, spheres_depth  # noqa: E402
 
@@ -39,7 +42,13 @@ def main():
     ap.add_argument("--calls", type=int, default=9)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--engine", default="auto")
+    ap.add_argument("--whole-from", default="0", help="comma-separated settings of _whole_tile_from (0: the model)")
     args = ap.parse_args()
+    model = S._whole_tile_from
+    settings = [int(v) for v in args.whole_from.split(",")]
+
+    def whole_from(setting):
+        S._whole_tile_from = model if setting == 0 else (lambda reach, tile, block: setting)
     n = args.calls
     device = torch.device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -55,15 +64,26 @@ def main():
         h, w = map(int, shape.split("x"))
         for name in args.scenes.split(","):
             d = SCENES[name](h, w).float().to(device)
-            _, st = hdao(d, engine=args.engine, return_stats=True)
-            assert torch.equal(hdao(d, engine=args.engine), hdao(d, engine=args.engine, skip=False))
-            on, off = [], []
+            want = hdao(d, engine=args.engine, skip=False)
+            stats = {}
+            for setting in settings:
+                whole_from(setting)
+                got, stats[setting] = hdao(d, engine=args.engine, return_stats=True)
+                assert torch.equal(got, want)
+            on, off = {setting: [] for setting in settings}, []
             for _ in range(n):
-                on.append(timed(lambda: hdao(d, engine=args.engine)))
+                for setting in settings:
+                    whole_from(setting)
+                    on[setting].append(timed(lambda: hdao(d, engine=args.engine)))
                 off.append(timed(lambda: hdao(d, engine=args.engine, skip=False)))
-            a, b = sorted(on)[n // 2] * 1e3, sorted(off)[n // 2] * 1e3
-            print(f"{shape} {args.engine} {name:6s} active {st.active_fraction:.2f} computed {st.computed_fraction:.3f} "
-                  f"skip=True {a:7.2f} ms  skip=False {b:7.2f} ms  ratio {a / b:.3f}", flush=True)
+            whole_from(0)
+            b = sorted(off)[n // 2] * 1e3
+            for setting in settings:
+                a, st = sorted(on[setting])[n // 2] * 1e3, stats[setting]
+                label = "" if settings == [0] else f" whole from {setting or 'model'}"
+                print(f"{shape} {args.engine} {name:6s}{label} active {st.active_fraction:.2f} computed "
+                      f"{st.computed_fraction:.3f} skip=True {a:7.2f} ms  skip=False {b:7.2f} ms  ratio {a / b:.3f}",
+                      flush=True)
 
 
 if __name__ == "__main__":
