@@ -213,7 +213,12 @@ SCRIPT = textwrap.dedent('''
             assert float((got.double() - want_inner)[defined_inner].abs().max()) < 1e-6, (size, kernel, skip)
         TK.PCF_TILE_X, TK.PCF_INSIDE = default_layout[0], default_inside
         # Receivers 2 a lane on inner receivers: lanes whose two footprints start within a texel
-        # of each other read one window, unclamped where no lane's window crosses the edge.
+        # of each other (some here) read one window, unclamped where no lane's window crosses the
+        # edge (none here), the others each its own footprint.
+        start = torch.stack([torch.floor(inner[:, k].double() * e - 0.5 - (size - 2) * 0.5)
+                             for k, e in ((0, sm.shape[-1]), (1, sm.shape[-2]))])
+        apart = (start[..., 0:8:2] - start[..., 1:8:2]).abs().amax(0)
+        assert bool((apart <= 1).any()) and bool((apart > 1).any())
         TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD = 8, 2, 1
         got = pcf(sm, inner, size=size, depth_bias=bias, method="triton", **opts)
         TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD = 16, 1, 1

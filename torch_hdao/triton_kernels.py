@@ -624,12 +624,13 @@ PCF_ROW_FENCE = 1
 # 1.6 on the dev machine but at 16 x 16 36 s instead of 10 (`scripts/compile_report.py --pcf
 # --pcf-size N [--pcf-inside N | --pcf-no-inside]`, empty cache; BENCHMARKS.md), hence the limit.
 PCF_INSIDE = 8
-# Separable filters in tiles (PCF_TILE_X > 0), without PCF_VECTOR: PCF_RECEIVERS neighbouring
-# receivers of a row a lane, which read one window of (N + PCF_SPREAD)^2 texels at their least
-# footprint corner (pcf_window) instead of N^2 texels each (1: pcf_fused). At 8 x 8 and 2 receivers
-# within 1 texel, 81 loads instead of 128; at 4 within 2, 100 instead of 256. On gpu_targets' 1080p
-# scene 1.7% (2, 1) and 4.5% (4, 2) of the filtered receivers start farther from their lane's
-# corner and read their own footprint after the window (a model of its loads: TRITON_NOTES.md v14).
+# Separable filters in tiles (PCF_TILE_X > 0), without PCF_VECTOR: PCF_RECEIVERS (a power of two)
+# neighbouring receivers of a row a lane, which read one window of (N + PCF_SPREAD)^2 texels at
+# their least footprint corner (pcf_window) instead of N^2 texels each (1: pcf_fused); the same
+# sums bit for bit. At 8 x 8 and 2 receivers within 1 texel, 81 loads instead of 128; at 4 within
+# 2, 100 instead of 256. On gpu_targets' 1080p scene 1.7% (2, 1) and 4.5% (4, 2) of the filtered
+# receivers start farther from their lane's corner and read their own footprint after the window
+# (`scripts/pcf_loads.py`, TRITON_NOTES.md v14). Untimed on a GPU, hence 1.
 PCF_RECEIVERS = 1
 PCF_SPREAD = 1
 # Side of the shadow-map blocks whose min and max the skip test reads.
