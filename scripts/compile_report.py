@@ -117,8 +117,8 @@ def main():
         print(" ".join(f"{k}:{v}" for k, v in hist.most_common()))
 
 
-def _captured(call, kernel_name: str):
-    """The launch of ``kernel_name`` that ``call()`` makes, captured instead of run: hdao and pcf
+def _captured(call, kernel_name: str | tuple[str, ...]):
+    """The launch of ``kernel_name`` (or of any of those names) that ``call()`` makes, captured instead of run: hdao and pcf
     on CPU tensors, with the Triton path forced and every launch recorded as (prepared, tensors)."""
     seen = []
     saved = TK.usable, TK._launch_prepared, pcf_module._resolve_method
@@ -132,7 +132,8 @@ def _captured(call, kernel_name: str):
         hdao_module._TRITON_CALLS.clear()
         pcf_module._TRITON_CALLS.clear()
         TK._PCF_LAUNCHERS.clear()
-    found = [(p, t) for p, t in seen if p[0].__name__ == kernel_name]
+    names = (kernel_name,) if isinstance(kernel_name, str) else kernel_name
+    found = [(p, t) for p, t in seen if p[0].__name__ in names]
     return as_launched(*found[0])
 
 
@@ -175,8 +176,8 @@ def pcf_kernel(size: int = 8):
     """pcf_fused (pcf_window with PCF_RECEIVERS over 1) as ``pcf(size=size, kernel="gaussian",
     depth_bias=2e-4)`` launches it on a contiguous 1024 x 1024 map and 1920 x 1080 receivers."""
     shadow_map, uvz = torch.rand(1, 1, 1024, 1024), torch.rand(1, 3, 1080, 1920)
-    name = "pcf_window" if TK.PCF_RECEIVERS > 1 and TK.PCF_TILE_X > 0 and not TK.PCF_VECTOR else "pcf_fused"
-    return _captured(lambda: pcf_module.pcf(shadow_map, uvz, size=size, kernel="gaussian", depth_bias=2e-4), name)
+    return _captured(lambda: pcf_module.pcf(shadow_map, uvz, size=size, kernel="gaussian", depth_bias=2e-4),
+                     ("pcf_fused", "pcf_window"))
 
 
 if __name__ == "__main__":

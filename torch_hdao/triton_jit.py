@@ -1144,14 +1144,15 @@ def _window(plane_ptr, reads, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, sx, sy, 
     # compares in predicates packed into registers (168 registers, 3 more instructions a compare).
     acc = tl.zeros(zc.shape, dtype=tl.float32)
     for j in tl.static_range(SIZE + SPREAD):
-        settled = tl.max(acc, axis=1)
         if CLAMPED:
-            if j > 0:
-                reads = reads & (settled == settled)
             row_ptr = plane_ptr + tl.minimum(tl.maximum(oy + j, 0), HS - 1) * sm_y
         else:
             row_ptr = plane_ptr + j * sm_y
-            if j > 0:
+        if j > 0:
+            settled = tl.max(acc, axis=1)
+            if CLAMPED:
+                reads = reads & (settled == settled)
+            else:
                 row_ptr += (settled != settled).to(tl.int32)
         row_sum = tl.zeros(zc.shape, dtype=tl.float32)
         for i in tl.static_range(SIZE + SPREAD):
@@ -1210,14 +1211,14 @@ def pcf_window(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, 
         ox = tl.where(reads, ox, 0)
         oy = tl.where(reads, oy, 0)
         # Lanes whose window crosses the map's edge clamp its texels; where none does, no lane
-        # clamps or masks (those not reading load the window at (0, 0) of their image, inside
-        # the map since a reading lane's window is; their sums are dropped).
+        # clamps or masks (those not reading, their corner set to (0, 0) above, load the window
+        # there, inside the map since a reading lane's window is; their sums are dropped).
         crossing = reads & ((ox < 0) | (ox > WS - SIZE - SPREAD) | (oy < 0) | (oy > HS - SIZE - SPREAD))
         counts = tl.sum(reads.to(tl.int32) + (crossing.to(tl.int32) << 16), axis=0)
         acc = tl.zeros(zc.shape, dtype=tl.float32)
         if counts == (counts & 0xFFFF) and counts > 0:
-            acc = _window(map_ptr + plane + tl.where(reads, oy * sm_y + ox * sm_x, 0), reads, HS, WS, sm_y, sm_x,
-                          zc, fx, fy, gx0, gy0, sx, sy, SIZE, SPREAD, GX, GY, ASM, False)
+            acc = _window(map_ptr + plane + oy * sm_y + ox * sm_x, reads, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, sx,
+                          sy, SIZE, SPREAD, GX, GY, ASM, False)
         elif counts > 0:
             acc = _window(map_ptr + plane, reads, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, sx, sy, SIZE, SPREAD, GX,
                           GY, ASM, True, ox, oy)
