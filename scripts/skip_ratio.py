@@ -5,10 +5,11 @@ scene itself, on request), with the active and computed fractions. The outputs a
 first. ``--device cuda --engine shift``: the torch engines' skipping on a GPU (each call
 synchronised). ``--whole-from 0,8``: skip=True under each setting of the active blocks that make a
 tile run whole (``hdao_skip._whole_tile_from``; 0 is the module's cost model), the settings
-alternated call by call, each against the same skip=False calls.
+alternated call by call, each against the same skip=False calls. ``--ab _TOO_NEAR=0,1``: the same
+for settings of one of ``hdao_skip``'s constants.
 
     python scripts/skip_ratio.py [--shapes 1080x1920,768x1024] [--scenes s3,s6,s9,noise,sph,sph2] [--calls 9]
-        [--device cpu] [--engine auto] [--whole-from 0,8]
+        [--device cpu] [--engine auto] [--whole-from 0,8 | --ab NAME=V1,V2]
 """
 
 import argparse
@@ -43,12 +44,30 @@ def main():
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--engine", default="auto")
     ap.add_argument("--whole-from", default="0", help="comma-separated settings of _whole_tile_from (0: the model)")
+    ap.add_argument("--ab", default="", help="NAME=V1,V2,...: settings of the hdao_skip constant NAME (numbers), "
+                                             "alternated as --whole-from's (which it replaces)")
     args = ap.parse_args()
     model = S._whole_tile_from
-    settings = [int(v) for v in args.whole_from.split(",")]
+    if args.ab:
+        constant, values = args.ab.split("=")
+        original = getattr(S, constant)
+        settings = [type(original)(float(v)) for v in values.split(",")]
 
-    def whole_from(setting):
-        S._whole_tile_from = model if setting == 0 else (lambda reach, tile, block: setting)
+        def apply(setting):
+            setattr(S, constant, setting)
+
+        def restore():
+            setattr(S, constant, original)
+        label_of = (lambda setting: f" {constant}={setting}")
+    else:
+        settings = [int(v) for v in args.whole_from.split(",")]
+
+        def apply(setting):
+            S._whole_tile_from = model if setting == 0 else (lambda reach, tile, block: setting)
+
+        def restore():
+            S._whole_tile_from = model
+        label_of = (lambda setting: "" if settings == [0] else f" whole from {setting or 'model'}")
     n = args.calls
     device = torch.device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -67,20 +86,20 @@ def main():
             want = hdao(d, engine=args.engine, skip=False)
             stats = {}
             for setting in settings:
-                whole_from(setting)
+                apply(setting)
                 got, stats[setting] = hdao(d, engine=args.engine, return_stats=True)
                 assert torch.equal(got, want)
             on, off = {setting: [] for setting in settings}, []
             for _ in range(n):
                 for setting in settings:
-                    whole_from(setting)
+                    apply(setting)
                     on[setting].append(timed(lambda: hdao(d, engine=args.engine)))
                 off.append(timed(lambda: hdao(d, engine=args.engine, skip=False)))
-            whole_from(0)
+            restore()
             b = sorted(off)[n // 2] * 1e3
             for setting in settings:
                 a, st = sorted(on[setting])[n // 2] * 1e3, stats[setting]
-                label = "" if settings == [0] else f" whole from {setting or 'model'}"
+                label = label_of(setting)
                 print(f"{shape} {args.engine} {name:6s}{label} active {st.active_fraction:.2f} computed "
                       f"{st.computed_fraction:.3f} skip=True {a:7.2f} ms  skip=False {b:7.2f} ms  ratio {a / b:.3f}",
                       flush=True)
