@@ -1,9 +1,11 @@
 """Where skipping's time goes on the CPU (session 28): each stage of
 ``hdao_skip.valley_units_skipping`` wrapped in a wall-clock timer (the timers nest: a stage's
 time includes the stages it calls), per call, over a few calls of ``hdao`` with skip=True on one
-of ``scripts/skip_ratio.py``'s scenes; ``--copies`` also lists each copy's squares and values.
+of ``scripts/skip_ratio.py``'s scenes; ``--copies`` also lists each copy's squares and values;
+``--bounds`` first prints how much of the image passes the block test's and the pair test's bounds
+and how much occludes (session 32).
 
-    python scripts/skip_stages.py [--shape 1080x1920] [--scene sph2] [--calls 7] [--copies]
+    python scripts/skip_stages.py [--shape 1080x1920] [--scene sph2] [--calls 7] [--copies] [--bounds]
 """
 
 import argparse
@@ -16,13 +18,17 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import torch  # noqa: E402
+
 import torch_hdao.hdao_engines as E  # noqa: E402
 import torch_hdao.hdao_skip as S  # noqa: E402
 from skip_ratio import SCENES  # noqa: E402
 from torch_hdao import hdao  # noqa: E402
+from torch_hdao.depth import camera_z  # noqa: E402
+from torch_hdao.pattern import default_kernel_scale, distinct_pairs, valley_pairs  # noqa: E402
 
 STAGES = {S: ["valley_units_skipping", "active_tiles", "_blocks_test", "_pixels_pass", "_top_rows_pass", "_pairs_pass",
-              "_copies", "_dense_strips", "valley_units_at"],
+              "_copies", "_dense_strips", "valley_units_at", "_too_near_as_inf"],
           E: ["_shift_sums"]}
 
 
@@ -32,7 +38,12 @@ def main():
     ap.add_argument("--scene", default="sph2", choices=sorted(SCENES))
     ap.add_argument("--calls", type=int, default=7)
     ap.add_argument("--copies", action="store_true")
+    ap.add_argument("--bounds", action="store_true",
+                    help="first, the image's fractions of pixels that pass the block test's bound (the quads' "
+                         "minima), the pair test's, and that occlude (valley sums > 0), on the whole image")
     args = ap.parse_args()
+    if args.bounds:
+        bounds(args)
     seconds, counts = collections.defaultdict(float), collections.Counter()
     copies = []
 
@@ -71,6 +82,22 @@ def main():
         for n, span, planes, s in copies[-len(copies) // args.calls:]:
             values = n * span * span * planes / 1e6
             print(f"  copy: {n} squares of {span}x{span}, {planes} plane(s), {values:.2f} M values, {s * 1e3:.2f} ms")
+
+
+def bounds(args):
+    """The block test's and the pair test's bounds (``hdao_skip._near_test``, ``_least_of_maxima``
+    over the distinct pairs) on the whole image's camera Z against the valley sums, depth only."""
+    h, w = map(int, args.shape.split("x"))
+    pairs = valley_pairs(4, default_kernel_scale(h, w))
+    reach, accept, reject = pairs.reach, torch.tensor(0.00312), torch.tensor(0.43)
+    z = camera_z(SCENES[args.scene](h, w).float(), 0.1, 1000.0)[0, 0]  # hdao's defaults
+    texels = E.pad_edge(z[None], reach, reach, reach, reach)[0][..., None]  # (H + 2 reach, W + 2 reach, 1)
+    centre = texels[reach : reach + h, reach : reach + w]
+    quads = S._near_test(texels, S._quad_minima(texels), pairs, reach, accept, (h, w))
+    least = S._least_of_maxima(texels, texels[0:h, 0:w], reach, distinct_pairs(pairs)[0])
+    sums = E.valley_units_shift([texels[..., 0][None]], pairs, reach, accept, reject)
+    print(f"{args.shape} {args.scene}: pass the quads' bound {float(quads.float().mean()):.3f}, the pair bound "
+          f"{float(((centre - least) > accept).float().mean()):.3f}, occlude {float((sums > 0).float().mean()):.3f}")
 
 
 if __name__ == "__main__":

@@ -407,6 +407,83 @@ def test_pair_test_is_its_definition(fresh_seed, dtype):
         assert torch.equal(parts, want)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_too_near_texels_are_their_definition(fresh_seed, dtype):
+    """The tiles' copies before the block test (_too_near_as_inf), texel by texel: a texel becomes
+    +inf exactly when fl(min(c) - a) >= reject, with min(c) its square's least centre, in the
+    copies' dtype; every other texel keeps its bits. Depth within a few reject radii of the
+    centres (so that both answers come often), texels a float either side of the threshold, +inf
+    and -inf (the copies' NaN) among the texels and the centres; squares with no such texel, a
+    square at a time, and one square with such texels among several without (the two ways the
+    function takes) go the same way; a square with NaN is left whole."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    reach, side, n = 3, 4, 9
+    span = side + 2 * reach
+    reject = torch.tensor(0.43, dtype=dtype)
+    aprons = 5 + 1.5 * torch.rand(span, span, n, generator=g, dtype=dtype)
+    holes = torch.rand(aprons.shape, generator=g)
+    aprons[holes < 0.02] = math.inf
+    aprons[holes > 0.98] = -math.inf
+    # Finite centres above much of their apron from square 2 on, one of them +inf.
+    aprons[reach : reach + side, reach : reach + side, 2:] = 6 + 1.5 * torch.rand(side, side, n - 2, generator=g,
+                                                                                  dtype=dtype)
+    aprons[reach, reach, 4] = math.inf
+    aprons[..., 0] = 5.0  # flat: nothing too near
+    aprons[reach + 1, reach + 2, 1] = -math.inf  # a -inf centre: nothing too near
+    # Texels at the threshold of square 3, a float either side of fl(min(c) - reject).
+    least = aprons[reach : reach + side, reach : reach + side, 3].min()
+    at = least - reject
+    aprons[0, :3, 3] = torch.stack([at, torch.nextafter(at, at + 1), torch.nextafter(at, at - 1)])
+    want = aprons.clone()
+    for k in range(n):
+        least = aprons[reach : reach + side, reach : reach + side, k].min()
+        for y in range(span):
+            for x in range(span):
+                if least - aprons[y, x, k] >= reject:
+                    want[y, x, k] = math.inf
+    masked = want != aprons
+    assert masked[..., 2:].any(0).any(0).all() and not masked[..., :2].any() and not masked.all()
+    squares = aprons.permute(2, 0, 1)  # as _copies gathers them, squares outermost
+    assert torch.equal(S._too_near_as_inf(squares.clone(), reach, side, reject), want.permute(2, 0, 1))
+    for k in (0, 1, 2):  # one square at a time: with no such texel, and with some
+        assert torch.equal(S._too_near_as_inf(squares[k : k + 1].clone(), reach, side, reject), want[..., k][None])
+    few = torch.cat([squares[:1].expand(6, -1, -1), squares[2:3]])  # one square in 7 with such texels
+    assert torch.equal(S._too_near_as_inf(few.clone(), reach, side, reject),
+                       torch.cat([want[..., 0][None].expand(6, -1, -1), want[..., 2][None]]))
+    # A NaN texel, in the apron or among the centres, leaves its square as it is (fewer texels
+    # made +inf than the definition allows, never one more).
+    for y, x in ((0, 1), (reach, reach + 1)):
+        with_nan = squares.clone()
+        with_nan[2:, y, x] = math.nan
+        got = S._too_near_as_inf(with_nan.clone(), reach, side, reject)
+        assert torch.equal(got[:2], want.permute(2, 0, 1)[:2])
+        assert torch.equal(got[2:].nan_to_num(nan=-1.0), with_nan[2:].nan_to_num(nan=-1.0))
+
+
+def test_too_near_texels_drop_blocks_between_nearer_slabs(monkeypatch):
+    """A wall tile between two tiles of slab 1.0 nearer (beyond the reject radius), with a groove
+    that makes it active, at kernel scale 3 (reach 24, so a pair of the wall tile's middle
+    columns can have both texels on the slabs): its wall has pairs nearer by more than the accept
+    radius on both sides, so the block test alone keeps its blocks; with the slabs' texels too
+    near every centre of the tile (_too_near_as_inf) it drops them, and only the groove's blocks
+    run. Output: skip=False's bit for bit, with and without."""
+    monkeypatch.setattr(S, "_DENSE_ROWS", 2.0)  # the tiles' copies (the strips have no such step)
+    z = torch.full((1, 1, 64, 160), 10.0)
+    z[..., :, 32:64] = 9.0
+    z[..., :, 96:128] = 9.0
+    z[..., :, 80] = 10.2  # the groove, in block column 10
+    kw = dict(convention="linear", kernel_scale=(3.0, 3.0))
+    want = hdao(z, skip=False, **kw)
+    assert bool((want[..., 80] < 1).all()) and bool((want[..., :, 64:80] == 1).all())
+    blocks = {}
+    for too_near in (False, True):
+        monkeypatch.setattr(S, "_TOO_NEAR", too_near)
+        ao, stats = hdao(z, return_stats=True, **kw)
+        assert torch.equal(ao, want), too_near
+        blocks[too_near] = stats.blocks_computed
+    assert blocks[True] == 8 < blocks[False]  # the groove's column of blocks, then the wall's too
+
+
 def test_block_test_is_its_definition(fresh_seed):
     """The block test's pixel bound against its definition, location by location over all 20 gather
     locations: a pixel passes exactly when fl(c - m) > accept for the least over the locations of

@@ -157,6 +157,19 @@ _PAIR_TEST_UP_TO = 0.6
 # L3 and the turn's time jumps: 1536 blocks took 5.7 ms, 2830 took 16); below 2 Mi values the
 # pieces cost as much as one turn or more (1536 blocks 0.82-0.94, 512 tiles 1.0-1.5).
 _COPY_PIECE_VALUES = 1 << 20
+# The tiles' copies for the block test take the texels too near every centre of their tile to
+# pair up with any (fl(min(c) - a) >= reject) as +inf (_too_near_as_inf): the block test bounds a
+# pair by its texels' distance in front of the centre alone (the accept radius), so a flat wall
+# beside a nearer object beyond the reject radius passes it wherever two of a pair's texels lie
+# on the object; as +inf they pass nothing, and the engine, which would reject them at the reject
+# radius, gives the same sums on them. On session 32's 2-core CPU (2026-12-24, `python
+# scripts/skip_ratio.py --shapes 1080x1920,768x1024 --scenes s3,s6,s9,noise,sph,sph2,scene --ab
+# _TOO_NEAR=0,1`, median of 9, alternated; skip=True / skip=False): the scattered tiles at 1920x1080
+# 0.388 -> 0.252 (blocks computed 0.111 -> 0.025 of the image), at 0.6 a tile 0.534 -> 0.377; at
+# 1024x768 0.367 -> 0.279 and 0.452 -> 0.410; the other scenes, where it drops nothing, within the
+# runs' spread (noise tiles 0.412 -> 0.420 and 0.452 -> 0.458, spheres 0.422 -> 0.433 and
+# 0.363 -> 0.357). Rows of tiles tested on the sources in strips (_dense_strips) go without it.
+_TOO_NEAR = True
 
 
 def _block_grid(h: int, w: int, tile: int) -> tuple[int, int]:
@@ -495,6 +508,12 @@ def valley_units_skipping(
     pixel's pair loop (the 2-core CPU), that is 13 of 16 blocks at reach 14, 15 at reach 8 and
     all 16 at reach 5 or less.
 
+    The tiles' copies for the test take the texels too near every centre of their tile to pair
+    up with any, ``fl(min(c) - a) >= reject``, as +inf (``_TOO_NEAR``): the block test looks at
+    the accept radius alone, and such texels would pass it beside a depth step beyond the reject
+    radius. A pair with one is rejected either way, so the engine's sums on those copies (noise)
+    are the same bits.
+
     The strips and the tiles' copies hold NaN as -inf, which the test needs (a quad's minimum
     then leaves a NaN out or is -inf, either of which passes) and the engine does not mind: a
     pair with a -inf operand has ``c - a`` of +inf, -inf or NaN, which no radius accepts, as it
@@ -700,7 +719,7 @@ def valley_units_skipping(
             chunk = tuple(i[start : start + per_chunk] for i in index)
             # NaN as -inf (see above; fmin would leave NaN out of the minima too, but runs 5x
             # slower on the CPU).
-            texels = _copies(tiled, chunk, nan_as(-math.inf))
+            texels = _copies(tiled, chunk, nan_as(-math.inf), (reach, tile, reject) if _TOO_NEAR else None)
             accepted_chunk = None if accepted is None else accepted[chunk].permute(1, 2, 0)
             found, near, tested = _blocks_test(texels, pairs, reach, accept, accepted_chunk, tile, block, whole_from,
                                                tile_top_rows)
@@ -830,24 +849,32 @@ def _blocks_of(pixels: torch.Tensor, k: int, block: int) -> torch.Tensor:
 
 
 def _copies(views: Sequence[torch.Tensor], at: tuple[torch.Tensor, ...],
-            nan: float | None = None) -> list[torch.Tensor]:
+            nan: float | None = None, too_near: tuple[int, int, Scalar] | None = None) -> list[torch.Tensor]:
     """Copies (span, span, n) of the squares ``at`` (batch, row, column) of each of ``views``
-    (:func:`_tile_aprons`), squares innermost, NaN as ``nan`` if given (infinities kept).
+    (:func:`_tile_aprons`), squares innermost, NaN as ``nan`` if given (infinities kept), and
+    with ``too_near = (reach, side, reject)`` the texels too near every centre of their square
+    as +inf (:func:`_too_near_as_inf`).
 
     The squares are gathered square by square and then turned squares innermost; a copy of
     more than twice ``_COPY_PIECE_VALUES`` values does both a piece of that many at a time,
     which keeps the turn's reads and writes in cache."""
     n = at[0].numel()
     area = views[0].shape[-1] * views[0].shape[-2]
+
+    def gathered(v: torch.Tensor, at: tuple[torch.Tensor, ...]) -> torch.Tensor:  # (n, span, span)
+        # Before the turn, while each square is contiguous: picking some squares is cheap.
+        squares = v[at]
+        return squares if too_near is None else _too_near_as_inf(squares, *too_near)
+
     if n * area <= 2 * _COPY_PIECE_VALUES:
-        copies = [v[at].permute(1, 2, 0).contiguous() for v in views]
+        copies = [gathered(v, at).permute(1, 2, 0).contiguous() for v in views]
     else:
         step = max(1, _COPY_PIECE_VALUES // area)
         copies = [v.new_empty((*v.shape[-2:], n)) for v in views]
         for first in range(0, n, step):
             piece = tuple(i[first : first + step] for i in at)
             for v, c in zip(views, copies):
-                c[..., first : first + step].copy_(v[piece].permute(1, 2, 0))
+                c[..., first : first + step].copy_(gathered(v, piece).permute(1, 2, 0))
     if nan is not None:
         for c in copies:
             c.nan_to_num_(nan=nan, posinf=math.inf, neginf=-math.inf)
@@ -1009,6 +1036,25 @@ def _whole_tile_from(reach: int, tile: int, block: int) -> int:
         return side * side + (side + 2 * reach) ** 2 / 50
 
     return math.ceil(cost(tile) / cost(block) - 1e-9)
+
+
+def _too_near_as_inf(squares: torch.Tensor, reach: int, side: int, reject: Scalar) -> torch.Tensor:
+    """``squares`` (n, side + 2 reach, side + 2 reach), each texel that is too near every centre
+    of its square to pair up with any, ``fl(min(c) - a) >= reject``, made +inf (in place). A
+    square with a NaN texel, centre or apron, is left as it is (its minima are NaN, which passes
+    no comparison): fewer texels made +inf, never a wrong one."""
+    least = squares[:, reach : reach + side, reach : reach + side].amin((1, 2))
+    some = (least - squares.amin((1, 2))) >= reject  # the squares with such a texel
+    count = int(some.sum())
+    # Most squares: one pass over all; else only theirs (whole squares, contiguous here, so
+    # cheap to pick out: the reason this runs before the copies are turned squares innermost).
+    if 2 * count >= some.numel():
+        squares.masked_fill_((least[:, None, None] - squares) >= reject, math.inf)
+    elif count:
+        j = some.nonzero()[:, 0]
+        part = squares[j]
+        squares[j] = part.masked_fill_((least[j, None, None] - part) >= reject, math.inf)
+    return squares
 
 
 def _quad_minima(aprons: torch.Tensor) -> torch.Tensor:
