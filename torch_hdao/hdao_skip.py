@@ -634,7 +634,7 @@ def valley_units_skipping(
             pick = torch.linspace(0, n - 1, min(n, max(1, _PAIR_SAMPLE_PIXELS // (side * side))),
                                   device=device).round().long()
             if copies is not None:
-                copies = [c[..., pick] for c in copies]
+                copies = [_last_of(c, pick) for c in copies]
             else:
                 copies = _copies(views, tuple(i[pick] for i in squares_at), nan_as(math.inf))
 
@@ -673,7 +673,7 @@ def valley_units_skipping(
                     tested_blocks.append((at[0][j], at[1][j] * k + by, at[2][j] * k + bx))
             if bool(keep.all()):
                 return copies, at
-            return [c[..., keep] for c in copies], tuple(i[keep] for i in at)
+            return [_last_of(c, keep) for c in copies], tuple(i[keep] for i in at)
 
         # Rows of tiles most of whose tiles are active (between their first and last) are tested
         # on the sources themselves, in strips: no tile copies, and rows as long as the strip.
@@ -738,8 +738,8 @@ def valley_units_skipping(
                 if chunk[0].numel():
                     write(run(texels), chunk, tile)
             else:
-                settle(found, chunk, None if near is None else lambda keep, near=near: near[..., keep].permute(2, 0, 1),
-                       tested)
+                settle(found, chunk,
+                       None if near is None else lambda keep, near=near: _last_of(near, keep).permute(2, 0, 1), tested)
 
         # Few blocks left: their pixels that pass run alone instead (valley_units_at), where the
         # engine's cost on so few blocks is mostly its fixed cost per operation.
@@ -843,6 +843,20 @@ def _least_of_maxima(src: torch.Tensor, corner: torch.Tensor, reach: int,
     return least
 
 
+def _last_of(x: torch.Tensor, pick: torch.Tensor) -> torch.Tensor:
+    """``x[..., pick]`` (``pick`` indices or a bool mask over the last dimension) as a new tensor,
+    by one ``index_select`` over ``x`` seen as two dimensions where indexing walks the leading
+    ones element by element. On session 32's CPU (2026-12-24, `scripts/skip_ratio.py ... --ab` of
+    the two ways, a switch since removed, median of 9): the spheres at 0.2 a tile at 1920x1080,
+    whose pair test keeps 70% of 6667 blocks, 70.2 -> 67.9 ms; the other scenes within the runs'
+    spread."""
+    if pick.dtype == torch.bool:
+        pick = pick.nonzero()[:, 0]
+    if not x.is_contiguous():
+        return x[..., pick]
+    return torch.index_select(x.view(-1, x.shape[-1]), 1, pick).view(*x.shape[:-1], pick.numel())
+
+
 def _blocks_of(pixels: torch.Tensor, k: int, block: int) -> torch.Tensor:
     """The blocks (k, k, n) with a pixel of ``pixels`` (k block, k block, n)."""
     return pixels.view(k, block, k, block, -1).any(3).any(1)
@@ -917,9 +931,10 @@ def _blocks_test(texels: list[torch.Tensor], pairs: ValleyPairs, reach: int, acc
     k = tile // block
 
     def test(select: torch.Tensor | None) -> torch.Tensor:
-        aprons = texels if select is None else [t[..., select] for t in texels]
+        aprons = texels if select is None else [_last_of(t, select) for t in texels]
         return _pixels_pass(aprons, [_quad_minima(t) for t in aprons], pairs, reach, accept,
-                            accepted if accepted is None or select is None else accepted[..., select], (tile, tile))
+                            accepted if accepted is None or select is None else _last_of(accepted, select),
+                            (tile, tile))
 
     if not top_rows_first:
         near = test(None)
