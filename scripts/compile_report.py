@@ -63,11 +63,8 @@ def main():
                     help="with --pcf: PCF_INSIDE, the largest N whose interior footprints are read unclamped")
     ap.add_argument("--pcf-no-inside", action="store_true", help="with --pcf: every footprint clamped (PCF_INSIDE off)")
     ap.add_argument("--pcf-tile-x", type=int, default=TK.PCF_TILE_X, help="with --pcf: PCF_TILE_X")
-    ap.add_argument("--pcf-receivers", type=int, default=TK.PCF_RECEIVERS,
-                    help="with --pcf: PCF_RECEIVERS, receivers a lane (over 1: pcf_window)")
-    ap.add_argument("--pcf-spread", type=int, default=TK.PCF_SPREAD, help="with --pcf: PCF_SPREAD")
     args = ap.parse_args()
-    TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD = args.pcf_tile_x, args.pcf_receivers, args.pcf_spread
+    TK.PCF_TILE_X = args.pcf_tile_x
     TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
         0 if args.pcf_no_inside else args.pcf_inside
     TK.HDAO_SOURCES_ROWS = args.sources_rows
@@ -93,8 +90,8 @@ def main():
     regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
     what = "hdao_sources, " if args.sources else ""
-    what += f"{kernel.__name__} {args.pcf_size}x{args.pcf_size} Gaussian, vector {args.pcf_vector}, tiles " \
-        f"{args.pcf_tile_x} wide, {args.pcf_receivers} receivers a lane" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+    what += f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, vector {args.pcf_vector}, tiles " \
+        f"{args.pcf_tile_x} wide" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
     print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")
@@ -117,8 +114,8 @@ def main():
         print(" ".join(f"{k}:{v}" for k, v in hist.most_common()))
 
 
-def _captured(call, kernel_name: str | tuple[str, ...]):
-    """The launch of ``kernel_name`` (or of any of those names) that ``call()`` makes, captured instead of run: hdao and pcf
+def _captured(call, kernel_name: str):
+    """The launch of ``kernel_name`` that ``call()`` makes, captured instead of run: hdao and pcf
     on CPU tensors, with the Triton path forced and every launch recorded as (prepared, tensors)."""
     seen = []
     saved = TK.usable, TK._launch_prepared, pcf_module._resolve_method
@@ -132,8 +129,7 @@ def _captured(call, kernel_name: str | tuple[str, ...]):
         hdao_module._TRITON_CALLS.clear()
         pcf_module._TRITON_CALLS.clear()
         TK._PCF_LAUNCHERS.clear()
-    names = (kernel_name,) if isinstance(kernel_name, str) else kernel_name
-    found = [(p, t) for p, t in seen if p[0].__name__ in names]
+    found = [(p, t) for p, t in seen if p[0].__name__ == kernel_name]
     return as_launched(*found[0])
 
 
@@ -173,11 +169,10 @@ def rows_kernel(args, name: str = "hdao_rows"):
 
 
 def pcf_kernel(size: int = 8):
-    """pcf_fused (pcf_window with PCF_RECEIVERS over 1) as ``pcf(size=size, kernel="gaussian",
-    depth_bias=2e-4)`` launches it on a contiguous 1024 x 1024 map and 1920 x 1080 receivers."""
+    """pcf_fused as ``pcf(size=size, kernel="gaussian", depth_bias=2e-4)`` launches it on a
+    contiguous 1024 x 1024 map and 1920 x 1080 receivers."""
     shadow_map, uvz = torch.rand(1, 1, 1024, 1024), torch.rand(1, 3, 1080, 1920)
-    return _captured(lambda: pcf_module.pcf(shadow_map, uvz, size=size, kernel="gaussian", depth_bias=2e-4),
-                     ("pcf_fused", "pcf_window"))
+    return _captured(lambda: pcf_module.pcf(shadow_map, uvz, size=size, kernel="gaussian", depth_bias=2e-4), "pcf_fused")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-# Sourced by the device scripts (gpu_check.sh, gpu_bench.sh, gpu_first.sh ... gpu_s31.sh): the
+# Sourced by the device scripts (gpu_check.sh, gpu_bench.sh, gpu_first.sh ... gpu_s30.sh): the
 # carried kornia wheels (`.whl`) into /tmp/site, which the device image lacks and cannot download,
 # and the repository itself on the path. kornia 0.9 imports kornia_rs, so `.whl` holds both:
 # pip download kornia kornia_rs --no-deps --only-binary=:all: --python-version 3.12 \

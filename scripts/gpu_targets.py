@@ -129,10 +129,9 @@ def main():
                     help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
     ap.add_argument("--pcf-layouts", default="",
                     help="comma-separated pcf_fused layouts to time first, "
-                         "BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE[:RECEIVERS[:SPREAD]]]]]] "
+                         "BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE]]]] "
                          "(TILE_X 0: raster order; VECTOR 0/2/4, PCF_VECTOR; MAXNREG 0: none; FENCE, PCF_ROW_FENCE; "
-                         "INSIDE, PCF_INSIDE: the largest N unclamped inside the map, 0 none; RECEIVERS, SPREAD: "
-                         "PCF_RECEIVERS and PCF_SPREAD, pcf_window over 1)")
+                         "INSIDE, PCF_INSIDE: the largest N unclamped inside the map, 0 none)")
     args = ap.parse_args()
     if args.exact_apron:
         TK.HDAO_BOUNDS = False
@@ -191,8 +190,9 @@ def main():
         rows.append({"case": "best variant", "variant": best[1]})
         print(rows[-1], flush=True)
 
-    assert torch.equal(hdao(d1, engine="triton", **kw), want)
-    assert torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n)
+    if parts & {"quads", "sources", "hdao", "skip", "reduced"}:  # a PCF-only run builds no HDAO kernel
+        assert torch.equal(hdao(d1, engine="triton", **kw), want)
+        assert torch.equal(hdao(d1, normals=n1, engine="triton", **kw), want_n)
     if "quads" in parts:
         quads_part(add, d1, n1, d8, kw, want, want_n, rows)
     if "sources" in parts:
@@ -339,10 +339,12 @@ def pcf_part(add, s, dev, rows):
 
 
 def set_pcf_layout(layout):
-    """BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE[:RECEIVERS[:SPREAD]]]]]] into PCF_BLOCK,
-    PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG (0: none), PCF_ROW_FENCE, PCF_INSIDE,
-    PCF_RECEIVERS and PCF_SPREAD; the fields left out keep the module's values."""
+    """BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE]]]] into PCF_BLOCK, PCF_TILE_X, PCF_WARPS,
+    PCF_VECTOR, PCF_MAXNREG (0: none), PCF_ROW_FENCE and PCF_INSIDE; the fields left out keep the
+    module's values."""
     fields = [int(f) for f in layout.split(":")]
+    if len(fields) > 7:
+        raise SystemExit(f"--pcf-layouts: {layout} has more than 7 fields")
     TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = fields[:3]
     if len(fields) > 3:
         TK.PCF_VECTOR = fields[3]
@@ -352,14 +354,10 @@ def set_pcf_layout(layout):
         TK.PCF_ROW_FENCE = fields[5]
     if len(fields) > 6:
         TK.PCF_INSIDE = fields[6]
-    if len(fields) > 7:
-        TK.PCF_RECEIVERS = fields[7]
-    if len(fields) > 8:
-        TK.PCF_SPREAD = fields[8]
 
 
 def pcf_layouts(layouts, s, dev, rows):
-    """pcf_fused's (and pcf_window's) layouts (set_pcf_layout): each one's kernel times and call,
+    """pcf_fused's layouts (set_pcf_layout): each one's kernel times and call,
     and whether its output is the first layout's bit for bit; the fastest exact one is kept for
     the rest of the run."""
     light = scenes.default_light_view_proj()
@@ -368,15 +366,15 @@ def pcf_layouts(layouts, s, dev, rows):
     pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
     want = pcf(sm, uvz, method="gather", skip=False, **pk)
     best = first = None
-    defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_RECEIVERS, TK.PCF_SPREAD
+    defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE
     for layout in layouts.split(","):
-        TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_RECEIVERS, TK.PCF_SPREAD = defaults
+        TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = defaults
         set_pcf_layout(layout)
         got = pcf(sm, uvz, method="triton", **pk)
         first = got if first is None else first
         err = float((got - want).abs().max())
         kern = kernel_times(lambda: pcf(sm, uvz, method="triton", **pk))
-        fused = sum(t for k, t in kern.items() if k.startswith(("pcf_fused", "pcf_window")))
+        fused = sum(t for k, t in kern.items() if k.startswith("pcf_fused"))
         rows.append({"case": f"pcf 8x8 gaussian layout {layout} skip=True", "err": err,
                      "equals_first_layout": bool(torch.equal(got, first)), "kernels_us": kern,
                      "call_us": round(timed(lambda: pcf(sm, uvz, method="triton", **pk)), 1),
@@ -386,7 +384,7 @@ def pcf_layouts(layouts, s, dev, rows):
             best = (fused, layout)
     if best is None:
         raise SystemExit("no PCF layout matched the gather method within 1e-6")
-    TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_RECEIVERS, TK.PCF_SPREAD = defaults
+    TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = defaults
     set_pcf_layout(best[1])
     rows.append({"case": "pcf best layout", "layout": best[1]})
     print(rows[-1], flush=True)

@@ -8,7 +8,7 @@ import torch
 
 from reduced_reference import hdao_reduced_reference
 from reference import gaussian_taps, pcf_reference
-from torch_hdao import hdao, lights, pcf, scenes
+from torch_hdao import hdao, pcf, scenes
 from torch_hdao import triton_kernels as TK
 
 pytestmark = pytest.mark.gpu
@@ -121,35 +121,6 @@ def test_augmentations_on_cuda():
         assert (cpu < s.albedo).any()
 
 
-@pytest.mark.parametrize("size, kind", [(8, "gaussian"), (6, "uniform")])
-def test_pcf_receivers_a_lane_on_a_scene(size, kind):
-    """pcf_window (PCF_RECEIVERS) on a rendered scene's receivers, where neighbouring receivers'
-    footprints start within a texel or two of each other (the window) except at depth edges (each
-    its own footprint): bit for bit pcf_fused in tiles 16 wide, which is within 1e-6 of the
-    gather method."""
-    s = scenes.render(270, 480, seed=2)
-    light = scenes.default_light_view_proj()
-    sm = scenes.render_shadow_map(s, light, size=512).cuda()
-    uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).cuda()
-    # Both kinds of lane are there: the two footprints of most pairs start within a texel.
-    start = torch.floor(uvz[:, :2].double() * 512 - 0.5 - (size - 2) * 0.5)
-    apart = (start[..., 0::2] - start[..., 1::2]).abs().amax(1)
-    assert 0.5 < float((apart <= 1).double().mean()) < 1.0
-    want = pcf(sm, uvz, size=size, kernel=kind, depth_bias=2e-4, method="gather", skip=False)
-    default_layout = TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD
-    try:
-        for skip in (True, False):
-            TK.PCF_TILE_X, TK.PCF_RECEIVERS = 16, 1
-            fused = pcf(sm, uvz, size=size, kernel=kind, depth_bias=2e-4, method="triton", skip=skip)
-            torch.testing.assert_close(fused, want, rtol=0, atol=1e-6)
-            for tile_x, receivers, spread in [(8, 2, 1), (16, 2, 1), (4, 4, 2), (8, 2, 0)]:
-                TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD = tile_x, receivers, spread
-                got = pcf(sm, uvz, size=size, kernel=kind, depth_bias=2e-4, method="triton", skip=skip)
-                assert torch.equal(got, fused), (skip, tile_x, receivers, spread)
-    finally:
-        TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD = default_layout
-
-
 @pytest.mark.parametrize("size", [2, 5, 8, 16])
 @pytest.mark.parametrize("kind", ["uniform", "gaussian", "explicit"])
 def test_pcf_triton_matches_reference(size, kind):
@@ -166,29 +137,21 @@ def test_pcf_triton_matches_reference(size, kind):
         w, opts = torch.ones(size - 1, size - 1, dtype=torch.float64), dict(kernel="uniform")
     sm32, uvz32 = sm.float(), uvz.float()
     want = pcf_reference(sm32.double(), uvz32.double(), size, w, 0.003)
-    default_layout = TK.PCF_TILE_X, TK.PCF_VECTOR, TK.PCF_RECEIVERS, TK.PCF_SPREAD
+    default_layout = TK.PCF_TILE_X, TK.PCF_VECTOR
     # Receivers in tiles 16 wide (PCF_TILE_X, the default) and 8 wide and in raster order,
     # footprint rows as vector loads of 4 and 2 (PCF_VECTOR, separable filters; the map is 92
-    # wide, so the receivers at its edges take the clamped path), 2 and 4 receivers a lane
-    # (PCF_RECEIVERS: pcf_window for separable filters, bit for bit pcf_fused's tiles); at N = 16,
-    # whose unrolled footprint compiles for ~50 s a configuration on the H100's host, the default
-    # and raster.
-    layouts = [(True, 16, 0, 1, 1), (False, 0, 0, 1, 1)]
+    # wide, so the receivers at its edges take the clamped path); at N = 16, whose unrolled
+    # footprint compiles for ~50 s a configuration on the H100's host, the default and raster.
+    layouts = [(True, 16, 0), (False, 0, 0)]
     if size < 16:
-        layouts += [(True, 0, 0, 1, 1), (True, 8, 0, 1, 1), (False, 16, 0, 1, 1), (True, 0, 4, 1, 1),
-                    (False, 8, 2, 1, 1), (True, 8, 0, 2, 1), (False, 4, 0, 4, 2)]
+        layouts += [(True, 0, 0), (True, 8, 0), (False, 16, 0), (True, 0, 4), (False, 8, 2)]
     try:
-        tiles16 = {}
-        for skip, tile_x, vector, receivers, spread in layouts:
-            TK.PCF_TILE_X, TK.PCF_VECTOR, TK.PCF_RECEIVERS, TK.PCF_SPREAD = tile_x, vector, receivers, spread
+        for skip, tile_x, vector in layouts:
+            TK.PCF_TILE_X, TK.PCF_VECTOR = tile_x, vector
             got = pcf(sm32.cuda(), uvz32.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip, **opts)
             torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-6)
-            if receivers > 1:
-                assert torch.equal(got, tiles16[skip]), (skip, tile_x, receivers, spread)
-            elif tile_x == 16:
-                tiles16[skip] = got
     finally:
-        TK.PCF_TILE_X, TK.PCF_VECTOR, TK.PCF_RECEIVERS, TK.PCF_SPREAD = default_layout
+        TK.PCF_TILE_X, TK.PCF_VECTOR = default_layout
     # Every receiver's footprint inside the map (u, v in [0.3, 0.7]), so the programs take the
     # unclamped footprint (PCF_INSIDE): bit for bit the clamped path's sums, and the reference's.
     # Not at N = 16, which PCF_INSIDE leaves clamped (two unrolled footprints compile ~3x longer).

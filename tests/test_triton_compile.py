@@ -92,32 +92,19 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     assert _stack_bytes(compiled) <= 256
 
 
-def _pcf_compile(kernel, size, separable, tile_x, **layout):
-    """``kernel`` (pcf_fused or pcf_window) for an N = ``size`` filter of 0.5 weights with skipping
-    and a depth bias, as _pcf_recipe sets it, with the layout's own constants."""
-    ptr = "*fp32"
-    taps = tuple(tuple(0.5 for _ in range(size + 1)) for _ in range(size + 1))
-    factors = (0.0, *([0.5] * (size - 1)), 0.0)
-    return _compile(kernel, dict(SIZE=size, TAPS=taps, GX=factors, GY=factors, SEPARABLE=separable, INV_TOTAL=0.1,
-                                 HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2, BLOCK=TK.PCF_BLOCK,
-                                 TX=tile_x, ASM=True, **layout),
-                    {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
-                     "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
-
-
 @pytest.mark.parametrize("size, separable, tile_x, vector, inside", [(8, True, 0, 0, True), (5, False, 0, 0, True),
                                                                       (8, True, 8, 0, False), (8, True, 0, 4, False),
                                                                       (5, True, 8, 2, False), (8, True, 16, 0, True)])
 def test_pcf_kernels_compile(size, separable, tile_x, vector, inside):
     _, _, bounds_k, fused_k, _ = TK._kernels()
-    _compile(bounds_k, dict(BLOCK=TK.PCF_SKIP_BLOCK, PER_PROGRAM=32), {"map_ptr": "*fp32", "bounds_ptr": "*fp32"}, 4)
-    compiled = _pcf_compile(fused_k, size, separable, tile_x, VEC=vector, ROW_FENCE=TK.PCF_ROW_FENCE, INSIDE=inside)
-    assert _stack_bytes(compiled) <= 256
-
-
-@pytest.mark.parametrize("size, tile_x, receivers, spread", [(8, 8, 2, 1), (5, 4, 4, 2)])
-def test_pcf_window_compiles(size, tile_x, receivers, spread):
-    """pcf_window (PCF_RECEIVERS > 1) for sm_90: no more than a small stack (its window's loads
-    wait for each row's sum, so ptxas does not hoist them all)."""
-    compiled = _pcf_compile(TK._pcf_window_kernel(), size, True, tile_x, RX=receivers, SPREAD=spread)
+    ptr = "*fp32"
+    _compile(bounds_k, dict(BLOCK=TK.PCF_SKIP_BLOCK, PER_PROGRAM=32), {"map_ptr": ptr, "bounds_ptr": ptr}, 4)
+    taps = tuple(tuple(0.5 for _ in range(size + 1)) for _ in range(size + 1))
+    factors = (0.0, *([0.5] * (size - 1)), 0.0)
+    compiled = _compile(fused_k, dict(SIZE=size, TAPS=taps, GX=factors, GY=factors, SEPARABLE=separable, INV_TOTAL=0.1,
+                                      HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2, BLOCK=TK.PCF_BLOCK,
+                                      TX=tile_x, ASM=True, VEC=vector, ROW_FENCE=TK.PCF_ROW_FENCE,
+                                      INSIDE=inside),
+                        {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
+                         "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
     assert _stack_bytes(compiled) <= 256

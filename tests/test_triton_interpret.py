@@ -166,33 +166,24 @@ SCRIPT = textwrap.dedent('''
         want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
         torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
-        filtered, default_inside = {}, TK.PCF_INSIDE
-        default_layout = (TK.PCF_TILE_X, TK.PCF_VECTOR, TK.PCF_RECEIVERS, TK.PCF_SPREAD)
+        filtered, default_layout, default_inside = {}, (TK.PCF_TILE_X, TK.PCF_VECTOR), TK.PCF_INSIDE
         # Raster order and tiles (PCF_TILE_X), one load a texel and vector loads (PCF_VECTOR); the
         # map is 24 texels wide, so some receivers' footprints take the vector loads, and those at
         # the edges the clamped path. The last map is a view 25 wide from its second column:
-        # misaligned rows, every receiver on the clamped path. Receivers 2 and 4 a lane
-        # (PCF_RECEIVERS: pcf_window for the separable filters) equal pcf_fused's tiles bit for bit.
+        # misaligned rows, every receiver on the clamped path.
         odd = torch.zeros(2, 1, 20, 25)
         odd[..., 1:] = sm
-        tiles16 = {}
-        for skip, tile_x, vector, receivers, spread, shadow in [
-                (True, 16, 0, 1, 1, sm), (False, 16, 0, 1, 1, sm), (True, 0, 0, 1, 1, sm), (False, 0, 0, 1, 1, sm),
-                (True, 8, 0, 1, 1, sm), (False, 4, 0, 1, 1, sm), (True, 0, 4, 1, 1, sm), (False, 0, 2, 1, 1, sm),
-                (True, 8, 4, 1, 1, sm), (True, 0, 4, 1, 1, odd[..., 1:]), (True, 8, 0, 2, 1, sm),
-                (False, 4, 0, 4, 2, sm), (True, 1, 0, 2, 0, odd[..., 1:])]:
-            TK.PCF_TILE_X, TK.PCF_VECTOR, TK.PCF_RECEIVERS, TK.PCF_SPREAD = tile_x, vector, receivers, spread
+        for skip, tile_x, vector, shadow in [(True, 0, 0, sm), (False, 0, 0, sm), (True, 16, 0, sm), (True, 8, 0, sm),
+                                             (False, 4, 0, sm), (True, 0, 4, sm), (False, 0, 2, sm), (True, 8, 4, sm),
+                                             (True, 0, 4, odd[..., 1:])]:
+            TK.PCF_TILE_X, TK.PCF_VECTOR = tile_x, vector
             got, stats = pcf(shadow, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True,
                              **opts)
             assert got.shape == want.shape and float((got.double() - want)[defined].abs().max()) < 1e-6, \
                 (size, kernel, skip, tile_x, vector)
             assert float((got - torch_path).abs().max()) < 1e-6
             assert filtered.setdefault(skip, stats.filtered) == stats.filtered  # the layout filters the same receivers
-            if receivers > 1:
-                assert torch.equal(got, tiles16[skip]), (size, kernel, skip, tile_x, receivers, spread)
-            elif tile_x == 16:
-                tiles16[skip] = got
-        TK.PCF_TILE_X, TK.PCF_VECTOR, TK.PCF_RECEIVERS, TK.PCF_SPREAD = default_layout
+        TK.PCF_TILE_X, TK.PCF_VECTOR = default_layout
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         # Receivers whose footprints all lie inside the map (checked here as pcf_fused places them):
         # the program reads them unclamped (PCF_INSIDE), with the clamped path's sums bit for bit.
@@ -212,18 +203,6 @@ SCRIPT = textwrap.dedent('''
             assert torch.equal(got, pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts))
             assert float((got.double() - want_inner)[defined_inner].abs().max()) < 1e-6, (size, kernel, skip)
         TK.PCF_TILE_X, TK.PCF_INSIDE = default_layout[0], default_inside
-        # Receivers 2 a lane on inner receivers: lanes whose two footprints start within a texel
-        # of each other (some here) read one window, unclamped where no lane's window crosses the
-        # edge (none here), the others each its own footprint.
-        start = torch.stack([torch.floor(inner[:, k].double() * e - 0.5 - (size - 2) * 0.5)
-                             for k, e in ((0, sm.shape[-1]), (1, sm.shape[-2]))])
-        apart = (start[..., 0:8:2] - start[..., 1:8:2]).abs().amax(0)
-        assert bool((apart <= 1).any()) and bool((apart > 1).any())
-        TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD = 8, 2, 1
-        got = pcf(sm, inner, size=size, depth_bias=bias, method="triton", **opts)
-        TK.PCF_TILE_X, TK.PCF_RECEIVERS, TK.PCF_SPREAD = 16, 1, 1
-        assert torch.equal(got, pcf(sm, inner, size=size, depth_bias=bias, method="triton", **opts))
-        TK.PCF_TILE_X, TK.PCF_VECTOR, TK.PCF_RECEIVERS, TK.PCF_SPREAD = default_layout
         if size == 2:  # PCF split by batch too
             (whole, launched), (split, launched_split) = split_by_batch(
                 lambda: pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))

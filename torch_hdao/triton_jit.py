@@ -989,62 +989,6 @@ def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x
 
 
 @triton.jit
-def _receivers(uvz_ptr, bounds_ptr, bias64_ptr, b, y, x, m, HS, WS, su_b, su_c, su_y, su_x, blocks_y, blocks_x,
-               hi_offset, bias32, SIZE: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
-               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr):
-    # The receivers at (b, y, x) where m (tensors of any one shape): texel coordinates and the
-    # compare depth exactly as pcf() forms them (float64 positions, the rounded-up threshold),
-    # then the coarse lit / shadowed test. Returns the footprints' top-left texels, the bilinear
-    # fractions, the compare depths, the visibility known so far (NaN receivers 1; with SKIP the
-    # lit ones 1) and the receivers left to filter.
-    src = uvz_ptr + b * su_b + y * su_y + x * su_x
-    u = tl.load(src, mask=m, other=0.0).to(tl.float32)
-    v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
-    z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
-    nan_receiver = (u != u) | (v != v) | (z != z)
-    pu = u.to(tl.float64) * WS.to(tl.float64)
-    pu = tl.minimum(tl.maximum(tl.where(pu == pu, pu, 0.0), -16777216.0), WS.to(tl.float64) + 16777216.0)
-    pv = v.to(tl.float64) * HS.to(tl.float64)
-    pv = tl.minimum(tl.maximum(tl.where(pv == pv, pv, 0.0), -16777216.0), HS.to(tl.float64) + 16777216.0)
-    start_x = pu - 0.5 - (SIZE - 2) * 0.5  # texel positions clamped 2**24 past the edge, as pcf()
-    start_y = pv - 0.5 - (SIZE - 2) * 0.5
-    fbx = tl.floor(start_x)
-    fby = tl.floor(start_y)
-    fx = (start_x - fbx).to(tl.float32)
-    fy = (start_y - fby).to(tl.float32)
-    bx = fbx.to(tl.int32)
-    by = fby.to(tl.int32)
-    zc = z
-    if HAS_BIAS:  # _compare_depth: fl(z - bias), one ulp up where it rounded down
-        rounded = z - bias32
-        down = rounded.to(tl.float64) < z.to(tl.float64) - tl.load(bias64_ptr)
-        bits = rounded.to(tl.int32, bitcast=True)
-        up = tl.where(rounded == 0.0, 1, tl.where(bits >= 0, bits + 1, bits - 1)).to(tl.float32, bitcast=True)
-        zc = tl.where(down, up, rounded)
-    vis = tl.where(nan_receiver, 1.0, 0.0)
-    todo = m & ~nan_receiver
-    if SKIP:
-        # Bounds over the blocks that hold the (clamped) footprint: coarser than the footprint,
-        # so "lit" and "shadowed" are only claimed where the exact test would claim them.
-        x0 = tl.minimum(tl.maximum(bx, 0), WS - 1) // SKIP_BLOCK
-        x1 = tl.minimum(tl.maximum(bx + SIZE - 1, 0), WS - 1) // SKIP_BLOCK
-        y0 = tl.minimum(tl.maximum(by, 0), HS - 1) // SKIP_BLOCK
-        y1 = tl.minimum(tl.maximum(by + SIZE - 1, 0), HS - 1) // SKIP_BLOCK
-        lo = tl.full(zc.shape, float("inf"), tl.float32)
-        hi = tl.full(zc.shape, float("-inf"), tl.float32)
-        for j in tl.static_range(SKIP_SPAN):
-            for k in tl.static_range(SKIP_SPAN):
-                cell = (b * blocks_y + tl.minimum(y0 + j, y1)) * blocks_x + tl.minimum(x0 + k, x1)
-                lo = tl.minimum(lo, tl.load(bounds_ptr + cell, mask=todo, other=float("inf")))
-                hi = tl.maximum(hi, tl.load(bounds_ptr + hi_offset + cell, mask=todo, other=float("-inf")))
-        lit = (zc <= lo) & (zc > float("-inf"))
-        dark = zc > hi
-        vis = tl.where(todo & lit, 1.0, vis)
-        todo = todo & ~lit & ~dark
-    return bx, by, fx, fy, zc, vis, todo
-
-
-@triton.jit
 def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H, W, HS, WS,
               sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32,
               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
@@ -1077,10 +1021,51 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         y = (t // tiles_x) * (BLOCK // TX) + lane // TX
         x = (t % tiles_x) * TX + lane % TX
         m = (y < H) & (x < W)
-    bx, by, fx, fy, zc, vis, todo = _receivers(uvz_ptr, bounds_ptr, bias64_ptr, b, y, x, m, HS, WS, su_b, su_c,
-                                               su_y, su_x, blocks_y, blocks_x, hi_offset, bias32, SIZE, HAS_BIAS,
-                                               SKIP, SKIP_BLOCK, SKIP_SPAN)
+    src = uvz_ptr + b * su_b + y * su_y + x * su_x
+    u = tl.load(src, mask=m, other=0.0).to(tl.float32)
+    v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
+    z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
+    nan_receiver = (u != u) | (v != v) | (z != z)
+    pu = u.to(tl.float64) * WS.to(tl.float64)
+    pu = tl.minimum(tl.maximum(tl.where(pu == pu, pu, 0.0), -16777216.0), WS.to(tl.float64) + 16777216.0)
+    pv = v.to(tl.float64) * HS.to(tl.float64)
+    pv = tl.minimum(tl.maximum(tl.where(pv == pv, pv, 0.0), -16777216.0), HS.to(tl.float64) + 16777216.0)
+    start_x = pu - 0.5 - (SIZE - 2) * 0.5  # texel positions clamped 2**24 past the edge, as pcf()
+    start_y = pv - 0.5 - (SIZE - 2) * 0.5
+    fbx = tl.floor(start_x)
+    fby = tl.floor(start_y)
+    fx = (start_x - fbx).to(tl.float32)
+    fy = (start_y - fby).to(tl.float32)
+    bx = fbx.to(tl.int32)
+    by = fby.to(tl.int32)
+    zc = z
+    if HAS_BIAS:  # _compare_depth: fl(z - bias), one ulp up where it rounded down
+        rounded = z - bias32
+        down = rounded.to(tl.float64) < z.to(tl.float64) - tl.load(bias64_ptr)
+        bits = rounded.to(tl.int32, bitcast=True)
+        up = tl.where(rounded == 0.0, 1, tl.where(bits >= 0, bits + 1, bits - 1)).to(tl.float32, bitcast=True)
+        zc = tl.where(down, up, rounded)
+    vis = tl.where(nan_receiver, 1.0, 0.0)
+    todo = m & ~nan_receiver
     plane = b * sm_b
+    if SKIP:
+        # Bounds over the blocks that hold the (clamped) footprint: coarser than the footprint,
+        # so "lit" and "shadowed" are only claimed where the exact test would claim them.
+        x0 = tl.minimum(tl.maximum(bx, 0), WS - 1) // SKIP_BLOCK
+        x1 = tl.minimum(tl.maximum(bx + SIZE - 1, 0), WS - 1) // SKIP_BLOCK
+        y0 = tl.minimum(tl.maximum(by, 0), HS - 1) // SKIP_BLOCK
+        y1 = tl.minimum(tl.maximum(by + SIZE - 1, 0), HS - 1) // SKIP_BLOCK
+        lo = tl.full((BLOCK,), float("inf"), tl.float32)
+        hi = tl.full((BLOCK,), float("-inf"), tl.float32)
+        for j in tl.static_range(SKIP_SPAN):
+            for k in tl.static_range(SKIP_SPAN):
+                cell = (b * blocks_y + tl.minimum(y0 + j, y1)) * blocks_x + tl.minimum(x0 + k, x1)
+                lo = tl.minimum(lo, tl.load(bounds_ptr + cell, mask=todo, other=float("inf")))
+                hi = tl.maximum(hi, tl.load(bounds_ptr + hi_offset + cell, mask=todo, other=float("-inf")))
+        lit = (zc <= lo) & (zc > float("-inf"))
+        dark = zc > hi
+        vis = tl.where(todo & lit, 1.0, vis)
+        todo = todo & ~lit & ~dark
     if INSIDE:
         # Both counts in one block reduction (BLOCK < 2**16): receivers to filter, and those of
         # them whose footprint crosses the map's edge.
@@ -1128,114 +1113,3 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         vis = tl.where(todo, tl.where(inner, inner_acc, acc) * INV_TOTAL, vis)
     tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
     tl.store(count_ptr + tl.program_id(0), filtered)  # per program: no atomics on one address
-
-
-@triton.jit
-def _window(plane_ptr, reads, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, sx, sy, SIZE: tl.constexpr,
-            SPREAD: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr, ASM: tl.constexpr, CLAMPED: tl.constexpr,
-            ox=0, oy=0):
-    # pcf_window's (SIZE + SPREAD)^2 window, one load a lane and texel where `reads`, each texel
-    # compared with every receiver of the lane and added with its weight there (0 outside its
-    # footprint, which starts sx, sy texels into the window). CLAMPED: the window at (ox, oy) of
-    # the plane, clamp-to-edge; else plane_ptr is the window's corner (every lane's inside the
-    # map) and a texel is at a constant offset from its row, read by every lane without a mask.
-    # Each row's loads wait for the sum so far (a mask, or an address, that depends on it; the sum
-    # is never NaN): without that, ptxas issues the whole window's loads first and keeps their
-    # compares in predicates packed into registers (168 registers, 3 more instructions a compare).
-    acc = tl.zeros(zc.shape, dtype=tl.float32)
-    for j in tl.static_range(SIZE + SPREAD):
-        if CLAMPED:
-            row_ptr = plane_ptr + tl.minimum(tl.maximum(oy + j, 0), HS - 1) * sm_y
-        else:
-            row_ptr = plane_ptr + j * sm_y
-        if j > 0:
-            settled = tl.max(acc, axis=1)
-            if CLAMPED:
-                reads = reads & (settled == settled)
-            else:
-                row_ptr += (settled != settled).to(tl.int32)
-        row_sum = tl.zeros(zc.shape, dtype=tl.float32)
-        for i in tl.static_range(SIZE + SPREAD):
-            if CLAMPED:
-                tex = tl.load(row_ptr + tl.minimum(tl.maximum(ox + i, 0), WS - 1) * sm_x, mask=reads)
-            else:
-                tex = tl.load(row_ptr + i * sm_x)
-            row_sum = _add_if_lit(row_sum, zc, tex.to(tl.float32)[:, None],
-                                  _shifted_weight(gx0, fx, sx, i, SIZE, GX, SPREAD + 1), ASM)
-        acc += _shifted_weight(gy0, fy, sy, j, SIZE, GY, SPREAD + 1) * row_sum
-    return acc
-
-
-@triton.jit
-def pcf_window(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H, W, HS, WS,
-               sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32,
-               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
-               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
-               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr,
-               RX: tl.constexpr, SPREAD: tl.constexpr, ASM: tl.constexpr = False):
-    # pcf_fused for separable filters with RX neighbouring receivers of a row a lane. pcf_fused
-    # reads 64 texels a receiver at 8 x 8, one load each, and waits on those gathers in L1; here
-    # a lane reads the (N + SPREAD) x (N + SPREAD) window at the least footprint corner of its
-    # filtering receivers once, and every receiver whose footprint starts within SPREAD texels of
-    # that corner (at 1080p a camera pixel moves ~0.4 texel of a 2048 map: nearly all) takes
-    # each window texel with the weight of its own footprint column and row (_shifted_weight: 0
-    # outside its footprint). A receiver's lit weights are thus added in pcf_fused's order with
-    # zeros between, and its rows' sums likewise: the same sums bit for bit. The others (edges
-    # of depth) take pcf_fused's clamped footprint one receiver at a time. A program is a tile of
-    # BLOCK / TX rows of TX lanes, TX * RX receivers wide; the RX receivers of a lane are the
-    # inner axis of [BLOCK, RX] tensors, so the window's loads, on [BLOCK] addresses from the
-    # reduction over that axis, are one a lane.
-    tiles_x = tl.cdiv(W, TX * RX)
-    tiles = tiles_x * tl.cdiv(H, BLOCK // TX)
-    b = tl.program_id(0) // tiles
-    t = tl.program_id(0) % tiles
-    lane = tl.arange(0, BLOCK)[:, None]
-    column = tl.arange(0, RX)[None, :]
-    y = (t // tiles_x) * (BLOCK // TX) + lane // TX
-    x = (t % tiles_x) * (TX * RX) + (lane % TX) * RX + column
-    m = (y < H) & (x < W)
-    bx, by, fx, fy, zc, vis, todo = _receivers(uvz_ptr, bounds_ptr, bias64_ptr, b, y, x, m, HS, WS, su_b, su_c,
-                                               su_y, su_x, blocks_y, blocks_x, hi_offset, bias32, SIZE, HAS_BIAS,
-                                               SKIP, SKIP_BLOCK, SKIP_SPAN)
-    plane = b * sm_b
-    filtered = tl.sum(tl.sum(todo.to(tl.int32), axis=1), axis=0)
-    if filtered > 0:
-        gx0 = 1.0 - fx
-        gy0 = 1.0 - fy
-        ox = tl.min(tl.where(todo, bx, 2147483647), axis=1)
-        oy = tl.min(tl.where(todo, by, 2147483647), axis=1)
-        sx = bx - ox[:, None]
-        sy = by - oy[:, None]
-        near = todo & (sx <= SPREAD) & (sy <= SPREAD)
-        reads = tl.max(near.to(tl.int32), axis=1) > 0
-        ox = tl.where(reads, ox, 0)
-        oy = tl.where(reads, oy, 0)
-        # Lanes whose window crosses the map's edge clamp its texels; where none does, no lane
-        # clamps or masks (those not reading, their corner set to (0, 0) above, load the window
-        # there, inside the map since a reading lane's window is; their sums are dropped).
-        crossing = reads & ((ox < 0) | (ox > WS - SIZE - SPREAD) | (oy < 0) | (oy > HS - SIZE - SPREAD))
-        counts = tl.sum(reads.to(tl.int32) + (crossing.to(tl.int32) << 16), axis=0)
-        acc = tl.zeros(zc.shape, dtype=tl.float32)
-        if counts == (counts & 0xFFFF) and counts > 0:
-            acc = _window(map_ptr + plane + oy * sm_y + ox * sm_x, reads, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, sx,
-                          sy, SIZE, SPREAD, GX, GY, ASM, False)
-        elif counts > 0:
-            acc = _window(map_ptr + plane, reads, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, sx, sy, SIZE, SPREAD, GX,
-                          GY, ASM, True, ox, oy)
-        far = todo & ~near
-        if tl.sum(tl.sum(far.to(tl.int32), axis=1), axis=0) > 0:
-            for k in tl.static_range(RX):
-                # Receiver k of each lane, where it lies too far from its lane's corner.
-                mine = column == k
-                alone = tl.max((far & mine).to(tl.int32), axis=1) > 0
-                if tl.sum(alone.to(tl.int32), axis=0) > 0:
-                    kfx = tl.sum(tl.where(mine, fx, 0.0), axis=1)
-                    kfy = tl.sum(tl.where(mine, fy, 0.0), axis=1)
-                    own = _footprint(map_ptr + plane, tl.sum(tl.where(mine, bx, 0), axis=1),
-                                     tl.sum(tl.where(mine, by, 0), axis=1), HS, WS, sm_y, sm_x,
-                                     tl.max(tl.where(mine, zc, float("-inf")), axis=1), kfx, kfy, 1.0 - kfx,
-                                     1.0 - kfy, alone, SIZE, TAPS, GX, GY, True, BLOCK, ASM, True)
-                    acc = tl.where(far & mine, own[:, None], acc)
-        vis = tl.where(todo, acc * INV_TOTAL, vis)
-    tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
-    tl.store(count_ptr + tl.program_id(0), filtered)

@@ -63,13 +63,6 @@ def _kernels():
     return J.hdao_sources, J.hdao_ao, J.pcf_bounds, J.pcf_fused, J.hdao_rows
 
 
-@functools.lru_cache(maxsize=None)
-def _pcf_window_kernel():
-    from . import triton_jit as J
-
-    return J.pcf_window
-
-
 # Copies of the padded camera Z, shifted by 0..VECTOR-1 texels, so that every pair's loads are
 # aligned VECTOR-wide vector loads (see TRITON_NOTES.md); the scratch is VECTOR x sources x the
 # padded image. VECTOR is the tile kernel's; the row kernel's loads are scalar, so one copy serves
@@ -624,23 +617,13 @@ PCF_ROW_FENCE = 1
 # 1.6 on the dev machine but at 16 x 16 36 s instead of 10 (`scripts/compile_report.py --pcf
 # --pcf-size N [--pcf-inside N | --pcf-no-inside]`, empty cache; BENCHMARKS.md), hence the limit.
 PCF_INSIDE = 8
-# Separable filters in tiles (PCF_TILE_X > 0), without PCF_VECTOR: PCF_RECEIVERS (a power of two)
-# neighbouring receivers of a row a lane, which read one window of (N + PCF_SPREAD)^2 texels at
-# their least footprint corner (pcf_window) instead of N^2 texels each (1: pcf_fused); the same
-# sums bit for bit. At 8 x 8 and 2 receivers within 1 texel, 81 loads instead of 128; at 4 within
-# 2, 100 instead of 256. On gpu_targets' 1080p scene 1.7% (2, 1) and 4.5% (4, 2) of the filtered
-# receivers start farther from their lane's corner and read their own footprint after the window
-# (`scripts/pcf_loads.py`, TRITON_NOTES.md v14). Untimed on a GPU, hence 1.
-PCF_RECEIVERS = 1
-PCF_SPREAD = 1
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
 
 
 def pcf_layout() -> tuple:
-    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_SPREAD)."""
-    return (PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE, PCF_RECEIVERS,
-            PCF_SPREAD)
+    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE)."""
+    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE
 
 
 def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
@@ -692,7 +675,6 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
     recipe = _pcf_recipe(W, factors, depth_bias, skip, layout, interpreting())
     bounds_k, fused_k = recipe["kernels"]
     block, tile_x = recipe["fused_meta"]["BLOCK"], recipe["fused_meta"]["TX"]
-    receivers = recipe["fused_meta"].get("RX", 1)  # a lane's, along a row (pcf_window)
     b, _, h, w = uvz.shape
     hs, ws = shadow_map.shape[-2:]
     dtype, device = uvz.dtype, uvz.device
@@ -703,7 +685,7 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
     for b0 in range(0, b if h * w else 0, chunk):
         nb = min(chunk, b - b0)
         n = nb * h * w
-        programs = _cdiv(n, block) if tile_x == 0 else nb * _cdiv(w, tile_x * receivers) * _cdiv(h, block // tile_x)
+        programs = _cdiv(n, block) if tile_x == 0 else nb * _cdiv(w, tile_x) * _cdiv(h, block // tile_x)
         hi_offset = nb * blocks_y * blocks_x
         bounds_grid = (_cdiv(blocks_x, PCF_BOUNDS_ROW), blocks_y, nb)
         bounds_args = (hs, ws, shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3), blocks_y, blocks_x,
@@ -763,9 +745,8 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
     is (receivers a program, tile width or 0, warps, vector loads' width or 0, register cap or None,
     row fence or 0, the largest N with unclamped footprints inside the map or 0, used without vector
-    loads only, receivers a lane and their spread: pcf_window for separable filters in tiles without
-    vector loads where receivers > 1)."""
-    block, tile_x, warps, vector, maxnreg, row_fence, inside, receivers, spread = layout
+    loads only)."""
+    block, tile_x, warps, vector, maxnreg, row_fence, inside = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -783,11 +764,6 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
                       TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside and not vector,
                       num_warps=warps, enable_fp_fusion=True)
-    if receivers > 1 and factors is not None and tile_x > 0 and not vector:
-        fused_k = _pcf_window_kernel()
-        for name in ("VEC", "ROW_FENCE", "INSIDE"):
-            del fused_meta[name]
-        fused_meta.update(RX=receivers, SPREAD=spread)
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True)
