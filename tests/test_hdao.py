@@ -484,6 +484,29 @@ def test_too_near_texels_drop_blocks_between_nearer_slabs(monkeypatch):
     assert blocks[True] == 8 < blocks[False]  # the groove's column of blocks, then the wall's too
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_last_of_is_indexing_the_last_dimension(fresh_seed, dtype):
+    """_last_of(x, pick), which the skipping stages use to pick squares out of their turned
+    copies, against ``x[..., pick]``: indices (repeated and out of order) and bool masks (none,
+    some, all), on a contiguous copy (its index_select path) and a permuted one (indexing);
+    always a new tensor, ``x`` untouched."""
+    g = torch.Generator().manual_seed(fresh_seed)
+    x = torch.randn(6, 5, 11, generator=g, dtype=dtype)
+    x[0, 0, 3] = math.nan
+    before = x.clone()
+    masks = [torch.zeros(11, dtype=torch.bool), torch.rand(11, generator=g) < 0.5, torch.ones(11, dtype=torch.bool)]
+    indices = [torch.randint(0, 11, (7,), generator=g), torch.tensor([10, 0, 3, 3]), torch.arange(11)]
+    for source in (x, x.permute(1, 0, 2)):
+        for pick in masks + indices:
+            got = S._last_of(source, pick)
+            want = source[..., pick]
+            assert got.shape == want.shape and got.dtype == dtype
+            assert torch.equal(got.nan_to_num(nan=7.0), want.nan_to_num(nan=7.0))
+            if got.numel():
+                assert got.data_ptr() != source.data_ptr()
+    assert torch.equal(x.nan_to_num(nan=7.0), before.nan_to_num(nan=7.0))
+
+
 def test_block_test_is_its_definition(fresh_seed):
     """The block test's pixel bound against its definition, location by location over all 20 gather
     locations: a pixel passes exactly when fl(c - m) > accept for the least over the locations of
