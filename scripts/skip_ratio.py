@@ -47,27 +47,25 @@ def main():
     ap.add_argument("--ab", default="", help="NAME=V1,V2,...: settings of the hdao_skip constant NAME (numbers), "
                                              "alternated as --whole-from's (which it replaces)")
     args = ap.parse_args()
-    model = S._whole_tile_from
+    # Either way one hdao_skip name is set to each setting's value in turn, then given back.
     if args.ab:
         constant, values = args.ab.split("=")
         original = getattr(S, constant)
         settings = [type(original)(float(v)) for v in values.split(",")]
-
-        def apply(setting):
-            setattr(S, constant, setting)
-
-        def restore():
-            setattr(S, constant, original)
+        value_of = (lambda setting: setting)
         label_of = (lambda setting: f" {constant}={setting}")
     else:
+        constant, original = "_whole_tile_from", S._whole_tile_from
         settings = [int(v) for v in args.whole_from.split(",")]
-
-        def apply(setting):
-            S._whole_tile_from = model if setting == 0 else (lambda reach, tile, block: setting)
-
-        def restore():
-            S._whole_tile_from = model
+        value_of = (lambda setting: original if setting == 0 else (lambda reach, tile, block: setting))
         label_of = (lambda setting: "" if settings == [0] else f" whole from {setting or 'model'}")
+
+    def apply(setting):
+        setattr(S, constant, value_of(setting))
+
+    def restore():
+        setattr(S, constant, original)
+
     n = args.calls
     device = torch.device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)

@@ -11,6 +11,7 @@ and how much occludes (session 32).
 import argparse
 import collections
 import functools
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -88,9 +89,10 @@ def bounds(args):
     """The block test's and the pair test's bounds (``hdao_skip._near_test``, ``_least_of_maxima``
     over the distinct pairs) on the whole image's camera Z against the valley sums, depth only."""
     h, w = map(int, args.shape.split("x"))
-    pairs = valley_pairs(4, default_kernel_scale(h, w))
-    reach, accept, reject = pairs.reach, torch.tensor(0.00312), torch.tensor(0.43)
-    z = camera_z(SCENES[args.scene](h, w).float(), 0.1, 1000.0)[0, 0]  # hdao's defaults
+    defaults = {k: p.default for k, p in inspect.signature(hdao).parameters.items()}  # hdao's own
+    pairs = valley_pairs(defaults["rings"], default_kernel_scale(h, w))
+    reach, accept, reject = pairs.reach, torch.tensor(defaults["accept_radius"]), torch.tensor(defaults["reject_radius"])
+    z = camera_z(SCENES[args.scene](h, w).float(), defaults["near"], defaults["far"])[0, 0]
     texels = E.pad_edge(z[None], reach, reach, reach, reach)[0][..., None]  # (H + 2 reach, W + 2 reach, 1)
     centre = texels[reach : reach + h, reach : reach + w]
     quads = S._near_test(texels, S._quad_minima(texels), pairs, reach, accept, (h, w))
