@@ -4,7 +4,7 @@ engine, each kernel's time (torch.profiler), the call (synchronised), back-to-ba
 call as a CUDA graph, at 1920x1080 ring 4.
 
     git archive REV torch_hdao | tar -x -C DIR && mv DIR/torch_hdao DIR/torch_hdao_old
-    python scripts/tree_ab.py --old DIR [--rounds 2]
+    python scripts/tree_ab.py --old DIR [--rounds 2] [--only normals]
 """
 
 import argparse
@@ -27,6 +27,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--old", required=True, help="the folder holding torch_hdao_old")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--only", default="", help="only the cases whose name holds this text (e.g. normals)")
     args = ap.parse_args()
     sys.path.insert(0, args.old)
     old = importlib.import_module("torch_hdao_old").hdao
@@ -40,6 +41,7 @@ def main():
              ("normals b1 skip=True", d1, n1, True), ("normals b1 skip=False", d1, n1, False),
              ("noise tiles b1 skip=True", noise, None, True), ("noise tiles b1 skip=False", noise, None, False),
              ("depth b8 skip=True", d8, None, True)]
+    cases = [case for case in cases if args.only in case[0]]
     for name, d, n, skip in cases:
         want = hdao(d, normals=n, near=s.near, far=s.far, engine="shift", skip=False)
         for tree, op in (("new", hdao), ("old", old)):
