@@ -46,8 +46,11 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # the row itself (CARRY): two texels' camera Z a texel (below, below right) and the row right
     # of the first, instead of the row's own and three more. Depth only: on the H200 (session 30,
     # scripts/tree_ab.py) it took hdao_sources from 17.0 to 14.1 us, but with normals from 52.1
-    # to 53.6-54.0 (why is not known: that call's Nsight Compute run ran out of time).
-    CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1
+    # to 53.6-54.0. Session 34 carried the normals too (4703938, reverted): 10% fewer instructions
+    # issued, no faster (H200: 52.0-52.3 -> 53.1-53.2 us, Nsight Compute 59.7 either way); the
+    # kernel with normals waits on its 28-32 loads a texel (L1TEX scoreboard stalls, 7.5 -> 9.3 of
+    # 12.7 -> 14.2 cycles an instruction), not on issue; the carry leaves fewer loads in flight.
+    CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1 and SOURCES == 1
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
     if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
@@ -67,9 +70,6 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
         py = tl.program_id(1) * BY + tl.arange(0, RB)[:, None] - SHIFT
         z_c = _padded_z(db, py, px, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
         z_cr = _padded_z(db, py, px + 1, H, W, sd_y, sd_x, R, near_far, span, near, CONVENTION)
-        if SOURCES == 2:  # and their normals' z components
-            n_c = _padded_texel(n_z, py, px, H, W, sn_y, sn_x, R)
-            n_cr = _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R)
     for r0 in range(0, BY, RB):
         py = tl.program_id(1) * BY + r0 + tl.arange(0, RB)[:, None] - SHIFT
         m = (py >= 0) & (py < HP) & (px >= 0) & (px < WP)
@@ -96,11 +96,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                                    REJECT_PAIRS)
                     tl.store(out_ptr + factor_offset + b * plane + py * WP + px, f, mask=m)
             if SOURCES == 2:
-                if CARRY:
-                    n_own = n_c
-                else:
-                    n_own = tl.load(n_z + y * sn_y + x * sn_x).to(tl.float32)
-                zn = z + n_own * normal_scale
+                zn = z + tl.load(n_z + y * sn_y + x * sn_x).to(tl.float32) * normal_scale
                 tl.store(dst + source_stride, _stored(zn, KEYS), mask=m)
                 if QSCALE != 0.0:
                     nz1 = tl.load(normal_ptr + b * sn_b + 2 * sn_c + y1 * sn_y + x * sn_x).to(tl.float32)
@@ -120,20 +116,12 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                     quads = out_ptr + quads_offset + b * plane + py * WP + px
                     tl.store(quads, _quad_minimum(z, z_r, z_b, z_br), mask=m)
                     if SOURCES == 2:
-                        if CARRY:
-                            n_r = n_cr
-                        else:
-                            n_r = _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R)
-                        n_b = _padded_texel(n_z, py + 1, px, H, W, sn_y, sn_x, R)
-                        n_br = _padded_texel(n_z, py + 1, px + 1, H, W, sn_y, sn_x, R)
-                        zn_r = z_r + n_r * normal_scale
-                        zn_b = z_b + n_b * normal_scale
-                        zn_br = z_br + n_br * normal_scale
+                        zn_r = z_r + _padded_texel(n_z, py, px + 1, H, W, sn_y, sn_x, R) * normal_scale
+                        zn_b = z_b + _padded_texel(n_z, py + 1, px, H, W, sn_y, sn_x, R) * normal_scale
+                        zn_br = z_br + _padded_texel(n_z, py + 1, px + 1, H, W, sn_y, sn_x, R) * normal_scale
                         tl.store(quads + copy_stride, _quad_minimum(zn, zn_r, zn_b, zn_br), mask=m)
                     if CARRY:  # the next row's own texels
                         z_c, z_cr = z_b, z_br
-                        if SOURCES == 2:
-                            n_c, n_cr = n_b, n_br
     if write_bounds != 0:
         _write_bounds(bounds, lo, hi, BX, NSY, NSX, KEYS)
         if SOURCES == 2:
