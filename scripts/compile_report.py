@@ -39,7 +39,8 @@ def main():
     ap.add_argument("--normals", action="store_true", help="two sources and the early-rejection test")
     ap.add_argument("--warps", type=int, default=TK.HDAO_ROWS_WARPS)
     ap.add_argument("--maxnreg", type=int, default=None,
-                    help="register cap (default: the module's, HDAO_MAXNREG or with --pcf PCF_MAXNREG; 0: none)")
+                    help="register cap (default: the module's, HDAO_MAXNREG, with --sources HDAO_SOURCES_MAXNREG, "
+                         "with --pcf PCF_MAXNREG; 0: none)")
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--keys", action="store_true", help="the valley test on order keys (HDAO_KEYS)")
     ap.add_argument("--reduced", action="store_true", help="precision='reduced': the packed 16-bit valley test")
@@ -69,7 +70,7 @@ def main():
         0 if args.pcf_no_inside else args.pcf_inside
     TK.HDAO_SOURCES_ROWS = args.sources_rows
     if args.maxnreg is not None:
-        TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
+        TK.HDAO_MAXNREG = TK.PCF_MAXNREG = TK.HDAO_SOURCES_MAXNREG = args.maxnreg or None
     if args.pcf:
         kernel, constexprs, types, divisible, options = pcf_kernel(args.pcf_size)
     else:

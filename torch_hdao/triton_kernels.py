@@ -273,6 +273,11 @@ HDAO_ADDMAX = True
 # shared stores, 11 barriers) and 188 registers and 2368 instructions with normals; it ran 18.1
 # and 116.0 us on the H100 (session 15), against 5.0 us without the bounds.
 HDAO_SOURCES_ROWS = 1
+# A register cap for hdao_sources (None: ptxas decides). With normals it waits on its loads
+# (Nsight Compute, session 34: L1TEX stalls 7.5 of 12.7 cycles an instruction) at 56 registers,
+# 36 warps an SM; a cap gives more warps to hide them, with spills of loop-invariant addresses
+# (Triton 3.6.0 for sm_90: 48 registers 40 bytes of stack, 40 72, 32 104).
+HDAO_SOURCES_MAXNREG: int | None = None
 # With skipping, hdao_sources also writes each 2 x 2 quad's least key, and hdao_rows runs a
 # source's pairs on a tile only where some pixel's gather locations have a main and a twin quad
 # whose least keys are both at most its threshold's (exact: every other pixel's sum is 0). A
@@ -289,13 +294,13 @@ def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
     block bounds, rejection factors from hdao_sources, the fused add-max of the key test,
-    hdao_sources' rows a step, the quad-minima test)."""
+    hdao_sources' rows a step, the quad-minima test, hdao_sources' register cap)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
         HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
-        HDAO_QUAD_MINIMA and rows and vector == 1
+        HDAO_QUAD_MINIMA and rows and vector == 1, HDAO_SOURCES_MAXNREG
 
 
 @functools.lru_cache(maxsize=64)
@@ -306,9 +311,10 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     the scalar arguments, the compile-time constants, the batch chunks with their two launches
     prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
-    factors, add-max, hdao_sources' rows a step, quad minima); ``qscale`` is the reduced test's ``2**k``
+    factors, add-max, hdao_sources' rows a step, quad minima, hdao_sources' register cap); ``qscale`` is the reduced test's ``2**k``
     (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads = build
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, \
+        sources_maxnreg = build
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -344,6 +350,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
                         REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
                         num_warps=4, enable_fp_fusion=False)
+    if sources_maxnreg:
+        sources_meta["maxnreg"] = sources_maxnreg
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
