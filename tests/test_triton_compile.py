@@ -71,7 +71,8 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
                                         PER_BATCH=False, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift,
                                         FACTORS=factors, REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale,
                                         RB=TK.HDAO_SOURCES_ROWS, QUAD_MINIMA=quads and skip),
-                        {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
+                        {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4,
+                        maxnreg=TK.HDAO_SOURCES_MAXNREG)  # (None by default)
     assert _stack_bytes(compiled) <= 256
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)
