@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Session 34's device call (carry `.whl` and `.ab`): hdao_sources' row carry with normals (the
-# normals' z components of the row below carried to the next row, as depth only had since v13b)
-# against the tree before it, in one process (scripts/tree_ab.py, whose first stage checks both
-# trees against the shift engine), then the GPU tests of the HDAO kernels with normals, then
-# Nsight Compute on the new hdao_sources with normals. Limits: AB_S, TESTS_S, NCU_S (each >= 1).
+# Session 34's device call (carry `.whl` and `.ab`), run at 4703938 (v15): hdao_sources' row
+# carry with normals (the normals' z components of the row below carried to the next row, as v13
+# did and v13b kept for depth only) against the tree before it, 88be74a's, in one process
+# (scripts/tree_ab.py, whose first stage checks both trees against the shift engine), then the
+# GPU tests of the HDAO kernels with normals, then Nsight Compute on the new hdao_sources with
+# normals. Limits: AB_S, TESTS_S, NCU_S (each >= 1).
 #   rm -rf .ab && mkdir .ab && git archive 88be74a torch_hdao | tar -x -C .ab && mv .ab/torch_hdao .ab/torch_hdao_old
 set -u
 . "$(dirname "$0")/gpu_env.sh"

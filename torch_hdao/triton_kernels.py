@@ -311,8 +311,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     the scalar arguments, the compile-time constants, the batch chunks with their two launches
     prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
-    factors, add-max, hdao_sources' rows a step, quad minima, hdao_sources' register cap); ``qscale`` is the reduced test's ``2**k``
-    (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
+    factors, add-max, hdao_sources' rows a step, quad minima, hdao_sources' register cap);
+    ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
     layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, \
         sources_maxnreg = build
     if qscale and (layout != "rows" or vector != 1):
