@@ -14,6 +14,14 @@ gpu_test_results() {
     "$1" | sort | head -40
 }
 
+# The GPU tests whose names match $2 (pytest -k), within $1 seconds (interrupted, so pytest still
+# reports what finished), on ${WORKERS:-14} workers, logged to $OUT/gpu_tests.txt; then their results.
+run_gpu_tests() {
+  timeout -s INT "$1" python3 -m pytest -v -n ${WORKERS:-14} -m gpu tests/test_gpu.py -p no:cacheprovider \
+    -k "$2" --durations=0 > "$OUT/gpu_tests.txt" 2>&1
+  gpu_test_results "$OUT/gpu_tests.txt"
+}
+
 # Nsight Compute on the third launch of kernel $1 in `scripts/ncu_call.py $2 --skip`, within $3
 # seconds, into $4 (appended), with the lines that matter printed.
 ncu_profile() {

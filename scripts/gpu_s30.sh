@@ -19,8 +19,6 @@ date -u | tee -a "$OUT/gpu.txt"
 timeout ${AB_S:-200} python3 scripts/tree_ab.py --old .ab > "$OUT/tree_ab.txt" 2>&1
 grep -v '^{"device' "$OUT/tree_ab.txt" | grep normals | cut -c1-330
 date -u | tee -a "$OUT/gpu.txt"
-timeout -s INT ${TESTS_S:-100} python3 -m pytest -v -n ${WORKERS:-14} -m gpu tests/test_gpu.py -p no:cacheprovider \
-  -k "pcf_triton_matches_reference or triton_equals_shift" --durations=0 > "$OUT/gpu_tests.txt" 2>&1
-gpu_test_results "$OUT/gpu_tests.txt"
+run_gpu_tests ${TESTS_S:-100} "pcf_triton_matches_reference or triton_equals_shift"
 date -u | tee -a "$OUT/gpu.txt"
 ncu_profile hdao_sources normals ${NCU_S:-60} "$OUT/ncu_sources_normals.txt"

@@ -14,8 +14,6 @@ date -u | tee -a "$OUT/gpu.txt"
 timeout ${AB_S:-240} python3 scripts/tree_ab.py --old .ab --only normals --rounds 3 > "$OUT/tree_ab.txt" 2>&1
 grep -v '^{"device' "$OUT/tree_ab.txt" | grep -E "equal|normals|Error|error" | cut -c1-330
 date -u | tee -a "$OUT/gpu.txt"
-timeout -s INT ${TESTS_S:-150} python3 -m pytest -v -n ${WORKERS:-14} -m gpu tests/test_gpu.py -p no:cacheprovider \
-  -k "triton_equals_shift or kernel_scale_and_auto" --durations=0 > "$OUT/gpu_tests.txt" 2>&1
-gpu_test_results "$OUT/gpu_tests.txt"
+run_gpu_tests ${TESTS_S:-150} "triton_equals_shift or kernel_scale_and_auto"
 date -u | tee -a "$OUT/gpu.txt"
 ncu_profile hdao_sources normals ${NCU_S:-60} "$OUT/ncu_sources_normals.txt"
