@@ -320,3 +320,42 @@ def test_sources_planes_and_skipped_tiles_under_the_interpreter():
     r = subprocess.run([sys.executable, "-c", QUADS_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
                        timeout=1800)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+
+
+LATE_SCRIPT = textwrap.dedent('''
+    import torch
+    from torch_hdao import hdao
+    from torch_hdao import triton_kernels as TK
+
+    # Noise in camera Z (valleys everywhere: the quads pass in every tile), normals constant
+    # over the left 64 columns (the early rejection rejects every pixel left of column 55: each
+    # of its four dots is 1) and random elsewhere, with a ramp in between.
+    g = torch.Generator().manual_seed(11)
+    z = 1.0 + 0.2 * torch.rand(1, 1, 72, 136, generator=g)
+    nrm = torch.nn.functional.normalize(torch.randn(1, 3, 72, 136, generator=g), dim=1)
+    nrm[..., :64] = torch.tensor([0.0, 0.0, 1.0])[:, None, None]
+    nrm[..., 64:72] = torch.nn.functional.normalize(nrm[..., 64:72] + torch.tensor([0.0, 0.0, 3.0])[:, None, None], dim=1)
+    opts = dict(normals=nrm, convention="linear")
+    want = hdao(z, engine="shift", skip=False, **opts)
+    assert bool((want[..., :52] == 1).all()) and bool((want[..., 72:] < 1).any())
+    runs = {}
+    for factors, skip in ((True, True), ("late", True), ("late", False)):
+        TK.HDAO_FACTORS = factors
+        got, stats = hdao(z, engine="triton", skip=skip, return_stats=True, **opts)
+        assert torch.equal(got, want), (factors, skip)
+        runs[factors, skip] = stats.tiles_computed
+    # The rejected tiles are skipped whichever way the factors come, the rest run.
+    assert runs[True, True] == runs["late", True] < runs["late", False] == 15, runs
+    print("ok")
+''')
+
+
+def test_late_factors_under_the_interpreter():
+    """HDAO_FACTORS = "late" (hdao_rows computes the early-rejection factors and tests them after
+    the quads test): the shift engine's output, and the same tiles skipped as with the factors
+    from hdao_sources, on a scene whose flat-normal tiles the early rejection drops whole."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    r = subprocess.run([sys.executable, "-c", LATE_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=1800)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]

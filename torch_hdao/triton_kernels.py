@@ -262,7 +262,12 @@ HDAO_BOUNDS = True
 # into the scratch for hdao_rows to load (True), or by hdao_rows itself, twice with skipping: for the
 # tile test and for the epilogue (False; kept alive across the pair loop they slowed its compile).
 # The same operations in the same order either way.
-HDAO_FACTORS = True
+# "late" (session 34, untimed): hdao_rows computes them, and with skipping tests them after the
+# quads test, at the first source whose quads pass (hdao_rows' LATE): only tiles whose pairs may
+# run pay for the factors, twice (test and epilogue), and hdao_sources none (with normals its
+# factors are ~27 us of its 52 on the H200; the quads leave 0.14 of the built-in scene's tiles).
+# Without quads (skip=False, precision="reduced") "late" is False.
+HDAO_FACTORS: bool | str = True
 # The key test's twin subtraction and max as one VIADDMNMX.U32 (sm_90): four instructions a pair
 # and pixel instead of five, the same integer arithmetic (session 8; SASS checked here, untimed).
 HDAO_ADDMAX = True
@@ -299,7 +304,7 @@ def build_settings() -> tuple:
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
-        HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
+        HDAO_BOUNDS and rows, HDAO_FACTORS if rows else False, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
         HDAO_QUAD_MINIMA and rows and vector == 1, HDAO_SOURCES_MAXNREG
 
 
@@ -335,7 +340,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     # grid starts `shift` texels before the padded map (_bounds_layout).
     shift, nsy, nsx = _bounds_grid(plan) if bounds else (0, 1, 1)
     bounds_image = 2 * nsy * nsx if bounds else 0
-    factors = factors and normal_rejection  # then a plane of factors follows the bounds
+    late = factors == "late" and normal_rejection  # hdao_rows' LATE: computed there, tested after the quads
+    factors = factors is True and normal_rejection  # then a plane of factors follows the bounds
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
     # The reduced test's packed keys (one plane per source), then the quad minima (one plane per
@@ -359,6 +365,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
                        BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
                        ADDMAX=addmax, QUADS=plan["quads"] if quads else None, QUADS_FIRST=plan["quads_first"],
+                       LATE=bool(late and quads),
                        num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
