@@ -686,20 +686,8 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         for source in range(SOURCES):
             base = src_ptr + b * plane + source * source_stride
             centre = base + CENTRE[1] * copy_stride + row + CENTRE[0]
-            al0, rh0, ok0 = _thresholds(_loaded(tl.load(centre), KEYS), accept, reject, accept_hi, accept_lo,
-                                        reject_hi, reject_lo)
-            al1, rh1, ok1 = _thresholds(_loaded(tl.load(centre + WP), KEYS), accept, reject, accept_hi, accept_lo,
-                                        reject_hi, reject_lo)
-            al2, rh2, ok2 = _thresholds(_loaded(tl.load(centre + 2 * WP), KEYS), accept, reject, accept_hi,
-                                        accept_lo, reject_hi, reject_lo)
-            al3, rh3, ok3 = _thresholds(_loaded(tl.load(centre + 3 * WP), KEYS), accept, reject, accept_hi,
-                                        accept_lo, reject_hi, reject_lo)
-            if tl.max((~(ok0 & ok1 & ok2 & ok3)).to(tl.int32)) > 0:  # rare: extreme or tiny camera Z
-                steps = 33 + tl.minimum(tile, 0)  # 33, opaque to the compiler
-                al0, rh0 = _search(_loaded(tl.load(centre), KEYS), al0, rh0, ok0, accept, reject, steps)
-                al1, rh1 = _search(_loaded(tl.load(centre + WP), KEYS), al1, rh1, ok1, accept, reject, steps)
-                al2, rh2 = _search(_loaded(tl.load(centre + 2 * WP), KEYS), al2, rh2, ok2, accept, reject, steps)
-                al3, rh3 = _search(_loaded(tl.load(centre + 3 * WP), KEYS), al3, rh3, ok3, accept, reject, steps)
+            al0, rh0, al1, rh1, al2, rh2, al3, rh3 = _tile_thresholds(centre, tile, accept, reject, accept_hi,
+                                                                      accept_lo, reject_hi, reject_lo, WP, KEYS)
             if QSCALE != 0.0:
                 n01, c01 = _packed_interval(al0, rh0, _loaded(tl.load(centre), KEYS), al1, rh1,
                                             _loaded(tl.load(centre + WP), KEYS), QSCALE)
@@ -815,8 +803,7 @@ def _any_accepted(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS
 def _tile_thresholds(centre, tile, accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, WP: tl.constexpr,
                      KEYS: tl.constexpr):
     # The thresholds (_thresholds, with _search where the candidates fail) of a thread's four
-    # pixel rows from their camera Z at `centre`, as hdao_rows' pair code makes them (written out
-    # there: called there, the helper cost the default normals kernel 24 bytes of stack).
+    # pixel rows from their camera Z at `centre`: hdao_rows' pair code and its LATE pre-pass.
     al0, rh0, ok0 = _thresholds(_loaded(tl.load(centre), KEYS), accept, reject, accept_hi, accept_lo, reject_hi,
                                 reject_lo)
     al1, rh1, ok1 = _thresholds(_loaded(tl.load(centre + WP), KEYS), accept, reject, accept_hi, accept_lo, reject_hi,
