@@ -631,11 +631,12 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     # QUADS (with skipping; None: off): the gather locations' (main, twin) quad offsets, the
     # first QUADS_FIRST of them ring 1's; a source's pairs run only where a pixel of the tile may
     # hold one of its valleys by the quads' least keys (_quads_may_hold_valley), and the tile's
-    # flag says whether any source's did. LATE (with QUADS and REJECT): the tile test's early
-    # rejection (a tile none of whose pixels it accepts is done) runs after the quads test of
-    # every source (which the pair code then repeats), and only where one passes, instead of
-    # first on every tile: with the factors computed here (FACTORS False) only tiles whose pairs
-    # may run pay for them. The flags and the output are the same either way.
+    # flag says whether any source's did. LATE (only with QUADS, REJECT and the exact test, as
+    # the launch sets it): the tile test's early rejection (a tile none of whose pixels it
+    # accepts is done) runs after the quads test of every source (which the pair code then
+    # repeats), and only where one passes, instead of first on every tile: with the factors
+    # computed here (FACTORS False) only tiles whose pairs may run pay for them. The flags and
+    # the output are the same either way.
     tile = tl.program_id(0)
     b = tile // tiles_per_image
     t = tile % tiles_per_image
@@ -646,8 +647,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     go = tile >= 0
     nb = normal_ptr + b * sn_b
     fb = src_ptr + factor_offset + b * plane  # this image's factors (FACTORS)
-    late: tl.constexpr = LATE and REJECT and QUADS is not None and QSCALE == 0.0
-    if REJECT and not late:
+    if REJECT and not LATE:
         if skip_tiles != 0:  # the valleys count only where f > 0.5: a tile with no such pixel is done
             go = _any_accepted(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
     if skip_tiles != 0:
@@ -658,7 +658,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         else:  # hdao_sources' block bounds
             go = go & _bounds_may_hold_valley(src_ptr + bounds_offset, bounds_source, b, t // tiles_x, t % tiles_x,
                                               accept, reject, SOURCES, T, BOUNDS, KEYS, QSCALE)
-    if late:
+    if LATE:
         if skip_tiles != 0:
             if go:  # the quads test first, each source's (its pairs run only where it passes, below)
                 quads_pass = tile < 0

@@ -262,11 +262,11 @@ HDAO_BOUNDS = True
 # into the scratch for hdao_rows to load (True), or by hdao_rows itself, twice with skipping: for the
 # tile test and for the epilogue (False; kept alive across the pair loop they slowed its compile).
 # The same operations in the same order either way.
-# "late" (session 34, untimed): hdao_rows computes them, and with skipping tests them after the
-# quads test, at the first source whose quads pass (hdao_rows' LATE): only tiles whose pairs may
-# run pay for the factors, twice (test and epilogue), and hdao_sources none (with normals its
-# factors are ~27 us of its 52 on the H200; the quads leave 0.14 of the built-in scene's tiles).
-# Without quads (skip=False, precision="reduced") "late" is False.
+# "late" (session 34, off, untimed): hdao_rows computes them and, with skipping, tests them only
+# where a pre-pass over the sources' quads test passes (hdao_rows' LATE): only tiles whose pairs
+# may run pay for the factors, twice (test and epilogue), and hdao_sources computes none (with
+# normals its factors are ~27 us of its 52 on the H200; the quads leave 0.14 of the built-in
+# scene's tiles). Without the quads (precision="reduced") "late" is False.
 HDAO_FACTORS: bool | str = True
 # The key test's twin subtraction and max as one VIADDMNMX.U32 (sm_90): four instructions a pair
 # and pixel instead of five, the same integer arithmetic (session 8; SASS checked here, untimed).
@@ -365,7 +365,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
                        BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
                        ADDMAX=addmax, QUADS=plan["quads"] if quads else None, QUADS_FIRST=plan["quads_first"],
-                       LATE=bool(late and quads),
+                       LATE=bool(late and quads),  # (quads: the exact test; late: with the rejection)
                        num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
