@@ -65,7 +65,7 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     # The block bounds of the row kernel's tile test, as _hdao_recipe lays them out.
     bounds = layout == "rows" and TK.HDAO_BOUNDS
     shift, nsy, nsx = TK._bounds_grid(plan) if bounds else (0, 1, 1)
-    factors = layout == "rows" and TK.HDAO_FACTORS and reject  # the rejection factors from hdao_sources
+    factors = layout == "rows" and TK.HDAO_FACTORS is True and reject  # the rejection factors from hdao_sources
     quads = layout == "rows" and TK.HDAO_QUAD_MINIMA and not qscale  # the quad-minima test (exact test only)
     compiled = _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources,
                                         PER_BATCH=False, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift,
@@ -81,7 +81,7 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
                                                  BOUNDS=TK._bounds_layout(plan, 32) if bounds else None,
                                                  FACTORS=factors, QSCALE=qscale, ADDMAX=TK.HDAO_ADDMAX,
                                                  QUADS=plan["quads"] if quads else None,
-                                                 QUADS_FIRST=plan["quads_first"]), \
+                                                 QUADS_FIRST=plan["quads_first"], LATE=False), \
             TK.HDAO_ROWS_WARPS
         maxnreg = TK.HDAO_MAXNREG  # the row kernel's register cap, as _hdao_recipe passes it
     else:
