@@ -265,8 +265,9 @@ HDAO_BOUNDS = True
 # "late" (session 34, off, untimed): hdao_rows computes them and, with skipping, tests them only
 # where a pre-pass over the sources' quads test passes (hdao_rows' LATE): only tiles whose pairs
 # may run pay for the factors, twice (test and epilogue), and hdao_sources computes none (with
-# normals its factors are ~27 us of its 52 on the H200; the quads leave 0.14 of the built-in
-# scene's tiles). Without the quads (precision="reduced") "late" is False.
+# normals its factors are, by an unmeasured estimate, ~27 us of its 52 on the H200; the quads
+# leave 0.14 of the built-in scene's tiles). Without the quads (precision="reduced") "late" is
+# False.
 HDAO_FACTORS: bool | str = True
 # The key test's twin subtraction and max as one VIADDMNMX.U32 (sm_90): four instructions a pair
 # and pixel instead of five, the same integer arithmetic (session 8; SASS checked here, untimed).
