@@ -359,3 +359,70 @@ def test_late_factors_under_the_interpreter():
     r = subprocess.run([sys.executable, "-c", LATE_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
                        timeout=1800)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+
+
+SHARED_SCRIPT = textwrap.dedent('''
+    import sys
+    sys.path.insert(0, "tests")
+    import torch
+    from torch_hdao import pcf
+    from torch_hdao import triton_kernels as TK
+    from torch_hdao import triton_jit as J
+    from torch_hdao.pcf import tap_weights
+    from reference import pcf_reference
+
+    # Every footprint inside a 40 x 48 map (a NaN texel among them), image 0's receivers spread
+    # over 14 x 12 texels in every program, image 1's within one: the programs that fit the box read it from
+    # shared memory, the others the map. Calls of _footprint_shared are counted.
+    calls = []
+    footprint_shared = J._footprint_shared
+    J._footprint_shared = lambda *a, **k: calls.append(1) or footprint_shared(*a, **k)
+    # Depths in eighths and a bias of 0.25, so that many texels tie with their receivers' compare
+    # depths (a tie lights).
+    g = torch.Generator().manual_seed(3)
+    sm = (torch.rand(2, 1, 40, 48, generator=g) * 8).floor() / 8
+    sm[0, 0, 20, 20] = float("nan")
+    uvz = torch.rand(2, 3, 9, 37, generator=g)
+    uvz[:, 2] = (uvz[:, 2] * 8).floor() / 8 + 0.25
+    uvz[0, :2] = 0.35 + 0.3 * uvz[0, :2]
+    uvz[1, :2] = 0.5 + 0.01 * uvz[1, :2]
+    uvz[0, 2, :2] = -1.0  # in front of everything: lit, not filtered
+    for size, kernel, opts in [(8, "gaussian", {}), (5, "gaussian", {}), (4, "uniform", {}), (2, "uniform", {}),
+                               (4, "explicit", dict(weights=torch.rand(3, 3, generator=g)))]:
+        filt = opts if opts else dict(kernel=kernel)
+        W = tap_weights(size, **filt)
+        want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), 0.25)
+        TK.PCF_SHARED = 0
+        plain = pcf(sm, uvz, size=size, depth_bias=0.25, method="triton", **filt)
+        boxed = {}
+        for shared, pitch, tile_x in [(2048, 72, 16), (1024, 40, 8), (256, 12, 16), (2048, 72, 0)]:
+            TK.PCF_SHARED, TK.PCF_SHARED_PITCH, TK.PCF_TILE_X = shared, pitch, tile_x
+            calls.clear()
+            for skip in (True, False):
+                got = pcf(sm, uvz, size=size, depth_bias=0.25, method="triton", skip=skip, **filt)
+                assert float((got.double() - want).abs().max()) < 1e-6, (size, kernel, shared, pitch, skip)
+                assert float((got - plain).abs().max()) < 1e-6
+            boxed[shared, pitch, tile_x] = len(calls)
+        TK.PCF_SHARED, TK.PCF_SHARED_PITCH, TK.PCF_TILE_X = 0, 72, 16
+        if kernel == "explicit":  # not separable: never the box
+            assert sum(boxed.values()) == 0, boxed
+        else:  # programs of both skip settings: images x rows of tiles x tiles a row; rows of 12
+            # fit all of image 1's programs and not all of image 0's (some, where skipping leaves
+            # few receivers to filter); raster order never boxes
+            assert boxed[2048, 72, 16] == 2 * 2 * 2 * 3 and boxed[1024, 40, 8] == 2 * 2 * 1 * 5, (size, boxed)
+            assert 2 * 1 * 2 * 3 <= boxed[256, 12, 16] < 2 * 2 * 2 * 3 and boxed[2048, 72, 0] == 0, (size, boxed)
+    print("ok")
+''')
+
+
+def test_pcf_shared_box_under_the_interpreter():
+    """PCF_SHARED: programs whose footprints fit the box read every texel from it (one gather),
+    the others from the map: both within 1e-6 of the float64 reference and of the kernel without
+    the box, for the Gaussian and uniform filters; boxes of three pitches, tiles 16 and 8 wide; a
+    box too small for half the programs; never for explicit (non-separable) weights or in raster
+    order."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    r = subprocess.run([sys.executable, "-c", SHARED_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=1800)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
