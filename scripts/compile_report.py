@@ -66,11 +66,8 @@ def main():
                     help="with --pcf: PCF_INSIDE, the largest N whose interior footprints are read unclamped")
     ap.add_argument("--pcf-no-inside", action="store_true", help="with --pcf: every footprint clamped (PCF_INSIDE off)")
     ap.add_argument("--pcf-tile-x", type=int, default=TK.PCF_TILE_X, help="with --pcf: PCF_TILE_X")
-    ap.add_argument("--pcf-shared", type=int, default=TK.PCF_SHARED,
-                    help="with --pcf: PCF_SHARED, the shared-memory box's texels (0: none)")
-    ap.add_argument("--pcf-shared-pitch", type=int, default=TK.PCF_SHARED_PITCH, help="with --pcf: PCF_SHARED_PITCH")
     args = ap.parse_args()
-    TK.PCF_TILE_X, TK.PCF_SHARED, TK.PCF_SHARED_PITCH = args.pcf_tile_x, args.pcf_shared, args.pcf_shared_pitch
+    TK.PCF_TILE_X = args.pcf_tile_x
     TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
         0 if args.pcf_no_inside else args.pcf_inside
     TK.HDAO_SOURCES_ROWS = args.sources_rows

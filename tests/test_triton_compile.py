@@ -93,11 +93,10 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     assert _stack_bytes(compiled) <= 256
 
 
-@pytest.mark.parametrize("size, separable, tile_x, vector, inside, shared", [
-    (8, True, 0, 0, True, None), (5, False, 0, 0, True, None), (8, True, 8, 0, False, None), (8, True, 0, 4, False, None),
-    (5, True, 8, 2, False, None), (8, True, 16, 0, True, None), (8, True, 16, 0, True, (2048, 72)),
-    (5, True, 16, 0, True, (1024, 40))])
-def test_pcf_kernels_compile(size, separable, tile_x, vector, inside, shared):
+@pytest.mark.parametrize("size, separable, tile_x, vector, inside", [(8, True, 0, 0, True), (5, False, 0, 0, True),
+                                                                      (8, True, 8, 0, False), (8, True, 0, 4, False),
+                                                                      (5, True, 8, 2, False), (8, True, 16, 0, True)])
+def test_pcf_kernels_compile(size, separable, tile_x, vector, inside):
     _, _, bounds_k, fused_k, _ = TK._kernels()
     ptr = "*fp32"
     _compile(bounds_k, dict(BLOCK=TK.PCF_SKIP_BLOCK, PER_PROGRAM=32), {"map_ptr": ptr, "bounds_ptr": ptr}, 4)
@@ -106,16 +105,7 @@ def test_pcf_kernels_compile(size, separable, tile_x, vector, inside, shared):
     compiled = _compile(fused_k, dict(SIZE=size, TAPS=taps, GX=factors, GY=factors, SEPARABLE=separable, INV_TOTAL=0.1,
                                       HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2, BLOCK=TK.PCF_BLOCK,
                                       TX=tile_x, ASM=True, VEC=vector, ROW_FENCE=TK.PCF_ROW_FENCE,
-                                      INSIDE=inside, **_shared_box(size, shared)),
+                                      INSIDE=inside),
                         {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
                          "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
     assert _stack_bytes(compiled) <= 256
-
-
-def _shared_box(size: int, shared: tuple[int, int] | None) -> dict:
-    """pcf_fused's shared-memory box constants as _pcf_recipe passes them (every one, 0 for none:
-    a constexpr left out reads as an int32 argument in Triton 3.9)."""
-    if shared is None:
-        return dict(SHARED=0, PITCH=0, SPAN=0, DIVIDE=0)
-    box, pitch = shared
-    return dict(SHARED=box, PITCH=pitch, SPAN=1 << (size - 1).bit_length(), DIVIDE=-(-(1 << 20) // pitch))

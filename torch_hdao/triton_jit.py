@@ -1012,55 +1012,6 @@ def _footprint(plane_ptr, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, live
 
 
 @triton.jit
-def _least4(a0, a1, a2, a3, b0, b1, b2, b3):
-    # Four minima in one block reduction (the footprints' box: the maxima as minima of negations).
-    return tl.minimum(a0, b0), tl.minimum(a1, b1), tl.minimum(a2, b2), tl.minimum(a3, b3)
-
-
-@triton.jit
-def _footprint_shared(plane_ptr, bx, by, x_lo, y_lo, box_w, box_h, sm_y, sm_x, zc, fx, fy, gx0, gy0, live,
-                      SIZE: tl.constexpr, SPAN: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
-                      BLOCK: tl.constexpr, BOX: tl.constexpr, PITCH: tl.constexpr, DIVIDE: tl.constexpr):
-    # pcf_fused's N x N footprints of a separable filter, read from the program's box in shared
-    # memory: the box_h x box_w texels at (x_lo, y_lo) that hold every live lane's footprint (the
-    # caller checked that they fit BOX // PITCH rows of PITCH), loaded once, then every texel of
-    # every footprint taken from it by one gather (tl.gather goes through shared memory). A
-    # warp's lanes then read shared-memory banks, where their footprints' texels lie in a few
-    # more cache lines than lanes (the global loads' L1 wavefronts); PITCH sets the banks a box
-    # row starts on. The footprint is SPAN x SPAN (SIZE up to a power of two), the texels past
-    # SIZE weighted 0. The same texels and weights as _footprint; the sums are reduced over the
-    # columns, then the weighted rows, which rounds within a few ulps of its order.
-    e = tl.arange(0, BOX)
-    row = (e * DIVIDE) >> 20  # e // PITCH for every e < BOX (the recipe's multiplier)
-    col = e - row * PITCH
-    box = tl.load(plane_ptr + y_lo * sm_y + x_lo * sm_x + (row * sm_y + col * sm_x), mask=(row < box_h) & (col < box_w),
-                  other=0.0).to(tl.float32)
-    rel = tl.where(live, (by - y_lo) * PITCH + (bx - x_lo), 0)  # lanes not filtering read texel 0
-    t = tl.arange(0, SPAN * SPAN)
-    tx = t % SPAN
-    ty = t // SPAN
-    offset = tl.where((tx < SIZE) & (ty < SIZE), ty * PITCH + tx, 0)
-    index = rel[None, :] + offset[:, None]  # (SPAN * SPAN, BLOCK)
-    tex = tl.reshape(tl.gather(box, tl.reshape(index, (SPAN * SPAN * BLOCK,)), 0), (SPAN * SPAN, BLOCK))
-    # Column weights _tap_weight(gx0, fx, GX, tx), 0 past SIZE: constants a register once lowered.
-    g1 = tl.zeros((SPAN * SPAN,), dtype=tl.float32)
-    g0 = tl.zeros((SPAN * SPAN,), dtype=tl.float32)
-    for k in tl.static_range(SIZE):
-        g1 = tl.where(tx == k, GX[k + 1], g1)
-        g0 = tl.where(tx == k, GX[k], g0)
-    weight = gx0[None, :] * g1[:, None] + fx[None, :] * g0[:, None]
-    lit = tl.where(zc[None, :] <= tex, weight, 0.0)  # a NaN texel never lights
-    row_sums = tl.sum(tl.reshape(lit, (SPAN, SPAN, BLOCK)), axis=1)  # (SPAN, BLOCK)
-    r = tl.arange(0, SPAN)
-    h1 = tl.zeros((SPAN,), dtype=tl.float32)
-    h0 = tl.zeros((SPAN,), dtype=tl.float32)
-    for k in tl.static_range(SIZE):
-        h1 = tl.where(r == k, GY[k + 1], h1)
-        h0 = tl.where(r == k, GY[k], h0)
-    return tl.sum(row_sums * (gy0[None, :] * h1[:, None] + fy[None, :] * h0[:, None]), axis=0)
-
-
-@triton.jit
 def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, hi_offset,
                BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
     # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
@@ -1088,8 +1039,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0,
               ASM: tl.constexpr = False, VEC: tl.constexpr = 0, ROW_FENCE: tl.constexpr = 0,
-              INSIDE: tl.constexpr = False, SHARED: tl.constexpr = 0, PITCH: tl.constexpr = 0,
-              SPAN: tl.constexpr = 0, DIVIDE: tl.constexpr = 0):
+              INSIDE: tl.constexpr = False):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
     # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
@@ -1098,9 +1048,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
     # (cache lines) than those of 32 receivers in one row. VEC (2 or 4, separable filters on a
     # float32 map): a footprint row as aligned vector loads (_footprint_rows). INSIDE (the recipe
     # sets it only without VEC): a program none of whose filtering receivers' footprints crosses the map's edge reads
-    # them without clamps or masks (_footprint), the others clamp as before. SHARED (with INSIDE,
-    # tiles and a separable filter): such a program whose footprints fit a box of SHARED texels,
-    # rows of PITCH, reads them from it in shared memory (_footprint_shared).
+    # them without clamps or masks (_footprint), the others clamp as before.
     if TX == 0:
         i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
         m = i < n
@@ -1199,22 +1147,9 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
                 # Every filtering lane's footprint lies inside the map (so the map is at least
                 # N x N); the other lanes, whose sums are dropped, read the footprint at (0, 0)
                 # of their image (or of image 0 past the last receiver).
-                if SHARED > 0:  # the filtering lanes' footprints' bounding box (a tile is one image)
-                    x_lo, y_lo, x_hi, y_hi = tl.reduce((tl.where(todo, bx, WS), tl.where(todo, by, HS),
-                                                        tl.where(todo, -bx, 0), tl.where(todo, -by, 0)), 0, _least4)
-                    box_w = -x_hi - x_lo + SIZE
-                    box_h = -y_hi - y_lo + SIZE
-                    if (box_w <= PITCH) & (box_h <= SHARED // PITCH):
-                        acc = _footprint_shared(map_ptr + plane, bx, by, x_lo, y_lo, box_w, box_h, sm_y, sm_x, zc,
-                                                fx, fy, gx0, gy0, todo, SIZE, SPAN, GX, GY, BLOCK, SHARED, PITCH, DIVIDE)
-                    else:
-                        acc = _footprint(map_ptr + plane, tl.where(todo, bx, 0), tl.where(todo, by, 0), HS, WS,
-                                         sm_y, sm_x, zc, fx, fy, gx0, gy0, todo, SIZE, TAPS, GX, GY, SEPARABLE,
-                                         BLOCK, ASM, False)
-                else:
-                    acc = _footprint(map_ptr + tl.where(todo, plane, 0), tl.where(todo, bx, 0),
-                                     tl.where(todo, by, 0), HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, todo, SIZE,
-                                     TAPS, GX, GY, SEPARABLE, BLOCK, ASM, False)
+                acc = _footprint(map_ptr + tl.where(todo, plane, 0), tl.where(todo, bx, 0), tl.where(todo, by, 0),
+                                 HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, todo, SIZE, TAPS, GX, GY, SEPARABLE,
+                                 BLOCK, ASM, False)
                 filtered_clamped = 0
         if filtered_clamped > 0:
             acc = _footprint(map_ptr + plane, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, clamped, SIZE, TAPS,

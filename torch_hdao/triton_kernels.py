@@ -635,21 +635,11 @@ PCF_ROW_FENCE = 1
 PCF_INSIDE = 8
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
-# With PCF_INSIDE, a separable filter up to 8 x 8 and tiles (PCF_TILE_X): a program whose
-# filtering receivers' footprints lie inside the map and fit a box of PCF_SHARED texels, in rows of
-# PCF_SHARED_PITCH, loads the box once and reads every footprint texel from it in shared memory
-# (0: never). On gpu_targets' 1080p scene (8x8 Gaussian, tiles 8 x 16; measured here on the CPU
-# from its uvz, 2026-12-24) a warp's footprint loads touch 5.2 cache lines on average where its
-# reads of a box with rows of 72 meet 1.14 texels a shared-memory bank (2.74 with rows of 64, 1.2
-# at 61), and 0.80 of the filtered receivers' programs fit 2048 texels as 28 rows of 72.
-PCF_SHARED = 0
-PCF_SHARED_PITCH = 72
 
 
 def pcf_layout() -> tuple:
     """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE)."""
-    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE, PCF_SHARED, \
-        PCF_SHARED_PITCH
+    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE
 
 
 def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
@@ -771,8 +761,8 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
     is (receivers a program, tile width or 0, warps, vector loads' width or 0, register cap or None,
     row fence or 0, the largest N with unclamped footprints inside the map or 0, used without vector
-    loads only, the shared-memory box's texels or 0 and its row pitch)."""
-    block, tile_x, warps, vector, maxnreg, row_fence, inside, shared, pitch = layout
+    loads only)."""
+    block, tile_x, warps, vector, maxnreg, row_fence, inside = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -789,16 +779,7 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
                       TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside and not vector,
-                      SHARED=0, PITCH=0, SPAN=0, DIVIDE=0, num_warps=warps, enable_fp_fusion=True)
-    if shared & (shared - 1) or not 0 <= shared <= 4096 or shared and not size <= pitch <= shared:
-        raise ValueError(f"PCF_SHARED must be 0 or a power of two up to 4096, and PCF_SHARED_PITCH from N to it, "
-                         f"got {shared} and {pitch}")
-    if shared and tile_x and factors is not None and fused_meta["INSIDE"] and size <= 8 and shared >= pitch * size:
-        # The box's row of a texel is (e * DIVIDE) >> 20, e // pitch for every e < 4096 (checked
-        # below: ceil(2**20 / pitch) errs by under e / 2**20 * pitch of a row), cheaper than a division.
-        divide = -(-(1 << 20) // pitch)
-        assert all((e * divide) >> 20 == e // pitch for e in range(shared))
-        fused_meta.update(SHARED=shared, PITCH=pitch, SPAN=1 << (size - 1).bit_length(), DIVIDE=divide)
+                      num_warps=warps, enable_fp_fusion=True)
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True)
