@@ -39,8 +39,7 @@ def main():
     ap.add_argument("--normals", action="store_true", help="two sources and the early-rejection test")
     ap.add_argument("--warps", type=int, default=TK.HDAO_ROWS_WARPS)
     ap.add_argument("--maxnreg", type=int, default=None,
-                    help="register cap (default: the module's, HDAO_MAXNREG, with --sources HDAO_SOURCES_MAXNREG, "
-                         "with --pcf PCF_MAXNREG; 0: none)")
+                    help="register cap (default: the module's, HDAO_MAXNREG or with --pcf PCF_MAXNREG; 0: none)")
     ap.add_argument("--rings", type=int, default=4)
     ap.add_argument("--keys", action="store_true", help="the valley test on order keys (HDAO_KEYS)")
     ap.add_argument("--reduced", action="store_true", help="precision='reduced': the packed 16-bit valley test")
@@ -50,8 +49,6 @@ def main():
                     help="also list the forward branches over 50 instructions (index, target, instructions skipped)")
     ap.add_argument("--sass", type=Path, default=None, help="write the SASS to this file")
     ap.add_argument("--ttgir", type=Path, default=None, help="write Triton's GPU IR (the layouts) to this file")
-    ap.add_argument("--late-factors", action="store_true",
-                    help='HDAO_FACTORS = "late": hdao_rows computes the rejection factors, tested after the quads')
     ap.add_argument("--sources", action="store_true",
                     help="hdao_sources (camera Z, the block bounds, the rejection factors) instead of hdao_rows")
     ap.add_argument("--sources-rows", type=int, default=TK.HDAO_SOURCES_ROWS,
@@ -71,10 +68,8 @@ def main():
     TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
         0 if args.pcf_no_inside else args.pcf_inside
     TK.HDAO_SOURCES_ROWS = args.sources_rows
-    if args.late_factors:
-        TK.HDAO_FACTORS = "late"
     if args.maxnreg is not None:
-        TK.HDAO_MAXNREG = TK.PCF_MAXNREG = TK.HDAO_SOURCES_MAXNREG = args.maxnreg or None
+        TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
     if args.pcf:
         kernel, constexprs, types, divisible, options = pcf_kernel(args.pcf_size)
     else:

@@ -65,14 +65,13 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     # The block bounds of the row kernel's tile test, as _hdao_recipe lays them out.
     bounds = layout == "rows" and TK.HDAO_BOUNDS
     shift, nsy, nsx = TK._bounds_grid(plan) if bounds else (0, 1, 1)
-    factors = layout == "rows" and TK.HDAO_FACTORS is True and reject  # the rejection factors from hdao_sources
+    factors = layout == "rows" and TK.HDAO_FACTORS and reject  # the rejection factors from hdao_sources
     quads = layout == "rows" and TK.HDAO_QUAD_MINIMA and not qscale  # the quad-minima test (exact test only)
     compiled = _compile(sources_k, dict(WP=plan["wp"], R=plan["r"], V=vector, CONVENTION=0, SOURCES=sources,
                                         PER_BATCH=False, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift,
                                         FACTORS=factors, REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale,
                                         RB=TK.HDAO_SOURCES_ROWS, QUAD_MINIMA=quads and skip),
-                        {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4,
-                        maxnreg=TK.HDAO_SOURCES_MAXNREG)  # (None by default)
+                        {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4)
     assert _stack_bytes(compiled) <= 256
     common = dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=reject,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE)
@@ -81,7 +80,7 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
                                                  BOUNDS=TK._bounds_layout(plan, 32) if bounds else None,
                                                  FACTORS=factors, QSCALE=qscale, ADDMAX=TK.HDAO_ADDMAX,
                                                  QUADS=plan["quads"] if quads else None,
-                                                 QUADS_FIRST=plan["quads_first"], LATE=False), \
+                                                 QUADS_FIRST=plan["quads_first"]), \
             TK.HDAO_ROWS_WARPS
         maxnreg = TK.HDAO_MAXNREG  # the row kernel's register cap, as _hdao_recipe passes it
     else:

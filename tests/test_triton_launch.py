@@ -152,18 +152,3 @@ def test_settings_switched_back_and_forth_prepare_once_each(captured, monkeypatc
         assert s_meta["QUAD_MINIMA"] is quads and bool(r_meta["QUADS"]) is quads and f_meta["TX"] == tile_x
     # One launcher each for the first settings and one for the second, however often they alternate.
     assert prepared.count("hdao_launcher") == 2 and prepared.count("pcf_launcher") == 2
-
-
-def test_sources_register_cap_reaches_hdao_sources_only(captured, monkeypatch):
-    """HDAO_SOURCES_MAXNREG is hdao_sources' launch option (none by default), rebuilds the
-    launcher when it changes and leaves hdao_rows' cap (HDAO_MAXNREG) as it is."""
-    hdao_module, _, launches, prepared = captured
-    depth, normals = torch.rand(1, 1, 40, 70), torch.nn.functional.normalize(torch.randn(1, 3, 40, 70), dim=1)
-    for cap in (None, 40, None, 40):
-        monkeypatch.setattr(TK, "HDAO_SOURCES_MAXNREG", cap)
-        launches.clear()
-        hdao_module.hdao(depth, normals=normals, engine="triton")
-        (sources, s_meta), (rows, r_meta) = launches
-        assert (sources, rows) == ("hdao_sources", "hdao_rows")
-        assert s_meta.get("maxnreg") == cap and r_meta.get("maxnreg") == TK.HDAO_MAXNREG
-    assert prepared.count("hdao_launcher") == 2

@@ -46,10 +46,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # the row itself (CARRY): two texels' camera Z a texel (below, below right) and the row right
     # of the first, instead of the row's own and three more. Depth only: on the H200 (session 30,
     # scripts/tree_ab.py) it took hdao_sources from 17.0 to 14.1 us, but with normals from 52.1
-    # to 53.6-54.0. Session 34 carried the normals too (4703938, reverted): 10% fewer instructions
-    # issued, no faster (H200: 52.0-52.3 -> 53.1-53.2 us, Nsight Compute 59.7 either way); the
-    # kernel with normals waits on its 28-32 loads a texel (L1TEX scoreboard stalls, 7.5 -> 9.3 of
-    # 12.7 -> 14.2 cycles an instruction), not on issue; the carry leaves fewer loads in flight.
+    # to 53.6-54.0 (why is not known: that call's Nsight Compute run ran out of time).
     CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1 and SOURCES == 1
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
@@ -620,7 +617,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
               REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr,
               FENCE: tl.constexpr, ASM: tl.constexpr, KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None,
               FACTORS: tl.constexpr = False, QSCALE: tl.constexpr = 0.0, ADDMAX: tl.constexpr = False,
-              QUADS: tl.constexpr = None, QUADS_FIRST: tl.constexpr = 0, LATE: tl.constexpr = False):
+              QUADS: tl.constexpr = None, QUADS_FIRST: tl.constexpr = 0):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
     # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
@@ -631,12 +628,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     # QUADS (with skipping; None: off): the gather locations' (main, twin) quad offsets, the
     # first QUADS_FIRST of them ring 1's; a source's pairs run only where a pixel of the tile may
     # hold one of its valleys by the quads' least keys (_quads_may_hold_valley), and the tile's
-    # flag says whether any source's did. LATE (only with QUADS, REJECT and the exact test, as
-    # the launch sets it): the tile test's early rejection (a tile none of whose pixels it
-    # accepts is done) runs after the quads test of every source (which the pair code then
-    # repeats), and only where one passes, instead of first on every tile: with the factors
-    # computed here (FACTORS False) only tiles whose pairs may run pay for them. The flags and
-    # the output are the same either way.
+    # flag says whether any source's did.
     tile = tl.program_id(0)
     b = tile // tiles_per_image
     t = tile % tiles_per_image
@@ -647,9 +639,17 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     go = tile >= 0
     nb = normal_ptr + b * sn_b
     fb = src_ptr + factor_offset + b * plane  # this image's factors (FACTORS)
-    if REJECT and not LATE:
+    if REJECT:
         if skip_tiles != 0:  # the valleys count only where f > 0.5: a tile with no such pixel is done
-            go = _any_accepted(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R, FACTORS)
+            # (The epilogue reads or computes the factors again: kept alive across the pair loop,
+            # they made the normals kernel take minutes to compile.)
+            live = (gy < H) & (_factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R,
+                                       FACTORS) > 0.5)
+            for k in tl.static_range(1, 4):
+                live = live | ((gy + k < H)
+                               & (_factor(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb,
+                                          WP, R, FACTORS) > 0.5))
+            go = tl.max((live & (xs < W)).to(tl.int32)) > 0
     if skip_tiles != 0:
         if BOUNDS is None:  # the exact apron (the reduced test has only the block bounds' tile test)
             if QSCALE == 0.0:
@@ -658,24 +658,6 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         else:  # hdao_sources' block bounds
             go = go & _bounds_may_hold_valley(src_ptr + bounds_offset, bounds_source, b, t // tiles_x, t % tiles_x,
                                               accept, reject, SOURCES, T, BOUNDS, KEYS, QSCALE)
-    if LATE:
-        if skip_tiles != 0:
-            if go:  # the quads test first, each source's (its pairs run only where it passes, below)
-                quads_pass = tile < 0
-                row = (gy + R) * WP + xs
-                for source in range(SOURCES):
-                    base = src_ptr + b * plane + source * source_stride
-                    centre = base + CENTRE[1] * copy_stride + row + CENTRE[0]
-                    al0, rh0, al1, rh1, al2, rh2, al3, rh3 = _tile_thresholds(centre, tile, accept, reject, accept_hi,
-                                                                              accept_lo, reject_hi, reject_lo, WP, KEYS)
-                    quads = src_ptr + quads_offset + source * copy_stride + b * plane + row
-                    quads_pass = quads_pass | _quads_may_hold_valley(quads, al0, rh0, al1, rh1, al2, rh2, al3, rh3, WP,
-                                                                     QUADS, QUADS_FIRST, FENCE)
-                if quads_pass:  # then the early rejection, with nothing else live
-                    go = _any_accepted(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R,
-                                       FACTORS)
-                else:
-                    go = tile < 0
     u0 = tl.zeros((T // 4, T), dtype=tl.float32)
     u1, u2, u3 = u0, u0, u0
     ran = tile < 0  # whether a source's pairs ran (QUADS)
@@ -686,8 +668,20 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         for source in range(SOURCES):
             base = src_ptr + b * plane + source * source_stride
             centre = base + CENTRE[1] * copy_stride + row + CENTRE[0]
-            al0, rh0, al1, rh1, al2, rh2, al3, rh3 = _tile_thresholds(centre, tile, accept, reject, accept_hi,
-                                                                      accept_lo, reject_hi, reject_lo, WP, KEYS)
+            al0, rh0, ok0 = _thresholds(_loaded(tl.load(centre), KEYS), accept, reject, accept_hi, accept_lo,
+                                        reject_hi, reject_lo)
+            al1, rh1, ok1 = _thresholds(_loaded(tl.load(centre + WP), KEYS), accept, reject, accept_hi, accept_lo,
+                                        reject_hi, reject_lo)
+            al2, rh2, ok2 = _thresholds(_loaded(tl.load(centre + 2 * WP), KEYS), accept, reject, accept_hi,
+                                        accept_lo, reject_hi, reject_lo)
+            al3, rh3, ok3 = _thresholds(_loaded(tl.load(centre + 3 * WP), KEYS), accept, reject, accept_hi,
+                                        accept_lo, reject_hi, reject_lo)
+            if tl.max((~(ok0 & ok1 & ok2 & ok3)).to(tl.int32)) > 0:  # rare: extreme or tiny camera Z
+                steps = 33 + tl.minimum(tile, 0)  # 33, opaque to the compiler
+                al0, rh0 = _search(_loaded(tl.load(centre), KEYS), al0, rh0, ok0, accept, reject, steps)
+                al1, rh1 = _search(_loaded(tl.load(centre + WP), KEYS), al1, rh1, ok1, accept, reject, steps)
+                al2, rh2 = _search(_loaded(tl.load(centre + 2 * WP), KEYS), al2, rh2, ok2, accept, reject, steps)
+                al3, rh3 = _search(_loaded(tl.load(centre + 3 * WP), KEYS), al3, rh3, ok3, accept, reject, steps)
             if QSCALE != 0.0:
                 n01, c01 = _packed_interval(al0, rh0, _loaded(tl.load(centre), KEYS), al1, rh1,
                                             _loaded(tl.load(centre + WP), KEYS), QSCALE)
@@ -781,44 +775,6 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
         _finish(u2, f2, out_ptr, b, gy + 2, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
         _finish(u3, f3, out_ptr, b, gy + 3, xs, H, W, so_b, so_y, so_x, norm, intensity, REJECT)
     tl.store(flag_ptr + tile, go.to(tl.int8))
-
-
-@triton.jit
-def _any_accepted(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: tl.constexpr, fb, WP: tl.constexpr,
-                  R: tl.constexpr, FACTORS: tl.constexpr):
-    # Whether the early rejection accepts (f > 0.5) a pixel of the tile whose thread rows start
-    # at gy (4 rows a thread): the valleys count only there. (The epilogue reads or computes the
-    # factors again: kept alive across the pair loop, they made the normals kernel take minutes
-    # to compile.)
-    live = (gy < H) & (_factor(nb, gy, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb, WP, R,
-                               FACTORS) > 0.5)
-    for k in tl.static_range(1, 4):
-        live = live | ((gy + k < H)
-                       & (_factor(nb, gy + k, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS, fb,
-                                  WP, R, FACTORS) > 0.5))
-    return tl.max((live & (xs < W)).to(tl.int32)) > 0
-
-
-@triton.jit
-def _tile_thresholds(centre, tile, accept, reject, accept_hi, accept_lo, reject_hi, reject_lo, WP: tl.constexpr,
-                     KEYS: tl.constexpr):
-    # The thresholds (_thresholds, with _search where the candidates fail) of a thread's four
-    # pixel rows from their camera Z at `centre`: hdao_rows' pair code and its LATE pre-pass.
-    al0, rh0, ok0 = _thresholds(_loaded(tl.load(centre), KEYS), accept, reject, accept_hi, accept_lo, reject_hi,
-                                reject_lo)
-    al1, rh1, ok1 = _thresholds(_loaded(tl.load(centre + WP), KEYS), accept, reject, accept_hi, accept_lo, reject_hi,
-                                reject_lo)
-    al2, rh2, ok2 = _thresholds(_loaded(tl.load(centre + 2 * WP), KEYS), accept, reject, accept_hi, accept_lo,
-                                reject_hi, reject_lo)
-    al3, rh3, ok3 = _thresholds(_loaded(tl.load(centre + 3 * WP), KEYS), accept, reject, accept_hi, accept_lo,
-                                reject_hi, reject_lo)
-    if tl.max((~(ok0 & ok1 & ok2 & ok3)).to(tl.int32)) > 0:  # rare: extreme or tiny camera Z
-        steps = 33 + tl.minimum(tile, 0)  # 33, opaque to the compiler
-        al0, rh0 = _search(_loaded(tl.load(centre), KEYS), al0, rh0, ok0, accept, reject, steps)
-        al1, rh1 = _search(_loaded(tl.load(centre + WP), KEYS), al1, rh1, ok1, accept, reject, steps)
-        al2, rh2 = _search(_loaded(tl.load(centre + 2 * WP), KEYS), al2, rh2, ok2, accept, reject, steps)
-        al3, rh3 = _search(_loaded(tl.load(centre + 3 * WP), KEYS), al3, rh3, ok3, accept, reject, steps)
-    return al0, rh0, al1, rh1, al2, rh2, al3, rh3
 
 
 @triton.jit

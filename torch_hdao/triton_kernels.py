@@ -262,13 +262,7 @@ HDAO_BOUNDS = True
 # into the scratch for hdao_rows to load (True), or by hdao_rows itself, twice with skipping: for the
 # tile test and for the epilogue (False; kept alive across the pair loop they slowed its compile).
 # The same operations in the same order either way.
-# "late" (session 34, off, untimed): hdao_rows computes them and, with skipping, tests them only
-# where a pre-pass over the sources' quads test passes (hdao_rows' LATE): only tiles whose pairs
-# may run pay for the factors, twice (test and epilogue), and hdao_sources computes none (with
-# normals its factors are, by an unmeasured estimate, ~27 us of its 52 on the H200; the quads
-# leave 0.14 of the built-in scene's tiles). Without the quads (precision="reduced") "late" is
-# False.
-HDAO_FACTORS: bool | str = True
+HDAO_FACTORS = True
 # The key test's twin subtraction and max as one VIADDMNMX.U32 (sm_90): four instructions a pair
 # and pixel instead of five, the same integer arithmetic (session 8; SASS checked here, untimed).
 HDAO_ADDMAX = True
@@ -279,11 +273,6 @@ HDAO_ADDMAX = True
 # shared stores, 11 barriers) and 188 registers and 2368 instructions with normals; it ran 18.1
 # and 116.0 us on the H100 (session 15), against 5.0 us without the bounds.
 HDAO_SOURCES_ROWS = 1
-# A register cap for hdao_sources (None: ptxas decides). With normals it waits on its loads
-# (Nsight Compute, session 34: L1TEX stalls 7.5 of 12.7 cycles an instruction) at 56 registers,
-# 36 warps an SM; a cap gives more warps to hide them, with spills of loop-invariant addresses
-# (Triton 3.6.0 for sm_90: 48 registers 40 bytes of stack, 40 72, 32 104).
-HDAO_SOURCES_MAXNREG: int | None = None
 # With skipping, hdao_sources also writes each 2 x 2 quad's least key, and hdao_rows runs a
 # source's pairs on a tile only where some pixel's gather locations have a main and a twin quad
 # whose least keys are both at most its threshold's (exact: every other pixel's sum is 0). A
@@ -300,13 +289,13 @@ def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
     block bounds, rejection factors from hdao_sources, the fused add-max of the key test,
-    hdao_sources' rows a step, the quad-minima test, hdao_sources' register cap)."""
+    hdao_sources' rows a step, the quad-minima test)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
-        HDAO_BOUNDS and rows, HDAO_FACTORS if rows else False, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
-        HDAO_QUAD_MINIMA and rows and vector == 1, HDAO_SOURCES_MAXNREG
+        HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
+        HDAO_QUAD_MINIMA and rows and vector == 1
 
 
 @functools.lru_cache(maxsize=64)
@@ -317,10 +306,9 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     the scalar arguments, the compile-time constants, the batch chunks with their two launches
     prepared (:func:`_prepared`). ``build`` holds the
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
-    factors, add-max, hdao_sources' rows a step, quad minima, hdao_sources' register cap);
-    ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, \
-        sources_maxnreg = build
+    factors, add-max, hdao_sources' rows a step, quad minima); ``qscale`` is the reduced test's ``2**k``
+    (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads = build
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -341,8 +329,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     # grid starts `shift` texels before the padded map (_bounds_layout).
     shift, nsy, nsx = _bounds_grid(plan) if bounds else (0, 1, 1)
     bounds_image = 2 * nsy * nsx if bounds else 0
-    late = factors == "late" and normal_rejection  # hdao_rows' LATE: computed there, tested after the quads
-    factors = factors is True and normal_rejection  # then a plane of factors follows the bounds
+    factors = factors and normal_rejection  # then a plane of factors follows the bounds
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
     # The reduced test's packed keys (one plane per source), then the quad minima (one plane per
@@ -357,8 +344,6 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
                         REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
                         num_warps=4, enable_fp_fusion=False)
-    if sources_maxnreg:
-        sources_meta["maxnreg"] = sources_maxnreg
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
@@ -366,7 +351,6 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
                        BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
                        ADDMAX=addmax, QUADS=plan["quads"] if quads else None, QUADS_FIRST=plan["quads_first"],
-                       LATE=bool(late and quads),  # (quads: the exact test; late: with the rejection)
                        num_warps=rows_warps)
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
