@@ -46,7 +46,10 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # the row itself (CARRY): two texels' camera Z a texel (below, below right) and the row right
     # of the first, instead of the row's own and three more. Depth only: on the H200 (session 30,
     # scripts/tree_ab.py) it took hdao_sources from 17.0 to 14.1 us, but with normals from 52.1
-    # to 53.6-54.0 (why is not known: that call's Nsight Compute run ran out of time).
+    # to 53.6-54.0. Session 34 carried the normals too (4703938, reverted): 10% fewer instructions
+    # issued, no faster (H200: 52.0-52.3 -> 53.1-53.2 us, Nsight Compute 59.7 either way); the
+    # kernel with normals waits on its 28-32 loads a texel (L1TEX scoreboard stalls, 7.5 -> 9.3 of
+    # 12.7 -> 14.2 cycles an instruction), not on issue; the carry leaves fewer loads in flight.
     CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1 and SOURCES == 1
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
