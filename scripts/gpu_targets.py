@@ -199,12 +199,14 @@ def main():
         sources_part(add, d1, n1, d8, kw, want, want_n, rows)
     if "hdao" in parts:
         hdao_part(add, d1, n1, d8, kw, rows)
-    if "baselines" in parts:
-        baselines_part(add, d1, kw)
     if "pcf" in parts:
         if args.pcf_layouts:
             pcf_layouts(args.pcf_layouts, s, dev, rows)
         pcf_part(add, s, dev, rows)
+    # The HDAO baselines after PCF: torch.compile's build takes minutes, and a call cut off by the
+    # device's limit in it (session 35's H100 at 365 s) then still has every target's row.
+    if "baselines" in parts:
+        baselines_part(add, d1, kw)
     if "skip" in parts:
         skip_part(dev, rows)
     if "reduced" in parts:
