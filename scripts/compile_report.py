@@ -2,7 +2,7 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--sources] [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes] [--branches]
-    python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-inside N | --pcf-no-inside] [--pcf-texture] [--opcodes] [--sass F] [--ttgir F]
+    python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag). The launch is
 the one ``hdao`` or ``pcf`` makes on contiguous tensors, captured on the CPU, and is compiled as
@@ -63,11 +63,8 @@ def main():
                     help="with --pcf: PCF_INSIDE, the largest N whose interior footprints are read unclamped")
     ap.add_argument("--pcf-no-inside", action="store_true", help="with --pcf: every footprint clamped (PCF_INSIDE off)")
     ap.add_argument("--pcf-tile-x", type=int, default=TK.PCF_TILE_X, help="with --pcf: PCF_TILE_X")
-    ap.add_argument("--pcf-texture", action="store_true", help="with --pcf: PCF_TEXTURE (the footprints as tld4 gathers)")
     args = ap.parse_args()
     TK.PCF_TILE_X = args.pcf_tile_x
-    if args.pcf_texture:  # the CPU has no texture objects: a stand-in handle, as the interpreter's
-        TK.PCF_TEXTURE, TK._pcf_texture = True, lambda shadow_map: torch.zeros(1, dtype=torch.int64)
     TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
         0 if args.pcf_no_inside else args.pcf_inside
     TK.HDAO_SOURCES_ROWS = args.sources_rows
@@ -94,7 +91,7 @@ def main():
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
     what = "hdao_sources, " if args.sources else ""
     what += f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, vector {args.pcf_vector}, tiles " \
-        f"{args.pcf_tile_x} wide{', gathers' if args.pcf_texture else ''}" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+        f"{args.pcf_tile_x} wide" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
     print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")
@@ -146,7 +143,7 @@ def as_launched(prepared: tuple, tensors: tuple):
     run_time = [p for p in kernel.params if not p.is_constexpr]
     constexprs = {k: v for k, v in meta.items() if k in names}
     options = {k: v for k, v in meta.items() if k not in names}
-    types = {torch.float32: "*fp32", torch.float64: "*fp64", torch.int32: "*i32", torch.int64: "*i64", torch.int8: "*i8",
+    types = {torch.float32: "*fp32", torch.float64: "*fp64", torch.int32: "*i32", torch.int8: "*i8",
              torch.float16: "*fp16", torch.bfloat16: "*bf16"}
     signature = {p.name: types[t.dtype] for p, t in zip(run_time, tensors)}
     divisible = list(signature)

@@ -129,10 +129,9 @@ def main():
                     help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
     ap.add_argument("--pcf-layouts", default="",
                     help="comma-separated pcf_fused layouts to time first, "
-                         "BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE[:TEXTURE]]]]] "
+                         "BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE]]]] "
                          "(TILE_X 0: raster order; VECTOR 0/2/4, PCF_VECTOR; MAXNREG 0: none; FENCE, PCF_ROW_FENCE; "
-                         "INSIDE, PCF_INSIDE: the largest N unclamped inside the map, 0 none; TEXTURE 1: "
-                         "PCF_TEXTURE, those footprints as tld4 gathers)")
+                         "INSIDE, PCF_INSIDE: the largest N unclamped inside the map, 0 none)")
     args = ap.parse_args()
     if args.exact_apron:
         TK.HDAO_BOUNDS = False
@@ -342,12 +341,12 @@ def pcf_part(add, s, dev, rows):
 
 
 def set_pcf_layout(layout):
-    """BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE[:TEXTURE]]]]] into PCF_BLOCK, PCF_TILE_X,
-    PCF_WARPS, PCF_VECTOR, PCF_MAXNREG (0: none), PCF_ROW_FENCE, PCF_INSIDE and PCF_TEXTURE (0 or 1);
-    the fields left out keep the module's values."""
+    """BLOCK:TILE_X:WARPS[:VECTOR[:MAXNREG[:FENCE[:INSIDE]]]] into PCF_BLOCK, PCF_TILE_X, PCF_WARPS,
+    PCF_VECTOR, PCF_MAXNREG (0: none), PCF_ROW_FENCE and PCF_INSIDE; the fields left out keep the
+    module's values."""
     fields = [int(f) for f in layout.split(":")]
-    if len(fields) > 8:
-        raise SystemExit(f"--pcf-layouts: {layout} has more than 8 fields")
+    if len(fields) > 7:
+        raise SystemExit(f"--pcf-layouts: {layout} has more than 7 fields")
     TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = fields[:3]
     if len(fields) > 3:
         TK.PCF_VECTOR = fields[3]
@@ -357,8 +356,6 @@ def set_pcf_layout(layout):
         TK.PCF_ROW_FENCE = fields[5]
     if len(fields) > 6:
         TK.PCF_INSIDE = fields[6]
-    if len(fields) > 7:
-        TK.PCF_TEXTURE = bool(fields[7])
 
 
 def pcf_layouts(layouts, s, dev, rows):
@@ -371,9 +368,9 @@ def pcf_layouts(layouts, s, dev, rows):
     pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
     want = pcf(sm, uvz, method="gather", skip=False, **pk)
     best = first = None
-    defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_TEXTURE
+    defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE
     for layout in layouts.split(","):
-        TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_TEXTURE = defaults
+        TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = defaults
         set_pcf_layout(layout)
         got = pcf(sm, uvz, method="triton", **pk)
         first = got if first is None else first
@@ -389,7 +386,7 @@ def pcf_layouts(layouts, s, dev, rows):
             best = (fused, layout)
     if best is None:
         raise SystemExit("no PCF layout matched the gather method within 1e-6")
-    TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE, TK.PCF_TEXTURE = defaults
+    TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = defaults
     set_pcf_layout(best[1])
     rows.append({"case": "pcf best layout", "layout": best[1]})
     print(rows[-1], flush=True)

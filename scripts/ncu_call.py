@@ -1,11 +1,10 @@
 """Four calls of one Triton operator at 1920x1080 on CUDA, for Nsight Compute to profile one of
 them (``ncu --kernel-name regex:NAME --launch-skip 2 --launch-count 1 python3 scripts/ncu_call.py WHAT``).
 
-    python scripts/ncu_call.py depth|normals|pcf [--skip] [--pcf-texture]
+    python scripts/ncu_call.py depth|normals|pcf [--skip]
 
 ``depth`` and ``normals``: ``hdao`` ring 4 (``skip=False`` unless ``--skip``); ``pcf``: the 8x8
-Gaussian filter of ``scripts/gpu_targets.py`` (``skip=True`` with ``--skip``; its footprints as
-tld4 gathers with ``--pcf-texture``, ``PCF_TEXTURE``).
+Gaussian filter of ``scripts/gpu_targets.py`` (``skip=True`` with ``--skip``).
 """
 
 import argparse
@@ -17,16 +16,13 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from torch_hdao import hdao, lights, pcf, scenes  # noqa: E402
-from torch_hdao import triton_kernels as TK  # noqa: E402
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("what", choices=("depth", "normals", "pcf"))
     ap.add_argument("--skip", action="store_true")
-    ap.add_argument("--pcf-texture", action="store_true")
     args = ap.parse_args()
-    TK.PCF_TEXTURE = TK.PCF_TEXTURE or args.pcf_texture
     s = scenes.render(1080, 1920, seed=0)
     if args.what == "pcf":
         light = scenes.default_light_view_proj()

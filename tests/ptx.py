@@ -14,12 +14,7 @@ the few instructions they use, written from the ISA's text rather than from the 
   predicate), with subnormal halves kept (no ``.ftz``);
 - a guarded instruction (``@p``) leaves its destinations as they were where ``p`` is false;
 - ``ld.global.vN.f32`` reads N consecutive floats of the given memory and raises unless the
-  address is a multiple of the vector's size, as the hardware requires;
-- ``tld4.r.2d.v4.u32.f32 d, [t, {x, y}]`` (a texture object ``t``, unnormalised coordinates,
-  clamp-to-edge addressing, an integer format read as it is): the 2 x 2 texels a bilinear fetch at
-  (x, y) would blend, those at columns ``i = floor(x - 0.5)`` and ``i + 1`` and rows ``j = floor(y
-  - 0.5)`` and ``j + 1``, each index clamped to the texture, returned as (i, j + 1), (i + 1, j + 1),
-  (i + 1, j), (i, j) (the ISA's order, D3D's Gather's).
+  address is a multiple of the vector's size, as the hardware requires.
 
 Registers a snippet reads before writing hold random bits, so a result that depends on them shows.
 """
@@ -100,11 +95,10 @@ def _compare(cmp: str, kind: str, a, b):
 
 
 def run(asm: str, constraints: str, inputs: list, memory: tuple[int, np.ndarray] | None = None,
-        seed: int = 0, textures: dict[int, np.ndarray] | None = None) -> list[np.ndarray]:
+        seed: int = 0) -> list[np.ndarray]:
     """Execute ``asm`` lane by lane. ``inputs`` are the operands after the outputs, as arrays of one
     length: floats as float32, integers as their 32-bit (``r``) or 64-bit (``l``) patterns.
-    ``memory`` = (base address, float32 array) for loads; ``textures`` the texture objects' texels
-    (rows, columns) as uint32 by handle. Returns the outputs as uint32 patterns."""
+    ``memory`` = (base address, float32 array) for loads. Returns the outputs as uint32 patterns."""
     kinds = constraints.split(",")
     n_out = sum(k.startswith("=") for k in kinds)
     if len(inputs) != len(kinds) - n_out:
@@ -212,21 +206,6 @@ def run(asm: str, constraints: str, inputs: list, memory: tuple[int, np.ndarray]
             safe = np.where(live, index, 0)
             for j, d in enumerate(dests):
                 write(d, _bits(data[safe + j]))
-        elif name == "tld4" and parts[1:] == ["r", "2d", "v4", "u32", "f32"]:
-            dests = [d.strip() for d in ops[0].strip("{}").split(",")]
-            handle, coords = _split_operands(ops[1][1:-1])
-            x, y = (_f32(read(c)).astype(np.float64) for c in _split_operands(coords[1:-1]))
-            handles = read(handle)
-            if textures is None or not set(np.unique(handles[guard]).tolist()) <= set(textures):
-                raise ValueError("tld4 through an unknown texture object")
-            i, j = np.floor(x - 0.5).astype(np.int64), np.floor(y - 0.5).astype(np.int64)
-            for d, (di, dj) in zip(dests, ((0, 1), (1, 1), (1, 0), (0, 0))):
-                value = np.zeros(n, dtype=np.uint32)
-                for h, texels in textures.items():
-                    lanes = handles == h
-                    rows, cols = texels.shape
-                    value[lanes] = texels[np.clip(j[lanes] + dj, 0, rows - 1), np.clip(i[lanes] + di, 0, cols - 1)]
-                write(d, value)
         else:
             raise NotImplementedError(f"PTX {statement!r}")
     return [regs[f"${i}"] for i in range(n_out)]

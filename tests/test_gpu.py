@@ -121,51 +121,6 @@ def test_augmentations_on_cuda():
         assert (cpu < s.albedo).any()
 
 
-@pytest.mark.parametrize("size, kind", [(2, "uniform"), (4, "explicit"), (6, "gaussian"), (8, "gaussian")])
-def test_pcf_texture_gathers_equal_loads(size, kind):
-    """PCF_TEXTURE: interior footprints as tld4 gathers through a texture object equal the loads
-    bit for bit (which texel each of the four results is, the batch's row offset, every bit
-    pattern read as it is), and the reference within 1e-6. Maps 96 texels wide, whose rows (384
-    bytes) and images meet the texture pitch and base alignment; then a view one column in, which
-    no texture object can describe (it falls back to the loads)."""
-    from torch_hdao import cuda_texture
-
-    g = torch.Generator().manual_seed(size)
-    sm = torch.rand(3, 1, 72, 96, generator=g)
-    # Values the texture unit must pass through unchanged: NaN, infinities, signed zeros,
-    # subnormals (compared with receivers at 0 and below, where they decide the result).
-    specials = torch.tensor([float("nan"), float("inf"), -float("inf"), -0.0, 0.0, 1e-40, -1e-40, 1e-45])
-    at = torch.randint(0, sm.numel(), (400,), generator=g)
-    sm.view(-1)[at] = specials[torch.arange(400) % len(specials)]
-    uvz = torch.rand(3, 3, 41, 53, generator=g)
-    uvz[:, :2] = 0.25 + 0.5 * uvz[:, :2]  # every footprint inside the map: the unclamped path
-    uvz[:, 2, ::3] = 0.0  # compare depths at and around zero, beside the subnormal texels
-    uvz[:, 2, 1::3] = -1e-40
-    if kind == "explicit":
-        w = torch.rand(size - 1, size - 1, generator=g, dtype=torch.float64)
-        opts = dict(weights=w)
-    elif kind == "gaussian":
-        w, opts = gaussian_taps(size), dict(kernel="gaussian")
-    else:
-        w, opts = torch.ones(size - 1, size - 1, dtype=torch.float64), dict(kernel="uniform")
-    want = pcf_reference(sm.double(), uvz.double(), size, w, 0.0)
-    sm32, uvz32 = sm.cuda(), uvz.cuda()
-    assert cuda_texture.texture_handle(sm32[:, 0], 3 * 72) is not None
-    defaults = TK.PCF_INSIDE, TK.PCF_TEXTURE
-    try:
-        for shadow in (sm32, torch.nn.functional.pad(sm32, (1, 0))[..., 1:]):
-            for skip in (True, False):
-                TK.PCF_INSIDE, TK.PCF_TEXTURE = 8, True
-                got = pcf(shadow, uvz32, size=size, method="triton", skip=skip, **opts)
-                TK.PCF_TEXTURE = False
-                loads = pcf(shadow, uvz32, size=size, method="triton", skip=skip, **opts)
-                assert torch.equal(got, loads), (skip, shadow.stride())
-                defined = ~torch.isnan(want)
-                assert float((got.cpu().double() - want)[defined].abs().max()) < 1e-6
-    finally:
-        TK.PCF_INSIDE, TK.PCF_TEXTURE = defaults
-
-
 @pytest.mark.parametrize("size", [2, 5, 8, 16])
 @pytest.mark.parametrize("kind", ["uniform", "gaussian", "explicit"])
 def test_pcf_triton_matches_reference(size, kind):

@@ -24,7 +24,7 @@ def _call(function: str, contains: str = "") -> dict:
 
 # (function, a substring telling its snippets apart): one case each below.
 CASES = [("_valley", ""), ("_valley_keys", "add.u32 db"), ("_valley_keys", "mad.lo.u32 db"), ("_valley_packed", ""),
-         ("_fence", ""), ("_add_if_lit", ""), ("_vector_load", "v4"), ("_vector_load", "v2"), ("_gathered", "")]
+         ("_fence", ""), ("_add_if_lit", ""), ("_vector_load", "v4"), ("_vector_load", "v2")]
 
 
 def test_every_inline_asm_has_a_case():
@@ -212,27 +212,3 @@ def test_the_interpreter_on_answers_worked_by_hand():
     # A register read before any write holds random bits: a snippet that relied on one shows.
     a, b = (ptx.run("{ .reg .b32 t; mov.b32 $0, t; }", "=r,r", [u(0)], seed=s)[0][0] for s in (1, 2))
     assert a != b
-
-
-def test_gathered(fresh_seed):
-    """_gathered's tld4 at (x + 1, y + 1): the texels (x, y + 1), (x + 1, y + 1), (x + 1, y), (x, y)
-    as their bits (NaN, signed zeros, subnormals included), which the kernel unpacks as t01, t11,
-    t10, t00; clamped where the quad leaves the texture (the kernel gathers only inside it, but
-    lanes that filter nothing gather at (0, 0)). The coordinates are the kernel's conversion of
-    integer texel indices (exact in float32)."""
-    rng = np.random.default_rng(fresh_seed)
-    texels = _special_floats(rng, 37 * 53).view(np.uint32).reshape(37, 53)
-    n = 6000
-    x, y = rng.integers(-1, 53, n), rng.integers(-1, 37, n)
-    call = _call("_gathered")
-    handle = 0x1F
-    out = ptx.run(call["asm"], call["constraints"],
-                  [np.full(n, handle, np.uint64), (x + 1).astype(np.float32), (y + 1).astype(np.float32)],
-                  seed=fresh_seed, textures={handle: texels})
-
-    def at(dx, dy):
-        return texels[np.clip(y + dy, 0, 36), np.clip(x + dx, 0, 52)]
-
-    t01, t11, t10, t00 = out
-    for got, want in ((t00, at(0, 0)), (t10, at(1, 0)), (t01, at(0, 1)), (t11, at(1, 1))):
-        np.testing.assert_array_equal(got, want)

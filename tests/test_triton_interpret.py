@@ -195,14 +195,11 @@ SCRIPT = textwrap.dedent('''
             assert bool(((start >= 0) & (start + size - 1 <= extent - 1)).all())
         want_inner = pcf_reference(sm.double(), inner.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined_inner = ~torch.isnan(inner).any(1, keepdim=True)  # (the NaN receiver keeps its NaN depth)
-        # With PCF_TEXTURE too (even N): the unclamped footprints as 2 x 2 gathers, which the
-        # interpreter reads as four loads each (the GPU test runs the tld4 itself), the same sums.
-        for skip, tile_x, texture in [(True, 16, False), (False, 0, False), (False, 8, False), (True, 16, True),
-                                      (False, 0, True)]:
-            TK.PCF_TILE_X, TK.PCF_TEXTURE = tile_x, texture
+        for skip, tile_x in [(True, 16), (False, 0), (False, 8)]:
+            TK.PCF_TILE_X = tile_x
             TK.PCF_INSIDE = size
             got = pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts)
-            TK.PCF_INSIDE, TK.PCF_TEXTURE = 0, False
+            TK.PCF_INSIDE = 0
             assert torch.equal(got, pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts))
             assert float((got.double() - want_inner)[defined_inner].abs().max()) < 1e-6, (size, kernel, skip)
         TK.PCF_TILE_X, TK.PCF_INSIDE = default_layout[0], default_inside

@@ -971,70 +971,6 @@ def _footprint(plane_ptr, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, live
 
 
 @triton.jit
-def _gathered(tex, plane_ptr, x, y, row0, sm_y, sm_x, ASM: tl.constexpr):
-    # The 2 x 2 texels at (x, y) .. (x + 1, y + 1) of a plane, as (x, y), (x + 1, y), (x, y + 1),
-    # (x + 1, y + 1). ASM: one tld4 (a hardware Gather) through the texture object `tex` over
-    # the batch's rows (this image's first at row0), read as integers so that every bit pattern
-    # comes back as it is; at unnormalised coordinates (x + 1, y + 1), exact in float32, the
-    # four texels around them are these. tld4 returns them as (x, y + 1), (x + 1, y + 1),
-    # (x + 1, y), (x, y). Without ASM (the interpreter): four loads of the same texels.
-    if ASM:
-        handle = tex + tl.zeros_like(x).to(tl.int64)
-        cx = (x + 1).to(tl.float32)
-        cy = (row0 + y + 1).to(tl.float32)
-        t01, t11, t10, t00 = tl.inline_asm_elementwise(
-            "tld4.r.2d.v4.u32.f32 {$0, $1, $2, $3}, [$4, {$5, $6}];",
-            "=r,=r,=r,=r,l,r,r", [handle, cx, cy], dtype=(tl.int32, tl.int32, tl.int32, tl.int32),
-            is_pure=True, pack=1)
-        return (t00.to(tl.float32, bitcast=True), t10.to(tl.float32, bitcast=True),
-                t01.to(tl.float32, bitcast=True), t11.to(tl.float32, bitcast=True))
-    else:
-        row_ptr = plane_ptr + y * sm_y + x * sm_x
-        return (tl.load(row_ptr).to(tl.float32), tl.load(row_ptr + sm_x).to(tl.float32),
-                tl.load(row_ptr + sm_y).to(tl.float32), tl.load(row_ptr + sm_y + sm_x).to(tl.float32))
-
-
-@triton.jit
-def _footprint_gathers(tex, plane_ptr, bx, by, row0, sm_y, sm_x, zc, fx, fy, gx0, gy0, SIZE: tl.constexpr,
-                       TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr, SEPARABLE: tl.constexpr,
-                       BLOCK: tl.constexpr, ASM: tl.constexpr):
-    # _footprint's unclamped N x N footprint (N even, every lane's inside the map) as (N/2) x (N/2)
-    # gathers (_gathered): two rows at a time, each row's lit weights added in column order and
-    # the rows in row order, so the sums are _footprint's bit for bit.
-    acc = tl.zeros((BLOCK,), dtype=tl.float32)
-    for ty in tl.static_range(0, SIZE, 2):
-        top = tl.zeros((BLOCK,), dtype=tl.float32)
-        bottom = tl.zeros((BLOCK,), dtype=tl.float32)
-        for tx in tl.static_range(0, SIZE, 2):
-            t00, t10, t01, t11 = _gathered(tex, plane_ptr, bx + tx, by + ty, row0, sm_y, sm_x, ASM)
-            if SEPARABLE:
-                w0 = _tap_weight(gx0, fx, GX, tx)
-                w1 = _tap_weight(gx0, fx, GX, tx + 1)
-                top = _add_if_lit(_add_if_lit(top, zc, t00, w0, ASM), zc, t10, w1, ASM)
-                bottom = _add_if_lit(_add_if_lit(bottom, zc, t01, w0, ASM), zc, t11, w1, ASM)
-            else:
-                top = _add_if_lit(top, zc, t00, _tap(gx0, gy0, fx, fy, TAPS, tx, ty), ASM)
-                top = _add_if_lit(top, zc, t10, _tap(gx0, gy0, fx, fy, TAPS, tx + 1, ty), ASM)
-                bottom = _add_if_lit(bottom, zc, t01, _tap(gx0, gy0, fx, fy, TAPS, tx, ty + 1), ASM)
-                bottom = _add_if_lit(bottom, zc, t11, _tap(gx0, gy0, fx, fy, TAPS, tx + 1, ty + 1), ASM)
-        if SEPARABLE:
-            acc += _tap_weight(gy0, fy, GY, ty) * top
-            acc += _tap_weight(gy0, fy, GY, ty + 1) * bottom
-        else:
-            acc += top
-            acc += bottom
-    return acc
-
-
-@triton.jit
-def _tap(gx0, gy0, fx, fy, TAPS: tl.constexpr, tx: tl.constexpr, ty: tl.constexpr):
-    # A general filter's summed bilinear tap weight of footprint texel (tx, ty): TAPS holds w
-    # padded by a zero row and column on each side (as _footprint forms it).
-    return gy0 * (gx0 * TAPS[ty + 1][tx + 1] + fx * TAPS[ty + 1][tx]) \
-        + fy * (gx0 * TAPS[ty][tx + 1] + fx * TAPS[ty][tx])
-
-
-@triton.jit
 def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, hi_offset,
                BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
     # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
@@ -1056,13 +992,13 @@ def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x
 
 
 @triton.jit
-def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, tex_ptr, n, H, W, HS, WS,
+def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H, W, HS, WS,
               sm_b, sm_y, sm_x, su_b, su_c, su_y, su_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32,
               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0,
               ASM: tl.constexpr = False, VEC: tl.constexpr = 0, ROW_FENCE: tl.constexpr = 0,
-              INSIDE: tl.constexpr = False, TEXTURE: tl.constexpr = False):
+              INSIDE: tl.constexpr = False):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
     # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
@@ -1071,9 +1007,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, tex_
     # (cache lines) than those of 32 receivers in one row. VEC (2 or 4, separable filters on a
     # float32 map): a footprint row as aligned vector loads (_footprint_rows). INSIDE (the recipe
     # sets it only without VEC): a program none of whose filtering receivers' footprints crosses the map's edge reads
-    # them without clamps or masks (_footprint), the others clamp as before. TEXTURE (with INSIDE,
-    # N even, a float32 map): those unclamped footprints as (N/2) x (N/2) gathers through the
-    # texture object whose handle tex_ptr holds (_footprint_gathers), the same sums.
+    # them without clamps or masks (_footprint), the others clamp as before.
     if TX == 0:
         i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
         m = i < n
@@ -1172,15 +1106,9 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, tex_
                 # Every filtering lane's footprint lies inside the map (so the map is at least
                 # N x N); the other lanes, whose sums are dropped, read the footprint at (0, 0)
                 # of their image (or of image 0 past the last receiver).
-                if TEXTURE:
-                    acc = _footprint_gathers(tl.load(tex_ptr), map_ptr + tl.where(todo, plane, 0),
-                                             tl.where(todo, bx, 0), tl.where(todo, by, 0),
-                                             tl.where(todo, b, 0) * (sm_b // sm_y), sm_y, sm_x, zc, fx, fy, gx0, gy0,
-                                             SIZE, TAPS, GX, GY, SEPARABLE, BLOCK, ASM)
-                else:
-                    acc = _footprint(map_ptr + tl.where(todo, plane, 0), tl.where(todo, bx, 0),
-                                     tl.where(todo, by, 0), HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, todo, SIZE,
-                                     TAPS, GX, GY, SEPARABLE, BLOCK, ASM, False)
+                acc = _footprint(map_ptr + tl.where(todo, plane, 0), tl.where(todo, bx, 0), tl.where(todo, by, 0),
+                                 HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, todo, SIZE, TAPS, GX, GY, SEPARABLE,
+                                 BLOCK, ASM, False)
                 filtered_clamped = 0
         if filtered_clamped > 0:
             acc = _footprint(map_ptr + plane, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, clamped, SIZE, TAPS,

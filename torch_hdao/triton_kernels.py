@@ -617,18 +617,13 @@ PCF_ROW_FENCE = 1
 # 1.6 on the dev machine but at 16 x 16 36 s instead of 10 (`scripts/compile_report.py --pcf
 # --pcf-size N [--pcf-inside N | --pcf-no-inside]`, empty cache; BENCHMARKS.md), hence the limit.
 PCF_INSIDE = 8
-# With PCF_INSIDE, even N and a float32 map whose rows a texture object can describe
-# (cuda_texture.texture_handle): the unclamped footprints as (N/2) x (N/2) hardware gathers (tld4,
-# four texels an instruction) instead of N x N loads, the same sums (TRITON_NOTES.md v19).
-# Untimed, hence off.
-PCF_TEXTURE = False
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
 
 
 def pcf_layout() -> tuple:
-    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_TEXTURE)."""
-    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE, PCF_TEXTURE
+    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE)."""
+    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE
 
 
 def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
@@ -679,11 +674,6 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
     allocates the output, the per-program counts and the block bounds, and launches."""
     recipe = _pcf_recipe(W, factors, depth_bias, skip, layout, interpreting())
     bounds_k, fused_k = recipe["kernels"]
-    # With the gathers compiled in, a second fused launch without them, for the maps no texture
-    # object can describe (checked per call: the object depends on the map's address).
-    textured = recipe["fused_meta"]["TEXTURE"] and shadow_map.dtype == torch.float32 \
-        and shadow_map.stride(3) == 1 and shadow_map.stride(0) % max(shadow_map.stride(2), 1) == 0
-    plain_meta = dict(recipe["fused_meta"], TEXTURE=False)
     block, tile_x = recipe["fused_meta"]["BLOCK"], recipe["fused_meta"]["TX"]
     b, _, h, w = uvz.shape
     hs, ws = shadow_map.shape[-2:]
@@ -705,9 +695,7 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                       hi_offset, recipe["bias32"])
         chunks.append((b0, nb, programs_total, 2 * hi_offset,
                        _prepared(bounds_k, bounds_grid, bounds_args, recipe["bounds_meta"], recipe["key"]),
-                       _prepared(fused_k, (programs,), fused_args, recipe["fused_meta"], recipe["key"]),
-                       _prepared(fused_k, (programs,), fused_args, plain_meta, recipe["key"] + ("plain",))
-                       if textured else None))
+                       _prepared(fused_k, (programs,), fused_args, recipe["fused_meta"], recipe["key"])))
         programs_total += programs
 
     like = _output_template((b, 1, h, w), dtype, device)
@@ -727,14 +715,9 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
             with torch.cuda.device(device):  # Triton launches on the current device (hdao_launcher)
                 return launch(shadow_map, uvz)
         out = counts = None
-        for b0, nb, first, bounds_size, bounds_launch, fused_launch, plain_launch in chunks:
+        for b0, nb, first, bounds_size, bounds_launch, fused_launch in chunks:
             whole = nb == b
             sm, rv = (shadow_map, uvz) if whole else (shadow_map[b0:b0 + nb], uvz[b0:b0 + nb])
-            texture = None
-            if plain_launch is not None:
-                texture = _pcf_texture(sm)
-                if texture is None:
-                    fused_launch = plain_launch
             if skip:
                 bounds = torch.empty(bounds_size, dtype=torch.float32, device=device)
                 _launch_prepared(bounds_launch, (sm, bounds))
@@ -744,27 +727,13 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
             c = counts if first == 0 else counts[first:]
             if not skip:
                 bounds = c  # not read
-            _launch_prepared(fused_launch, (sm, rv, o, c, bounds, c if bias64 is None else bias64,
-                                            c if texture is None else texture))
+            _launch_prepared(fused_launch, (sm, rv, o, c, bounds, c if bias64 is None else bias64))
         if out is None:  # nothing to filter: no chunks, and no program counted
             out, counts = outputs()
             counts.zero_()
         return out, counts
 
     return launch
-
-
-def _pcf_texture(shadow_map: torch.Tensor) -> torch.Tensor | None:
-    """The texture object over a chunk's maps (B, 1, Hs, Ws) seen as one column of rows (image b's
-    first row at b * stride(0) / stride(2)), as the device tensor holding its handle; None where
-    there is none. Under the interpreter a stand-in (its kernels load the texels instead)."""
-    if interpreting():
-        return torch.zeros(1, dtype=torch.int64, device=shadow_map.device)
-    from .cuda_texture import texture_handle
-
-    b, _, hs, _ = shadow_map.shape
-    rows_per_image = shadow_map.stride(0) // shadow_map.stride(2)
-    return texture_handle(shadow_map[:, 0], (b - 1) * rows_per_image + hs)
 
 
 # Blocks of PCF_SKIP_BLOCK x PCF_SKIP_BLOCK texels a pcf_bounds program reads, in one row.
@@ -776,8 +745,8 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
     is (receivers a program, tile width or 0, warps, vector loads' width or 0, register cap or None,
     row fence or 0, the largest N with unclamped footprints inside the map or 0, used without vector
-    loads only, and whether those footprints are read as gathers through a texture object)."""
-    block, tile_x, warps, vector, maxnreg, row_fence, inside, texture = layout
+    loads only)."""
+    block, tile_x, warps, vector, maxnreg, row_fence, inside = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -794,7 +763,6 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
                       TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside and not vector,
-                      TEXTURE=bool(texture) and size <= inside and not vector and size % 2 == 0,
                       num_warps=warps, enable_fp_fusion=True)
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
