@@ -121,6 +121,29 @@ def test_augmentations_on_cuda():
         assert (cpu < s.albedo).any()
 
 
+def test_back_to_back_calls_with_dependent_launch():
+    """HDAO_PDL / PCF_PDL (on by default on Hopper): calls issued back to back on other inputs,
+    with no synchronisation between them, give each its own result. A kernel launched early must
+    wait for the one before it (griddepcontrol.wait) before it reads or writes: each call's scratch
+    is freed at once and the next call's allocation may reuse it."""
+    depth, normals, s = _scene(270, 480, seed=3, batch=2)
+    inputs = [(depth, normals), (depth.flip(-1).contiguous(), normals.flip(-1).contiguous()),
+              (depth.flip(-2).contiguous(), None), (depth[:1].contiguous(), normals[:1].contiguous())]
+    want = [hdao(d, normals=n, near=s.near, far=s.far, engine="shift", skip=False) for d, n in inputs]
+    g = torch.Generator().manual_seed(3)
+    maps = [torch.rand(2, 1, 128, 128, generator=g).cuda() for _ in range(3)]
+    uvz = torch.rand(2, 3, 60, 80, generator=g).cuda()
+    want_pcf = [pcf(m, uvz, size=8, kernel="gaussian", method="gather") for m in maps]
+    assert TK.HDAO_PDL and TK.PCF_PDL
+    for _ in range(3):
+        torch.cuda.synchronize()
+        got = [hdao(d, normals=n, near=s.near, far=s.far, engine="triton") for d, n in inputs]
+        got_pcf = [pcf(m, uvz, size=8, kernel="gaussian", method="triton") for m in maps]
+        torch.cuda.synchronize()
+        assert all(torch.equal(a, b) for a, b in zip(got, want))
+        assert max(float((a - b).abs().max()) for a, b in zip(got_pcf, want_pcf)) < 1e-6
+
+
 @pytest.mark.parametrize("size", [2, 5, 8, 16])
 @pytest.mark.parametrize("kind", ["uniform", "gaussian", "explicit"])
 def test_pcf_triton_matches_reference(size, kind):

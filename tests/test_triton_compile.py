@@ -25,6 +25,8 @@ def _compile(fn, constexprs, pointers, num_warps, divisible=(), maxnreg=None):
     multiples of 16 (as Triton specialises them), so the vector loads are the real ones; with
     ``maxnreg``, under that register cap."""
     names = fn.arg_names
+    # Constexprs left out keep their defaults, as in a launch that does not pass them.
+    constexprs = {**{p.name: p.default for p in fn.params if p.is_constexpr and p.has_default}, **constexprs}
     signature = {n: "constexpr" if n in constexprs else pointers.get(n, "fp32" if n in FLOATS else "i32") for n in names}
     attrs = {(names.index(n),): [["tt.divisibility", 16]] for n in (*pointers, *divisible)}
     src = triton.compiler.ASTSource(fn=fn, signature=signature, constexprs=constexprs, attrs=attrs)
@@ -108,3 +110,45 @@ def test_pcf_kernels_compile(size, separable, tile_x, vector, inside):
                         {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
                          "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
     assert _stack_bytes(compiled) <= 256
+
+
+def _first(ptx: str, pattern: str) -> int:
+    found = re.search(pattern, ptx)
+    return found.start() if found else -1
+
+
+def test_dependent_launch_waits_before_any_memory_access():
+    """PDL=True (HDAO_PDL, PCF_PDL): each kernel's first instruction touching memory comes after
+    griddepcontrol.wait, so a kernel launched early reads nothing the previous one is still writing
+    and writes nothing it is still reading; without PDL there is no griddepcontrol at all. Ring 1
+    and N = 2 keep the compiles short."""
+    h, w = 270, 480
+    plan = TK._hdao_plan(h, w, 1, default_kernel_scale(h, w), 1, 32, 1)
+    sources_k, _, bounds_k, fused_k, rows_k = TK._kernels()
+    ptr = "*fp32"
+    shift, nsy, nsx = TK._bounds_grid(plan)
+    cases = [
+        (sources_k, dict(WP=plan["wp"], R=plan["r"], V=1, CONVENTION=0, SOURCES=1, PER_BATCH=False, BY=8, BX=128,
+                         KEYS=True, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=False, REJECT_PAIRS=plan["reject_pairs"],
+                         QSCALE=0.0, RB=1, QUAD_MINIMA=True),
+         {"depth_ptr": ptr, "normal_ptr": ptr, "consts_ptr": ptr, "out_ptr": ptr}, 4),
+        (rows_k, dict(WP=plan["wp"], R=plan["r"], CENTRE=plan["centre"], SOURCES=1, REJECT=False,
+                      REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=32, FENCE=TK.HDAO_FENCE,
+                      GROUPS=plan["groups"], ASM=True, KEYS=True, BOUNDS=TK._bounds_layout(plan, 32), FACTORS=False,
+                      QSCALE=0.0, ADDMAX=True, QUADS=plan["quads"], QUADS_FIRST=plan["quads_first"]),
+         {"src_ptr": ptr, "normal_ptr": ptr, "out_ptr": ptr, "flag_ptr": "*i8"}, TK.HDAO_ROWS_WARPS),
+        (bounds_k, dict(BLOCK=TK.PCF_SKIP_BLOCK, PER_PROGRAM=32), {"map_ptr": ptr, "bounds_ptr": ptr}, 4),
+        (fused_k, dict(SIZE=2, TAPS=((0.0,) * 3,) * 3, GX=(0.0, 0.5, 0.0), GY=(0.0, 0.5, 0.0), SEPARABLE=True,
+                       INV_TOTAL=1.0, HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2,
+                       BLOCK=TK.PCF_BLOCK, TX=16, ASM=True, INSIDE=True),
+         {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
+          "bias64_ptr": "*fp64"}, TK.PCF_WARPS),
+    ]
+    for kernel, constexprs, pointers, warps in cases:
+        plain = _compile(kernel, constexprs, pointers, warps).asm["ptx"]
+        assert "griddepcontrol" not in plain, kernel.__name__
+        ptx = _compile(kernel, dict(constexprs, PDL=True), pointers, warps).asm["ptx"]
+        wait = _first(ptx, r"griddepcontrol\.wait")
+        memory = _first(ptx, r"\b(ld|st|atom|red)\.(global|shared)")
+        assert 0 <= wait < memory, kernel.__name__
+        assert _first(ptx, r"griddepcontrol\.launch_dependents") > wait, kernel.__name__

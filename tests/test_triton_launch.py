@@ -152,3 +152,25 @@ def test_settings_switched_back_and_forth_prepare_once_each(captured, monkeypatc
         assert s_meta["QUAD_MINIMA"] is quads and bool(r_meta["QUADS"]) is quads and f_meta["TX"] == tile_x
     # One launcher each for the first settings and one for the second, however often they alternate.
     assert prepared.count("hdao_launcher") == 2 and prepared.count("pcf_launcher") == 2
+
+
+@pytest.mark.parametrize("pdl", [False, True])
+def test_every_launch_names_each_constexpr(captured, monkeypatch, pdl):
+    """Each kernel's meta names every compile-time parameter, those with defaults too (PDL, ...):
+    the direct launcher appends them after the run-time arguments and falls back to Triton's slow
+    path where one is missing (session 36: a PDL left to its default took ~80 us a call more on
+    the H100). With programmatic dependent launch on (a capable device) both PDL and launch_pdl."""
+    hdao_module, pcf_module, launches, _ = captured
+    monkeypatch.setattr(TK, "_pdl_capable", lambda: pdl)
+    for recipe in (TK._hdao_recipe, TK._pcf_recipe):  # they read the (patched) capability once
+        recipe.cache_clear()
+    hdao_module.hdao(torch.rand(1, 1, 40, 70), normals=torch.randn(1, 3, 40, 70), engine="triton")
+    pcf_module.pcf(torch.rand(1, 1, 16, 16), torch.rand(1, 3, 5, 7), size=4, method="triton")
+    kernels = {k.__name__: k for k in TK._kernels()}
+    assert [name for name, _ in launches] == ["hdao_sources", "hdao_rows", "pcf_bounds", "pcf_fused"]
+    for name, meta in launches:
+        constexprs = [p.name for p in kernels[name].params if p.is_constexpr]
+        assert [n for n in constexprs if n not in meta] == [], name
+        assert meta["PDL"] is pdl and meta.get("launch_pdl", False) is pdl, name
+    for recipe in (TK._hdao_recipe, TK._pcf_recipe):
+        recipe.cache_clear()

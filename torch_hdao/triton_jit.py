@@ -9,6 +9,24 @@ contraction off, IEEE division and NaN-propagating min/max.
 
 import triton
 import triton.language as tl
+try:  # griddepcontrol (Triton 3.3 and later), for programmatic dependent launch
+    from triton.language.extra.cuda import gdc_launch_dependents, gdc_wait
+
+    HAS_GDC = True
+except ImportError:
+    HAS_GDC = False
+
+
+@triton.jit
+def _dependent_launch(PDL: tl.constexpr):
+    # Programmatic dependent launch (PDL: the launch also sets launch_pdl): this kernel may be
+    # started while the one before it in the stream finishes, so it waits for that one, and for
+    # its writes, before any read or write of its own; then it lets the next kernel start the
+    # same way. Every kernel launched so calls this first, so none touches memory early. (PDL is
+    # set only where this Triton has griddepcontrol: triton_kernels._pdl_capable.)
+    if PDL:
+        gdc_wait()
+        gdc_launch_dependents()
 
 
 @triton.jit(do_not_specialize=["write_bounds"])
@@ -20,7 +38,8 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                  SOURCES: tl.constexpr, PER_BATCH: tl.constexpr, BY: tl.constexpr, BX: tl.constexpr,
                  KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
                  SHIFT: tl.constexpr = 0, FACTORS: tl.constexpr = False, REJECT_PAIRS: tl.constexpr = None,
-                 QSCALE: tl.constexpr = 0.0, RB: tl.constexpr = 8, QUAD_MINIMA: tl.constexpr = False):
+                 QSCALE: tl.constexpr = 0.0, RB: tl.constexpr = 8, QUAD_MINIMA: tl.constexpr = False,
+                 PDL: tl.constexpr = False):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
     # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
@@ -51,6 +70,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # kernel with normals waits on its 28-32 loads a texel (L1TEX scoreboard stalls, 7.5 -> 9.3 of
     # 12.7 -> 14.2 cycles an instruction), not on issue; the carry leaves fewer loads in flight.
     CARRY: tl.constexpr = QUAD_MINIMA and RB == 1 and V == 1 and SOURCES == 1
+    _dependent_launch(PDL)
     b = tl.program_id(2)
     px = tl.program_id(0) * BX + tl.arange(0, BX)[None, :] - SHIFT
     if PER_BATCH:  # near/far given per batch element: the (B, 3) constants
@@ -620,7 +640,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
               REJECT: tl.constexpr, REJECT_PAIRS: tl.constexpr, APRON_BLOCKS: tl.constexpr, T: tl.constexpr,
               FENCE: tl.constexpr, ASM: tl.constexpr, KEYS: tl.constexpr = False, BOUNDS: tl.constexpr = None,
               FACTORS: tl.constexpr = False, QSCALE: tl.constexpr = 0.0, ADDMAX: tl.constexpr = False,
-              QUADS: tl.constexpr = None, QUADS_FIRST: tl.constexpr = 0):
+              QUADS: tl.constexpr = None, QUADS_FIRST: tl.constexpr = 0, PDL: tl.constexpr = False):
     # One T x T tile per program; a thread owns columns of 4 pixels (rows gy .. gy + 3), so a
     # quad column's 5 main and 5 twin rows serve 8 pairs: 10 loads instead of 16. The valley
     # test compares the texels themselves with per-pixel thresholds (see _thresholds), as floats
@@ -631,7 +651,8 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     # QUADS (with skipping; None: off): the gather locations' (main, twin) quad offsets, the
     # first QUADS_FIRST of them ring 1's; a source's pairs run only where a pixel of the tile may
     # hold one of its valleys by the quads' least keys (_quads_may_hold_valley), and the tile's
-    # flag says whether any source's did.
+    # flag says whether any source's did. PDL: _dependent_launch.
+    _dependent_launch(PDL)
     tile = tl.program_id(0)
     b = tile // tiles_per_image
     t = tile % tiles_per_image
@@ -972,9 +993,10 @@ def _footprint(plane_ptr, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, live
 
 @triton.jit
 def pcf_bounds(map_ptr, bounds_ptr, HS, WS, sm_b, sm_y, sm_x, blocks_y, blocks_x, hi_offset,
-               BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr):
+               BLOCK: tl.constexpr, PER_PROGRAM: tl.constexpr, PDL: tl.constexpr = False):
     # Min and max of each BLOCK x BLOCK block of the shadow map, NaN counted as -inf (it never
     # lights): the coarse bounds of the skip test. A program reads one row of PER_PROGRAM blocks.
+    _dependent_launch(PDL)
     b = tl.program_id(2)
     by = tl.program_id(1)
     bx0 = tl.program_id(0) * PER_PROGRAM
@@ -998,7 +1020,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0,
               ASM: tl.constexpr = False, VEC: tl.constexpr = 0, ROW_FENCE: tl.constexpr = 0,
-              INSIDE: tl.constexpr = False):
+              INSIDE: tl.constexpr = False, PDL: tl.constexpr = False):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
     # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
@@ -1007,7 +1029,8 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
     # (cache lines) than those of 32 receivers in one row. VEC (2 or 4, separable filters on a
     # float32 map): a footprint row as aligned vector loads (_footprint_rows). INSIDE (the recipe
     # sets it only without VEC): a program none of whose filtering receivers' footprints crosses the map's edge reads
-    # them without clamps or masks (_footprint), the others clamp as before.
+    # them without clamps or masks (_footprint), the others clamp as before. PDL: _dependent_launch.
+    _dependent_launch(PDL)
     if TX == 0:
         i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
         m = i < n

@@ -285,17 +285,45 @@ HDAO_SOURCES_ROWS = 1
 HDAO_QUAD_MINIMA = True
 
 
+# Programmatic dependent launch (Hopper and later) for the row layout's two kernels and PCF's:
+# each is launched with launch_pdl and starts with griddepcontrol.wait, before any read or write
+# (triton_jit._dependent_launch), so that its launch overlaps the previous kernel's end instead of
+# following it. On the H100 (session 36, `scripts/pdl_ab.py`, two rounds alternated, outputs
+# equal): pipelined calls with normals 116.8-116.9 -> 113.3-113.7 us, PCF 8x8 76.1 -> 72.4-72.6,
+# batch 8 366.7-367.2 -> 363.5, depth only b1 50.2-52.0 -> 51.4-52.1; CUDA graphs and
+# synchronised calls unchanged (TRITON_NOTES.md v20). The profiler's kernel times then include
+# each kernel's wait for the one before it.
+HDAO_PDL = True
+PCF_PDL = True
+
+
+@functools.lru_cache(maxsize=1)
+def _pdl_capable() -> bool:
+    """Whether launches may use programmatic dependent launch: a CUDA device of compute capability
+    9.0 or later (griddepcontrol), and a Triton with both griddepcontrol and the launch_pdl option."""
+    try:
+        if torch.cuda.get_device_capability()[0] < 9:
+            return False
+        from triton.backends.nvidia.compiler import CUDAOptions
+
+        from . import triton_jit
+
+        return triton_jit.HAS_GDC and "launch_pdl" in getattr(CUDAOptions, "__dataclass_fields__", {})
+    except (RuntimeError, AssertionError, ImportError):
+        return False
+
+
 def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
     block bounds, rejection factors from hdao_sources, the fused add-max of the key test,
-    hdao_sources' rows a step, the quad-minima test)."""
+    hdao_sources' rows a step, the quad-minima test, programmatic dependent launch)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
         HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
-        HDAO_QUAD_MINIMA and rows and vector == 1
+        HDAO_QUAD_MINIMA and rows and vector == 1, HDAO_PDL and rows
 
 
 @functools.lru_cache(maxsize=64)
@@ -308,7 +336,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
     factors, add-max, hdao_sources' rows a step, quad minima); ``qscale`` is the reduced test's ``2**k``
     (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads = build
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, pdl = build
+    pdl = pdl and not interpret and _pdl_capable()
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -343,7 +372,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
                         REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
-                        num_warps=4, enable_fp_fusion=False)
+                        num_warps=4, enable_fp_fusion=False, **_pdl_meta(pdl))
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
@@ -351,7 +380,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
                        BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
                        ADDMAX=addmax, QUADS=plan["quads"] if quads else None, QUADS_FIRST=plan["quads_first"],
-                       num_warps=rows_warps)
+                       num_warps=rows_warps, **_pdl_meta(pdl))
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
@@ -380,6 +409,13 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         chunks.append((b0, nb, _prepared(sources_k, sources_grid, sources_args, sources_meta, key),
                        _prepared(ao_k, ao_grid, ao_args, ao_meta, key)))
     return dict(tiles=tiles, scratch=scratch, chunks=chunks)
+
+
+def _pdl_meta(pdl: bool) -> dict:
+    """A kernel's constant and launch option for programmatic dependent launch (HDAO_PDL, PCF_PDL).
+    The constant is always given: a launch whose meta leaves out a constexpr with a default loses
+    the direct launcher (_direct_launcher needs every trailing parameter in meta)."""
+    return dict(PDL=True, launch_pdl=True) if pdl else dict(PDL=False)
 
 
 def _bounds_grid(plan: dict) -> tuple[int, int, int]:
@@ -622,8 +658,8 @@ PCF_SKIP_BLOCK = 8
 
 
 def pcf_layout() -> tuple:
-    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE)."""
-    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE
+    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE, PCF_PDL)."""
+    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE, PCF_PDL
 
 
 def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
@@ -745,8 +781,9 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
     is (receivers a program, tile width or 0, warps, vector loads' width or 0, register cap or None,
     row fence or 0, the largest N with unclamped footprints inside the map or 0, used without vector
-    loads only)."""
-    block, tile_x, warps, vector, maxnreg, row_fence, inside = layout
+    loads only, programmatic dependent launch)."""
+    block, tile_x, warps, vector, maxnreg, row_fence, inside, pdl = layout
+    pdl = pdl and not interpret and _pdl_capable()
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -763,10 +800,11 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
                       TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside and not vector,
-                      num_warps=warps, enable_fp_fusion=True)
+                      num_warps=warps, enable_fp_fusion=True, **_pdl_meta(pdl))
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
-    bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True)
+    bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True,
+                       **_pdl_meta(pdl))
     return dict(kernels=(bounds_k, fused_k), fused_meta=fused_meta, bounds_meta=bounds_meta, bias32=f32(depth_bias),
                 key=(W, factors, has_bias, skip, layout))
 
