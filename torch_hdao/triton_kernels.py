@@ -299,10 +299,12 @@ PCF_PDL = True
 
 @functools.lru_cache(maxsize=1)
 def _pdl_capable() -> bool:
-    """Whether launches may use programmatic dependent launch: a CUDA device of compute capability
-    9.0 or later (griddepcontrol), and a Triton with both griddepcontrol and the launch_pdl option."""
+    """Whether launches may use programmatic dependent launch: every visible CUDA device of compute
+    capability 9.0 or later (griddepcontrol; the recipes are not kept per device), and a Triton with
+    both griddepcontrol and the launch_pdl option."""
     try:
-        if torch.cuda.get_device_capability()[0] < 9:
+        count = torch.cuda.device_count()
+        if not count or any(torch.cuda.get_device_capability(i)[0] < 9 for i in range(count)):
             return False
         from triton.backends.nvidia.compiler import CUDAOptions
 
