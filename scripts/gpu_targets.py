@@ -321,12 +321,22 @@ def baselines_part(add, d1, kw):
     add("hdao ring4 depth b1 unfold eager skip=False", lambda: hdao(d1, engine="unfold", skip=False, **kw), 5)
 
 
-def pcf_part(add, s, dev, rows):
-    # PCF 8x8 Gaussian at 1920x1080 receivers.
+# The PCF target's filter: 8x8 Gaussian, with the bias its scene needs.
+PCF_TARGET = dict(size=8, kernel="gaussian", depth_bias=2e-4)
+
+
+def pcf_inputs(s, dev):
+    """The PCF target's inputs for scene ``s`` on ``dev``: the default light's 2048 x 2048 shadow
+    map and the receivers' light-space uvz."""
     light = scenes.default_light_view_proj()
     sm = scenes.render_shadow_map(s, light, size=2048).to(dev)
-    uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
-    pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
+    return sm, lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
+
+
+def pcf_part(add, s, dev, rows):
+    # PCF 8x8 Gaussian at 1920x1080 receivers.
+    sm, uvz = pcf_inputs(s, dev)
+    pk = PCF_TARGET
     err = float((pcf(sm, uvz, method="triton", **pk) - pcf(sm, uvz, method="gather", skip=False, **pk)).abs().max())
     rows.append({"case": "pcf 8x8 triton vs gather skip=False, max abs", "err": err})
     print(rows[-1], flush=True)
@@ -362,10 +372,8 @@ def pcf_layouts(layouts, s, dev, rows):
     """pcf_fused's layouts (set_pcf_layout): each one's kernel times and call,
     and whether its output is the first layout's bit for bit; the fastest exact one is kept for
     the rest of the run."""
-    light = scenes.default_light_view_proj()
-    sm = scenes.render_shadow_map(s, light, size=2048).to(dev)
-    uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).to(dev)
-    pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
+    sm, uvz = pcf_inputs(s, dev)
+    pk = PCF_TARGET
     want = pcf(sm, uvz, method="gather", skip=False, **pk)
     best = first = None
     defaults = TK.PCF_VECTOR, TK.PCF_MAXNREG, TK.PCF_ROW_FENCE, TK.PCF_INSIDE

@@ -10,22 +10,18 @@ import argparse
 import sys
 from pathlib import Path
 
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gpu_targets import kernel_times  # noqa: E402
-from torch_hdao import lights, pcf, scenes  # noqa: E402
+from gpu_targets import kernel_times, pcf_inputs  # noqa: E402
+from torch_hdao import pcf, scenes  # noqa: E402
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="2,4,6,8")
     args = ap.parse_args()
-    s = scenes.render(1080, 1920, seed=0)
-    light = scenes.default_light_view_proj()
-    sm = scenes.render_shadow_map(s, light, size=2048).cuda()
-    uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).cuda()
+    sm, uvz = pcf_inputs(scenes.render(1080, 1920, seed=0), "cuda")
     for size in (int(v) for v in args.sizes.split(",")):
         for skip in (True, False):
             call = lambda: pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=2e-4, method="triton",  # noqa: E731

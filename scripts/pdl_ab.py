@@ -16,8 +16,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gpu_targets import graph_time, kernel_times, pipelined_time, timed  # noqa: E402
-from torch_hdao import hdao, lights, pcf, scenes  # noqa: E402
+from gpu_targets import PCF_TARGET, graph_time, kernel_times, pcf_inputs, pipelined_time, timed  # noqa: E402
+from torch_hdao import hdao, pcf, scenes  # noqa: E402
 from torch_hdao import triton_kernels as TK  # noqa: E402
 
 
@@ -29,19 +29,16 @@ def main():
     d1, n1 = s.depth.cuda(), s.normals.cuda()
     d8 = d1.expand(8, -1, -1, -1).contiguous()
     kw = dict(near=s.near, far=s.far)
-    light = scenes.default_light_view_proj()
-    sm = scenes.render_shadow_map(s, light, size=2048).cuda()
-    uvz = lights.light_space_uvz(s.camera_z, s.intrinsics, s.cam_to_world, light).cuda()
-    pk = dict(size=8, kernel="gaussian", depth_bias=2e-4)
+    sm, uvz = pcf_inputs(s, "cuda")
+    TK.HDAO_PDL = TK.PCF_PDL = False  # PCF's reference: the same kernels without PDL
+    pcf_call = lambda: pcf(sm, uvz, method="triton", **PCF_TARGET)  # noqa: E731
     cases = {
         "depth b1": (lambda: hdao(d1, engine="triton", **kw), hdao(d1, engine="shift", skip=False, **kw)),
         "depth b8": (lambda: hdao(d8, engine="triton", **kw), hdao(d8, engine="shift", skip=False, **kw)),
         "normals b1": (lambda: hdao(d1, normals=n1, engine="triton", **kw),
                        hdao(d1, normals=n1, engine="shift", skip=False, **kw)),
-        "pcf 8x8": (lambda: pcf(sm, uvz, method="triton", **pk), None),
+        "pcf 8x8": (pcf_call, pcf_call()),
     }
-    TK.HDAO_PDL = TK.PCF_PDL = False
-    cases["pcf 8x8"] = (cases["pcf 8x8"][0], cases["pcf 8x8"][0]())
     for pdl in (False, True):
         TK.HDAO_PDL = TK.PCF_PDL = pdl
         for name, (call, want) in cases.items():

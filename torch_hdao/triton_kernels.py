@@ -339,7 +339,6 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     factors, add-max, hdao_sources' rows a step, quad minima); ``qscale`` is the reduced test's ``2**k``
     (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
     layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, pdl = build
-    pdl = pdl and not interpret and _pdl_capable()
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -374,7 +373,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
                         REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
-                        num_warps=4, enable_fp_fusion=False, **_pdl_meta(pdl))
+                        num_warps=4, enable_fp_fusion=False, **_pdl_meta(pdl, interpret))
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
@@ -382,7 +381,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
         ao_meta = dict(common, GROUPS=plan["groups"], ASM=asm and not interpret, KEYS=keys,
                        BOUNDS=_bounds_layout(plan, tile) if bounds else None, FACTORS=factors, QSCALE=qscale,
                        ADDMAX=addmax, QUADS=plan["quads"] if quads else None, QUADS_FIRST=plan["quads_first"],
-                       num_warps=rows_warps, **_pdl_meta(pdl))
+                       num_warps=rows_warps, **_pdl_meta(pdl, interpret))
         if maxnreg:
             ao_meta["maxnreg"] = maxnreg
     else:
@@ -413,10 +412,12 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     return dict(tiles=tiles, scratch=scratch, chunks=chunks)
 
 
-def _pdl_meta(pdl: bool) -> dict:
-    """A kernel's constant and launch option for programmatic dependent launch (HDAO_PDL, PCF_PDL).
+def _pdl_meta(wanted: bool, interpret: bool) -> dict:
+    """A kernel's constant and launch option for programmatic dependent launch: on where the
+    setting (HDAO_PDL, PCF_PDL) wants it and the devices and Triton run it (not the interpreter).
     The constant is always given: a launch whose meta leaves out a constexpr with a default loses
     the direct launcher (_direct_launcher needs every trailing parameter in meta)."""
+    pdl = wanted and not interpret and _pdl_capable()
     return dict(PDL=True, launch_pdl=True) if pdl else dict(PDL=False)
 
 
@@ -785,7 +786,6 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
     row fence or 0, the largest N with unclamped footprints inside the map or 0, used without vector
     loads only, programmatic dependent launch)."""
     block, tile_x, warps, vector, maxnreg, row_fence, inside, pdl = layout
-    pdl = pdl and not interpret and _pdl_capable()
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -802,11 +802,11 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
                       TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside and not vector,
-                      num_warps=warps, enable_fp_fusion=True, **_pdl_meta(pdl))
+                      num_warps=warps, enable_fp_fusion=True, **_pdl_meta(pdl, interpret))
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True,
-                       **_pdl_meta(pdl))
+                       **_pdl_meta(pdl, interpret))
     return dict(kernels=(bounds_k, fused_k), fused_meta=fused_meta, bounds_meta=bounds_meta, bias32=f32(depth_bias),
                 key=(W, factors, has_bias, skip, layout))
 
