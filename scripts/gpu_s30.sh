@@ -5,7 +5,7 @@
 # process (the carry dropped with normals), then the GPU tests that v13b's defaults changed (PCF's
 # tiles 16 wide at N = 16, the normals kernels) and Nsight Compute on hdao_sources with normals
 # once the tests have compiled it. Each part's limit is an environment variable (TARGETS_S, AB_S,
-# TESTS_S, NCU_S; each at least 1, since `timeout 0` sets no limit).
+# TESTS_S, NCU_S; each at least 1, since `timeout 0` sets no limit); TESTS_K, the tests' -k expression.
 #   rm -rf .ab && mkdir .ab && git archive 1619c4a torch_hdao | tar -x -C .ab && mv .ab/torch_hdao .ab/torch_hdao_old
 set -u
 . "$(dirname "$0")/gpu_env.sh"
@@ -19,6 +19,6 @@ date -u | tee -a "$OUT/gpu.txt"
 timeout ${AB_S:-200} python3 scripts/tree_ab.py --old .ab > "$OUT/tree_ab.txt" 2>&1
 grep -v '^{"device' "$OUT/tree_ab.txt" | grep normals | cut -c1-330
 date -u | tee -a "$OUT/gpu.txt"
-run_gpu_tests ${TESTS_S:-100} "pcf_triton_matches_reference or triton_equals_shift"
+run_gpu_tests ${TESTS_S:-100} "${TESTS_K:-pcf_triton_matches_reference or triton_equals_shift}"
 date -u | tee -a "$OUT/gpu.txt"
 ncu_profile hdao_sources normals ${NCU_S:-60} "$OUT/ncu_sources_normals.txt"
