@@ -1,10 +1,13 @@
-"""Programmatic dependent launch (HDAO_PDL, PCF_PDL) off and on, alternated in one process on the
-H100 (session 36, v20): each setting's output equal to the shift engine's (HDAO) or to the
-launches without PDL (PCF) first, then per round and setting the pipelined, CUDA-graph and
-synchronised times of issue 7's target cases (1920x1080, ring 4; batch 8; with normals; PCF 8x8
-Gaussian), and the kernels' own times, which PDL should leave as they are.
+"""Settings of ``triton_kernels`` off and on (or any values), alternated in one process on the
+device (session 36's programmatic dependent launch, v20: ``--settings HDAO_PDL,PCF_PDL``; session
+37's unclamped rejection texels, v21: ``--settings HDAO_FACTORS_INSIDE --cases normals-b1,depth-b1``):
+each value's output equal to the shift engine's (HDAO) or to PCF's launches at the first value
+first, then per round and value the pipelined, CUDA-graph and synchronised times of issue 7's
+target cases (1920x1080, ring 4; batch 8; with normals; PCF 8x8 Gaussian) and, in the first
+round, the kernels' own times.
 
-    python scripts/pdl_ab.py [--rounds 2]
+    python scripts/setting_ab.py [--settings HDAO_PDL,PCF_PDL] [--values 0,1] [--cases depth-b1,depth-b8,normals-b1,pcf]
+        [--rounds 2]
 """
 
 import argparse
@@ -23,34 +26,51 @@ from torch_hdao import triton_kernels as TK  # noqa: E402
 
 def main():
     ap = argparse.ArgumentParser()
+    ap.add_argument("--settings", default="HDAO_PDL,PCF_PDL", help="triton_kernels names, all set to each value")
+    ap.add_argument("--values", default="0,1", help="integers, each set as a bool")
+    ap.add_argument("--cases", default="depth-b1,depth-b8,normals-b1,pcf")
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args()
+    names, values = args.settings.split(","), [bool(int(v)) for v in args.values.split(",")]
+
+    def apply(value):
+        for name in names:
+            assert hasattr(TK, name), name
+            setattr(TK, name, value)
+
     s = scenes.render(1080, 1920, seed=0)
     d1, n1 = s.depth.cuda(), s.normals.cuda()
-    d8 = d1.expand(8, -1, -1, -1).contiguous()
     kw = dict(near=s.near, far=s.far)
-    sm, uvz = pcf_inputs(s, "cuda")
-    TK.HDAO_PDL = TK.PCF_PDL = False  # PCF's reference: the same kernels without PDL
-    pcf_call = lambda: pcf(sm, uvz, method="triton", **PCF_TARGET)  # noqa: E731
-    cases = {
-        "depth b1": (lambda: hdao(d1, engine="triton", **kw), hdao(d1, engine="shift", skip=False, **kw)),
-        "depth b8": (lambda: hdao(d8, engine="triton", **kw), hdao(d8, engine="shift", skip=False, **kw)),
-        "normals b1": (lambda: hdao(d1, normals=n1, engine="triton", **kw),
-                       hdao(d1, normals=n1, engine="shift", skip=False, **kw)),
-        "pcf 8x8": (pcf_call, pcf_call()),
+    calls = {
+        "depth-b1": lambda: (lambda: hdao(d1, engine="triton", **kw), hdao(d1, engine="shift", skip=False, **kw)),
+        "normals-b1": lambda: (lambda: hdao(d1, normals=n1, engine="triton", **kw),
+                               hdao(d1, normals=n1, engine="shift", skip=False, **kw)),
     }
-    for pdl in (False, True):
-        TK.HDAO_PDL = TK.PCF_PDL = pdl
+
+    def depth_b8():
+        d8 = d1.expand(8, -1, -1, -1).contiguous()
+        return lambda: hdao(d8, engine="triton", **kw), hdao(d8, engine="shift", skip=False, **kw)
+
+    def pcf_case():
+        sm, uvz = pcf_inputs(s, "cuda")
+        apply(values[0])  # PCF's reference: its launches at the first value
+        call = lambda: pcf(sm, uvz, method="triton", **PCF_TARGET)  # noqa: E731
+        return call, call()
+
+    calls |= {"depth-b8": depth_b8, "pcf": pcf_case}
+    cases = {name: calls[name]() for name in args.cases.split(",")}
+    for value in values:
+        apply(value)
         for name, (call, want) in cases.items():
             for _ in range(2):  # the second call takes the direct launch path
                 got = call()
-                assert torch.equal(got, want), (name, pdl)
-        print({"pdl": pdl, "equal": True}, flush=True)
+                assert torch.equal(got, want), (name, value)
+        print({"settings": names, "value": value, "equal": True}, flush=True)
     for r in range(args.rounds):
-        for pdl in (False, True):
-            TK.HDAO_PDL = TK.PCF_PDL = pdl
+        for value in values:
+            apply(value)
             for name, (call, _) in cases.items():
-                row = {"round": r, "pdl": pdl, "case": name, "pipelined_us": round(pipelined_time(call), 1),
+                row = {"round": r, "value": value, "case": name, "pipelined_us": round(pipelined_time(call), 1),
                        "graph_us": graph_time(call), "call_us": round(timed(call), 1)}
                 if row["graph_us"] is not None:
                     row["graph_us"] = round(row["graph_us"], 1)

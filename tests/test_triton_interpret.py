@@ -320,3 +320,65 @@ def test_sources_planes_and_skipped_tiles_under_the_interpreter():
     r = subprocess.run([sys.executable, "-c", QUADS_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
                        timeout=1800)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+
+
+FACTORS_SCRIPT = textwrap.dedent('''
+    import torch
+    from torch_hdao import hdao
+    from torch_hdao import triton_kernels as TK
+    from torch_hdao.hdao_engines import rejection_factor
+    hdao_module = __import__("sys").modules["torch_hdao.hdao"]
+
+    # Normals near the accept angle's boundary either way, NaN in some, over an image large enough
+    # that most of hdao_sources' programs (128 x 8 padded texels) read every rejection texel inside
+    # it: those take _rejection_inside, the border programs the clamped loads.
+    h, w = 72, 420
+    g = torch.Generator().manual_seed(11)
+    normals = torch.randn(1, 3, h, w, generator=g) * 0.12
+    normals[:, 2] += 1.0
+    normals = normals / normals.norm(dim=1, keepdim=True)
+    normals[:, :, 30:33, 200:205] = float("nan")
+    normals[:, 1, 50, 300] = float("nan")
+    depth = 0.9 + 0.05 * torch.rand(1, 1, h, w, generator=g)
+    captured = []
+    launch = TK._launch_prepared
+
+    def spy(prepared, tensors):  # hdao_sources only: its scratch is what is checked
+        if prepared[0].__name__ == "hdao_sources":
+            launch(prepared, tensors)
+            captured.append((prepared[2], prepared[3], tensors[3].clone()))
+
+    TK._launch_prepared = spy
+    want = rejection_factor(normals, 0.98)[0]
+    for inside in (True, False):
+        TK.HDAO_FACTORS_INSIDE = inside
+        captured.clear()
+        hdao_module._TRITON_CALLS.clear()
+        hdao(depth, normals=normals, engine="triton", skip=False, accept_angle=0.98)
+        (scalars, meta, scratch), = captured
+        assert (meta["FACTOR_STRIDES"] is not None) is inside
+        if inside:  # (the test _rejection_inside's programs pass, as the kernel forms it)
+            r, shift, reach = meta["R"], meta["SHIFT"], meta["REJECT_REACH"]
+            ys = torch.arange(-(-(scalars[2] + shift) // 8)) * 8 - shift - r
+            xs = torch.arange(-(-(meta["WP"] + shift) // 128)) * 128 - shift - r
+            rows = ((ys >= reach) & (ys + 7 + reach < h)).sum()
+            cols = ((xs >= reach) & (xs + 127 + reach < w)).sum()
+            assert rows * cols >= 8, (rows, cols)
+        hp, plane, wp, r = scalars[2], scalars[3], meta["WP"], meta["R"]
+        factor_offset = scalars[20]  # (hdao_sources' 21st argument from H)
+        got = scratch[factor_offset : factor_offset + plane].view(hp, wp)[r : r + h, r : r + w]
+        assert torch.equal(got, want), inside
+    TK._launch_prepared = launch
+    print("ok")
+''')
+
+
+def test_rejection_factors_without_clamps_under_the_interpreter():
+    """hdao_sources' early-rejection factors (HDAO_FACTORS) with and without HDAO_FACTORS_INSIDE,
+    bit for bit against ``rejection_factor``: the programs that read their rejection texels at
+    constant offsets without clamps, and the border programs that clamp."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    r = subprocess.run([sys.executable, "-c", FACTORS_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=1800)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]

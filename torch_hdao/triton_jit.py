@@ -39,7 +39,7 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
                  KEYS: tl.constexpr = False, NSY: tl.constexpr = 1, NSX: tl.constexpr = 1,
                  SHIFT: tl.constexpr = 0, FACTORS: tl.constexpr = False, REJECT_PAIRS: tl.constexpr = None,
                  QSCALE: tl.constexpr = 0.0, RB: tl.constexpr = 8, QUAD_MINIMA: tl.constexpr = False,
-                 PDL: tl.constexpr = False):
+                 PDL: tl.constexpr = False, FACTOR_STRIDES: tl.constexpr = None, REJECT_REACH: tl.constexpr = 0):
     # Camera Z (and z + n.z * normal_scale) of the edge-padded map, in V copies: copy k holds
     # the padded map shifted left by k texels, so every texel offset of the pattern is an
     # aligned vector load from one of them. KEYS: stored as their order keys (_key), the row
@@ -58,6 +58,11 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     # reduction never crosses a warp (no shared memory, no barrier) and a thread holds one texel
     # a row rather than eight (the H100's Triton 3.6 gave the one-pass form with normals 188
     # registers; TRITON_NOTES.md).
+    # FACTOR_STRIDES (with FACTORS; normals whose columns are contiguous): the normals' channel and
+    # row strides as constants, and REJECT_REACH the rejection pairs' largest offset. A program
+    # whose pixels' rejection texels all lie inside the image then reads them without clamps, at
+    # constant offsets from three row pointers (_rejection_inside): the clamped addresses are
+    # those, so the factors are the same bits.
     # QUAD_MINIMA (compiled in with skipping only): also, at quads_offset, the least key of every
     # 2 x 2 quad of the padded map (the texel and those right of and below it; NaN left out,
     # _quad_minimum), from which hdao_rows bounds each pixel's pairs before it runs them
@@ -84,6 +89,11 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
     lo_n = tl.full((BX,), least, bound_type)
     hi_n = tl.full((BX,), greatest, bound_type)
     bounds = out_ptr + bounds_offset + b * (2 * NSY * NSX)  # only copy 0 writes them
+    if FACTOR_STRIDES is not None:  # the program's pixels are image rows y0 .. y0 + BY - 1, columns x0 ..
+        y0 = tl.program_id(1) * BY - SHIFT - R
+        x0 = tl.program_id(0) * BX - SHIFT - R
+        inside = (y0 >= REJECT_REACH) & (y0 + BY - 1 + REJECT_REACH < H) & (x0 >= REJECT_REACH) \
+            & (x0 + BX - 1 + REJECT_REACH < W)
     db = depth_ptr + b * sd_b
     n_z = normal_ptr + b * sn_b + 2 * sn_c
     if CARRY:  # the first row and the row right of it
@@ -112,8 +122,16 @@ def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, co
             if k == 0:
                 lo, hi = _gather_bounds(lo, hi, _quantised(z, QSCALE), m, KEYS)
                 if FACTORS:
-                    f = _rejection(normal_ptr + b * sn_b, py - R, px - R, H, W, sn_c, sn_y, sn_x, accept_angle,
-                                   REJECT_PAIRS)
+                    if FACTOR_STRIDES is not None:
+                        if inside:
+                            f = _rejection_inside(normal_ptr + b * sn_b, py - R, px - R, accept_angle, REJECT_PAIRS,
+                                                  FACTOR_STRIDES)
+                        else:
+                            f = _rejection(normal_ptr + b * sn_b, py - R, px - R, H, W, sn_c, sn_y, sn_x,
+                                           accept_angle, REJECT_PAIRS)
+                    else:
+                        f = _rejection(normal_ptr + b * sn_b, py - R, px - R, H, W, sn_c, sn_y, sn_x, accept_angle,
+                                       REJECT_PAIRS)
                     tl.store(out_ptr + factor_offset + b * plane + py * WP + px, f, mask=m)
             if SOURCES == 2:
                 zn = z + tl.load(n_z + y * sn_y + x * sn_x).to(tl.float32) * normal_scale
@@ -583,6 +601,25 @@ def _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: t
         dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
             + tl.load(p1 + sn_c).to(tl.float32) * tl.load(p2 + sn_c).to(tl.float32)
         dot = dot + tl.load(p1 + 2 * sn_c).to(tl.float32) * tl.load(p2 + 2 * sn_c).to(tl.float32)
+        s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
+    return 0.5 + s * 0.25
+
+
+@triton.jit
+def _rejection_inside(nb, ys, xs, accept_angle, REJECT_PAIRS: tl.constexpr, STRIDES: tl.constexpr):
+    # _rejection where no texel needs a clamp (the caller's test), the normals' columns contiguous
+    # and STRIDES = (channel, row) constants: each texel at a constant offset from its channel's
+    # row pointer, so the loads need no address arithmetic. The same loads and operations in the
+    # same order: the same bits.
+    rows = nb + ys * STRIDES[1] + xs
+    s = tl.zeros(ys.shape, dtype=tl.float32) + tl.zeros(xs.shape, dtype=tl.float32)
+    for i in tl.static_range(4):
+        o1 = REJECT_PAIRS[i][1] * STRIDES[1] + REJECT_PAIRS[i][0]
+        o2 = REJECT_PAIRS[i][3] * STRIDES[1] + REJECT_PAIRS[i][2]
+        dot = tl.load(rows + o1).to(tl.float32) * tl.load(rows + o2).to(tl.float32) \
+            + tl.load(rows + STRIDES[0] + o1).to(tl.float32) * tl.load(rows + STRIDES[0] + o2).to(tl.float32)
+        dot = dot + tl.load(rows + 2 * STRIDES[0] + o1).to(tl.float32) \
+            * tl.load(rows + 2 * STRIDES[0] + o2).to(tl.float32)
         s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
     return 0.5 + s * 0.25
 

@@ -283,6 +283,16 @@ HDAO_SOURCES_ROWS = 1
 # scene 0.14 of the tiles run it, against the bounds' 0.79-0.82 (session 23,
 # scripts/quad_minima_tiles.py; untimed on a GPU).
 HDAO_QUAD_MINIMA = True
+# With the rejection factors in hdao_sources (HDAO_FACTORS) and normals whose columns are
+# contiguous, the programs whose pixels' rejection texels all lie inside the image (all but the
+# image's border programs) read them at constant offsets, without clamps (_rejection_inside): the
+# normals' channel and row strides become compile-time constants, so the 24 loads a pixel need no
+# address arithmetic (immediate offsets). Triton 3.6.0's SASS for sm_90 with normals: the row loop
+# 369 -> 297 instructions in those programs (382 in the border ones). On the H100 (session 37,
+# `scripts/setting_ab.py --settings HDAO_FACTORS_INSIDE`, three rounds alternated, outputs equal to
+# the shift engine's): pipelined with normals 113.1-113.4 -> 105.9-106.1 us, graphs 118.7-121.8 ->
+# 113.4-114.3; depth only unchanged (TRITON_NOTES.md v21).
+HDAO_FACTORS_INSIDE = True
 
 
 # Programmatic dependent launch (Hopper and later) for the row layout's two kernels and PCF's:
@@ -319,13 +329,14 @@ def build_settings() -> tuple:
     """The module's kernel settings as ``_hdao_recipe`` takes them: (layout, camera-Z copies,
     tile-kernel warps, fence, inline-asm valley test, row-kernel warps, register cap, order keys,
     block bounds, rejection factors from hdao_sources, the fused add-max of the key test,
-    hdao_sources' rows a step, the quad-minima test, programmatic dependent launch)."""
+    hdao_sources' rows a step, the quad-minima test, programmatic dependent launch, unclamped
+    rejection texels)."""
     rows = HDAO_LAYOUT == "rows"
     vector = HDAO_ROWS_VECTOR if rows else VECTOR
     keys = HDAO_KEYS if rows else False  # the tile kernel reads floats and tests the exact apron
     return HDAO_LAYOUT, vector, HDAO_WARPS, HDAO_FENCE, HDAO_ASM, HDAO_ROWS_WARPS, HDAO_MAXNREG, keys, \
         HDAO_BOUNDS and rows, HDAO_FACTORS and rows, HDAO_ADDMAX and rows, HDAO_SOURCES_ROWS, \
-        HDAO_QUAD_MINIMA and rows and vector == 1, HDAO_PDL and rows
+        HDAO_QUAD_MINIMA and rows and vector == 1, HDAO_PDL and rows, HDAO_FACTORS_INSIDE and rows
 
 
 @functools.lru_cache(maxsize=64)
@@ -338,7 +349,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
     factors, add-max, hdao_sources' rows a step, quad minima); ``qscale`` is the reduced test's ``2**k``
     (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
-    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, pdl = build
+    layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, pdl, \
+        factors_inside = build
     if qscale and (layout != "rows" or vector != 1):
         raise ValueError("precision='reduced' runs on the row kernel with one camera-Z copy "
                          f"(HDAO_LAYOUT 'rows', HDAO_ROWS_VECTOR 1), not {layout!r} with {vector}")
@@ -360,6 +372,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     shift, nsy, nsx = _bounds_grid(plan) if bounds else (0, 1, 1)
     bounds_image = 2 * nsy * nsx if bounds else 0
     factors = factors and normal_rejection  # then a plane of factors follows the bounds
+    # The normals' (channel, row) strides as constants for the unclamped rejection texels.
+    factor_strides = (n_stride[1], n_stride[2]) if factors and factors_inside and n_stride[3] == 1 else None
     # Offsets are int32 inside a launch: the batch goes in chunks whose scratch, depth, normals and
     # output offsets all stay below 2**31 elements.
     # The reduced test's packed keys (one plane per source), then the quad minima (one plane per
@@ -373,7 +387,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
                         REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
-                        num_warps=4, enable_fp_fusion=False, **_pdl_meta(pdl, interpret))
+                        FACTOR_STRIDES=factor_strides,
+                        REJECT_REACH=max(abs(o) for pair in plan["reject_pairs"] for o in pair), num_warps=4, enable_fp_fusion=False, **_pdl_meta(pdl, interpret))
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
