@@ -298,10 +298,10 @@ HDAO_FACTORS_INSIDE = True
 # Programmatic dependent launch (Hopper and later) for the row layout's two kernels and PCF's:
 # each is launched with launch_pdl and starts with griddepcontrol.wait, before any read or write
 # (triton_jit._dependent_launch), so that its launch overlaps the previous kernel's end instead of
-# following it. On the H100 (session 36, `scripts/pdl_ab.py`, two rounds alternated, outputs
-# equal): pipelined calls with normals 116.8-116.9 -> 113.3-113.7 us, PCF 8x8 76.1 -> 72.4-72.6,
-# batch 8 366.7-367.2 -> 363.5, depth only b1 50.2-52.0 -> 51.4-52.1; CUDA graphs and
-# synchronised calls unchanged (TRITON_NOTES.md v20). The profiler's kernel times then include
+# following it. On the H100 (session 36, `scripts/pdl_ab.py`, now `setting_ab.py`, two rounds
+# alternated, outputs equal): pipelined calls with normals 116.8-116.9 -> 113.3-113.7 us, PCF 8x8
+# 76.1 -> 72.4-72.6, batch 8 366.7-367.2 -> 363.5, depth only b1 50.2-52.0 -> 51.4-52.1; CUDA
+# graphs and synchronised calls unchanged (TRITON_NOTES.md v20). The profiler's kernel times then include
 # each kernel's wait for the one before it.
 HDAO_PDL = True
 PCF_PDL = True
