@@ -357,7 +357,7 @@ FACTORS_SCRIPT = textwrap.dedent('''
         hdao(depth, normals=normals, engine="triton", skip=False, accept_angle=0.98)
         (scalars, meta, scratch), = captured
         assert (meta["FACTOR_STRIDES"] is not None) is inside
-        if inside:  # (the test _rejection_inside's programs pass, as the kernel forms it)
+        if inside:  # enough programs take _rejection_inside, by the kernel's own test
             r, shift, reach = meta["R"], meta["SHIFT"], meta["REJECT_REACH"]
             ys = torch.arange(-(-(scalars[2] + shift) // 8)) * 8 - shift - r
             xs = torch.arange(-(-(meta["WP"] + shift) // 128)) * 128 - shift - r

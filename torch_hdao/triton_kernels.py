@@ -301,8 +301,8 @@ HDAO_FACTORS_INSIDE = True
 # following it. On the H100 (session 36, `scripts/pdl_ab.py`, now `setting_ab.py`, two rounds
 # alternated, outputs equal): pipelined calls with normals 116.8-116.9 -> 113.3-113.7 us, PCF 8x8
 # 76.1 -> 72.4-72.6, batch 8 366.7-367.2 -> 363.5, depth only b1 50.2-52.0 -> 51.4-52.1; CUDA
-# graphs and synchronised calls unchanged (TRITON_NOTES.md v20). The profiler's kernel times then include
-# each kernel's wait for the one before it.
+# graphs and synchronised calls unchanged (TRITON_NOTES.md v20). The profiler's kernel times then
+# include each kernel's wait for the one before it.
 HDAO_PDL = True
 PCF_PDL = True
 
@@ -345,10 +345,10 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                  skip, tile, build, interpret, qscale=0.0) -> dict:
     """Everything about ``hdao_triton``'s launches that the shapes and options decide: the plan,
     the scalar arguments, the compile-time constants, the batch chunks with their two launches
-    prepared (:func:`_prepared`). ``build`` holds the
-    module's kernel settings (layout, vector width, warps, fence, asm, register cap, keys, bounds,
-    factors, add-max, hdao_sources' rows a step, quad minima); ``qscale`` is the reduced test's ``2**k``
-    (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
+    prepared (:func:`_prepared`). ``build`` holds the module's kernel settings
+    (:func:`build_settings`: layout, vector width, warps, fence, asm, register cap, keys, bounds,
+    factors, add-max, hdao_sources' rows a step, quad minima, PDL, unclamped rejection texels);
+    ``qscale`` is the reduced test's ``2**k`` (:mod:`torch_hdao.reduced`), 0.0 for the exact one."""
     layout, vector, warps, fence, asm, rows_warps, maxnreg, keys, bounds, factors, addmax, sources_rows, quads, pdl, \
         factors_inside = build
     if qscale and (layout != "rows" or vector != 1):
@@ -388,7 +388,8 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
                         REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
                         FACTOR_STRIDES=factor_strides,
-                        REJECT_REACH=max(abs(o) for pair in plan["reject_pairs"] for o in pair), num_warps=4, enable_fp_fusion=False, **_pdl_meta(pdl, interpret))
+                        REJECT_REACH=max(abs(o) for pair in plan["reject_pairs"] for o in pair), num_warps=4,
+                        enable_fp_fusion=False, **_pdl_meta(pdl, interpret))
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
