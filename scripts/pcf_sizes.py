@@ -13,7 +13,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gpu_targets import kernel_times, pcf_inputs  # noqa: E402
+from gpu_targets import PCF_TARGET, kernel_times, pcf_inputs  # noqa: E402
 from torch_hdao import pcf, scenes  # noqa: E402
 
 
@@ -24,10 +24,9 @@ def main():
     sm, uvz = pcf_inputs(scenes.render(1080, 1920, seed=0), "cuda")
     for size in (int(v) for v in args.sizes.split(",")):
         for skip in (True, False):
-            call = lambda: pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=2e-4, method="triton",  # noqa: E731
-                               skip=skip)
-            _, stats = pcf(sm, uvz, size=size, kernel="gaussian", depth_bias=2e-4, method="triton", skip=skip,
-                           return_stats=True)
+            opts = dict(PCF_TARGET, size=size, method="triton", skip=skip)  # the target's filter at N
+            call = lambda: pcf(sm, uvz, **opts)  # noqa: E731
+            _, stats = pcf(sm, uvz, **opts, return_stats=True)
             times = [kernel_times(call) for _ in range(3)]
             print({"size": size, "skip": skip, "filtered": stats.filtered, "kernels_us": times}, flush=True)
 

@@ -590,18 +590,25 @@ def _fence(x):
 
 
 @triton.jit
+def _rejection_vote(s, p1, p2, channel, accept_angle):
+    # s plus one load pair's term of rejection_factor, its operations in its order: the dot of the
+    # normals at p1 and p2 (their components `channel` apart), 0 where they agree or either is NaN.
+    dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
+        + tl.load(p1 + channel).to(tl.float32) * tl.load(p2 + channel).to(tl.float32)
+    dot = dot + tl.load(p1 + 2 * channel).to(tl.float32) * tl.load(p2 + 2 * channel).to(tl.float32)
+    return s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
+
+
+@triton.jit
 def _rejection(nb, ys, xs, H, W, sn_c, sn_y, sn_x, accept_angle, REJECT_PAIRS: tl.constexpr):
-    # rejection_factor's operations in its order.
+    # rejection_factor's operations in its order, each texel's address clamped to the image.
     s = tl.zeros(ys.shape, dtype=tl.float32) + tl.zeros(xs.shape, dtype=tl.float32)
     for i in tl.static_range(4):
         p1 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][1], 0), H - 1) * sn_y \
             + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][0], 0), W - 1) * sn_x
         p2 = nb + tl.minimum(tl.maximum(ys + REJECT_PAIRS[i][3], 0), H - 1) * sn_y \
             + tl.minimum(tl.maximum(xs + REJECT_PAIRS[i][2], 0), W - 1) * sn_x
-        dot = tl.load(p1).to(tl.float32) * tl.load(p2).to(tl.float32) \
-            + tl.load(p1 + sn_c).to(tl.float32) * tl.load(p2 + sn_c).to(tl.float32)
-        dot = dot + tl.load(p1 + 2 * sn_c).to(tl.float32) * tl.load(p2 + 2 * sn_c).to(tl.float32)
-        s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
+        s = _rejection_vote(s, p1, p2, sn_c, accept_angle)
     return 0.5 + s * 0.25
 
 
@@ -614,13 +621,8 @@ def _rejection_inside(nb, ys, xs, accept_angle, REJECT_PAIRS: tl.constexpr, STRI
     rows = nb + ys * STRIDES[1] + xs
     s = tl.zeros(ys.shape, dtype=tl.float32) + tl.zeros(xs.shape, dtype=tl.float32)
     for i in tl.static_range(4):
-        o1 = REJECT_PAIRS[i][1] * STRIDES[1] + REJECT_PAIRS[i][0]
-        o2 = REJECT_PAIRS[i][3] * STRIDES[1] + REJECT_PAIRS[i][2]
-        dot = tl.load(rows + o1).to(tl.float32) * tl.load(rows + o2).to(tl.float32) \
-            + tl.load(rows + STRIDES[0] + o1).to(tl.float32) * tl.load(rows + STRIDES[0] + o2).to(tl.float32)
-        dot = dot + tl.load(rows + 2 * STRIDES[0] + o1).to(tl.float32) \
-            * tl.load(rows + 2 * STRIDES[0] + o2).to(tl.float32)
-        s = s + tl.where((dot > accept_angle) | (dot != dot), 0.0, 1.0 - tl.abs(dot) * 0.25)
+        s = _rejection_vote(s, rows + (REJECT_PAIRS[i][1] * STRIDES[1] + REJECT_PAIRS[i][0]),
+                            rows + (REJECT_PAIRS[i][3] * STRIDES[1] + REJECT_PAIRS[i][2]), STRIDES[0], accept_angle)
     return 0.5 + s * 0.25
 
 

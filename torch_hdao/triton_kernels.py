@@ -21,6 +21,7 @@ from collections.abc import Callable
 
 import torch
 
+from .hdao_engines import REJECTION_REACH
 from .pattern import REJECTION_OFFSETS, RING_GATHER_COUNTS, valley_pairs
 
 __all__ = ["available", "interpreting", "usable", "hdao_triton", "hdao_launcher", "pcf_triton", "pcf_launcher"]
@@ -388,8 +389,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
                         REJECT_PAIRS=plan["reject_pairs"], QSCALE=qscale, RB=sources_rows, QUAD_MINIMA=quads and skip,
                         FACTOR_STRIDES=factor_strides,
-                        REJECT_REACH=max(abs(o) for pair in plan["reject_pairs"] for o in pair), num_warps=4,
-                        enable_fp_fusion=False, **_pdl_meta(pdl, interpret))
+                        REJECT_REACH=REJECTION_REACH, num_warps=4, enable_fp_fusion=False, **_pdl_meta(pdl, interpret))
     common = dict(WP=wp, R=plan["r"], CENTRE=plan["centre"], SOURCES=sources, REJECT=normal_rejection,
                   REJECT_PAIRS=plan["reject_pairs"], APRON_BLOCKS=plan["apron_blocks"], T=tile, FENCE=fence,
                   enable_fp_fusion=False)
