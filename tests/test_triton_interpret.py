@@ -207,6 +207,29 @@ SCRIPT = textwrap.dedent('''
             (whole, launched), (split, launched_split) = split_by_batch(
                 lambda: pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))
             assert torch.equal(split, whole) and (launched, launched_split) == (2, 4)
+            # Tiles of receivers go on a (column, row, image) grid; where its rows or images would
+            # pass CUDA's limit (_GRID_YZ, made 1 here) the receivers go in raster order on a grid
+            # of one dimension, an image a launch: the same output.
+            grids = []
+            def recorded(prepared, tensors):
+                grids.append(prepared[1])
+                return launch_prepared(prepared, tensors)
+            full = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", skip=False, **opts)
+            grid_yz = TK._GRID_YZ
+            TK._launch_prepared, TK._GRID_YZ = recorded, 1
+            try:
+                # Tiles 64 wide are 2 rows high: 4 rows of tiles, past the limit; 16 wide, 8 high: 1.
+                for tile_x, want_grids in [(64, [(1,), (1,)]), (16, [(1, 1, 1), (1, 1, 1)])]:
+                    TK.PCF_TILE_X = tile_x
+                    TK._PCF_LAUNCHERS.clear()
+                    pcf_module._TRITON_CALLS.clear()
+                    grids.clear()
+                    limited = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", skip=False, **opts)
+                    assert grids == want_grids and torch.equal(limited, full), (tile_x, grids)
+            finally:
+                TK._launch_prepared, TK._GRID_YZ, TK.PCF_TILE_X = launch_prepared, grid_yz, default_layout[0]
+                TK._PCF_LAUNCHERS.clear()
+                pcf_module._TRITON_CALLS.clear()
     print("ok")
 ''')
 

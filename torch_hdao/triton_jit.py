@@ -1071,20 +1071,23 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
     # them without clamps or masks (_footprint), the others clamp as before. PDL: _dependent_launch.
     _dependent_launch(PDL)
     if TX == 0:
-        i = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
+        program = tl.program_id(0)
+        i = program * BLOCK + tl.arange(0, BLOCK)
         m = i < n
         b = i // (H * W)
         r = i % (H * W)
         y = r // W
         x = r % W
     else:
-        tiles_x = tl.cdiv(W, TX)
-        tiles = tiles_x * tl.cdiv(H, BLOCK // TX)
-        b = tl.program_id(0) // tiles
-        t = tl.program_id(0) % tiles
+        # The grid is (tile column, tile row, image): no division by the run-time tile counts,
+        # which took ~100 of the ~285 instructions every warp runs before its footprint (SASS),
+        # all of them ahead of the receivers' loads. Programs are counted in the same order as
+        # a grid of one dimension would number them.
+        b = tl.program_id(2)
+        program = (b * tl.num_programs(1) + tl.program_id(1)) * tl.num_programs(0) + tl.program_id(0)
         lane = tl.arange(0, BLOCK)
-        y = (t // tiles_x) * (BLOCK // TX) + lane // TX
-        x = (t % tiles_x) * TX + lane % TX
+        y = tl.program_id(1) * (BLOCK // TX) + lane // TX
+        x = tl.program_id(0) * TX + lane % TX
         m = (y < H) & (x < W)
     src = uvz_ptr + b * su_b + y * su_y + x * su_x
     u = tl.load(src, mask=m, other=0.0).to(tl.float32)
@@ -1177,4 +1180,4 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
                              GX, GY, SEPARABLE, BLOCK, ASM, True, ROW_FENCE if VEC > 0 else 0)
         vis = tl.where(todo, tl.where(inner, inner_acc, acc) * INV_TOTAL, vis)
     tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
-    tl.store(count_ptr + tl.program_id(0), filtered)  # per program: no atomics on one address
+    tl.store(count_ptr + program, filtered)  # per program: no atomics on one address

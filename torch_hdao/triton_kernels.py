@@ -727,20 +727,30 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                   skip: bool, layout: tuple) -> Callable:
     """``pcf_triton`` for every call with tensors like these: a function ``(shadow_map, uvz)`` that
     allocates the output, the per-program counts and the block bounds, and launches."""
-    recipe = _pcf_recipe(W, factors, depth_bias, skip, layout, interpreting())
-    bounds_k, fused_k = recipe["kernels"]
-    block, tile_x = recipe["fused_meta"]["BLOCK"], recipe["fused_meta"]["TX"]
     b, _, h, w = uvz.shape
+    block, tile_x = layout[:2]
+    # Tiles of receivers go on a grid of (tile column, tile row, image), whose rows CUDA limits to
+    # _GRID_YZ: taller receivers (over half a million rows at the default layout) in raster order.
+    tiled = tile_x > 0 and _cdiv(h, block // tile_x) <= _GRID_YZ
+    recipe = _pcf_recipe(W, factors, depth_bias, skip, layout if tiled or not tile_x else (block, 0, *layout[2:]),
+                         interpreting())
+    bounds_k, fused_k = recipe["kernels"]
+    tile_x = recipe["fused_meta"]["TX"]
     hs, ws = shadow_map.shape[-2:]
     dtype, device = uvz.dtype, uvz.device
     blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
     bias64 = _device_scalar(float(depth_bias), device) if depth_bias != 0.0 else None
-    chunk = _batch_chunk(shadow_map, uvz, scratch_per_image=h * w)  # int32 offsets in a launch (the output's too)
+    # int32 offsets in a launch (the output's too), and images on the grids' third dimension
+    chunk = min(_batch_chunk(shadow_map, uvz, scratch_per_image=h * w), _GRID_YZ)
     chunks, programs_total = [], 0  # (b0, nb, first program, bounds launch, fused launch)
     for b0 in range(0, b if h * w else 0, chunk):
         nb = min(chunk, b - b0)
         n = nb * h * w
-        programs = _cdiv(n, block) if tile_x == 0 else nb * _cdiv(w, tile_x) * _cdiv(h, block // tile_x)
+        if tile_x == 0:
+            fused_grid = (_cdiv(n, block),)
+        else:
+            fused_grid = (_cdiv(w, tile_x), _cdiv(h, block // tile_x), nb)
+        programs = math.prod(fused_grid)
         hi_offset = nb * blocks_y * blocks_x
         bounds_grid = (_cdiv(blocks_x, PCF_BOUNDS_ROW), blocks_y, nb)
         bounds_args = (hs, ws, shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3), blocks_y, blocks_x,
@@ -750,7 +760,7 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
                       hi_offset, recipe["bias32"])
         chunks.append((b0, nb, programs_total, 2 * hi_offset,
                        _prepared(bounds_k, bounds_grid, bounds_args, recipe["bounds_meta"], recipe["key"]),
-                       _prepared(fused_k, (programs,), fused_args, recipe["fused_meta"], recipe["key"])))
+                       _prepared(fused_k, fused_grid, fused_args, recipe["fused_meta"], recipe["key"])))
         programs_total += programs
 
     like = _output_template((b, 1, h, w), dtype, device)
@@ -791,6 +801,8 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
     return launch
 
 
+# The most programs a CUDA grid takes along its second and third dimensions.
+_GRID_YZ = 65535
 # Blocks of PCF_SKIP_BLOCK x PCF_SKIP_BLOCK texels a pcf_bounds program reads, in one row.
 PCF_BOUNDS_ROW = 32
 
