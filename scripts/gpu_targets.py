@@ -413,11 +413,13 @@ def skip_part(dev, rows):
         off = timed(lambda: hdao(dd, engine="triton", skip=False))
         g_on = graph_time(lambda: hdao(dd, engine="triton"))
         g_off = graph_time(lambda: hdao(dd, engine="triton", skip=False))
-        k_on = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton")).items() if k.startswith("hdao_"))
-        k_off = sum(t for k, t in kernel_times(lambda: hdao(dd, engine="triton", skip=False)).items() if k.startswith("hdao_"))
+        by_on = {k: t for k, t in kernel_times(lambda: hdao(dd, engine="triton")).items() if k.startswith("hdao_")}
+        by_off = {k: t for k, t in kernel_times(lambda: hdao(dd, engine="triton", skip=False)).items()
+                  if k.startswith("hdao_")}
+        k_on, k_off = sum(by_on.values()), sum(by_off.values())
         rows.append({"case": f"skip sweep {name} active={st.active_fraction:.2f}", "skip_us": round(on, 1), "full_us": round(off, 1),
                      "ratio": round(on / off, 3), "kernels_skip_us": round(k_on, 1), "kernels_full_us": round(k_off, 1),
-                     "kernel_ratio": round(k_on / k_off, 3),
+                     "kernel_ratio": round(k_on / k_off, 3), "kernels_skip": by_on, "kernels_full": by_off,
                      "graph_ratio": None if g_on is None or g_off is None else round(g_on / g_off, 3)})
         print(rows[-1], flush=True)
         print(f"skip sweep {name}: active tiles {st.active_fraction:.2f}: skip {on:.1f} us, full {off:.1f} us, "
