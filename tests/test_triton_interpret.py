@@ -405,3 +405,30 @@ def test_rejection_factors_without_clamps_under_the_interpreter():
     r = subprocess.run([sys.executable, "-c", FACTORS_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
                        timeout=1800)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+
+
+GRID_SCRIPT = textwrap.dedent('''
+    import torch
+    from torch_hdao import hdao
+    from torch_hdao import triton_kernels as TK
+
+    TK._GRID_YZ = 4  # a grid of at most 4 rows of programs: hdao_sources' take 8 rows of the map each
+    depth = torch.rand(1, 1, 64, 40, generator=torch.Generator().manual_seed(0)) * 0.5 + 0.25
+    try:
+        hdao(depth, engine="triton")
+    except ValueError as e:
+        assert str(e).startswith("depth:") and "engine='shift'" in str(e), e
+    else:
+        raise AssertionError("no error for a depth map taller than the grid")
+    print("ok")
+''')
+
+
+def test_depth_too_tall_for_the_grid_is_refused():
+    """Depth whose hdao_sources grid would need more rows of programs than CUDA allows gets a
+    clear error naming the argument, before any launch (the grid's limit made small here)."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    r = subprocess.run([sys.executable, "-c", GRID_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]

@@ -691,12 +691,16 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     # first QUADS_FIRST of them ring 1's; a source's pairs run only where a pixel of the tile may
     # hold one of its valleys by the quads' least keys (_quads_may_hold_valley), and the tile's
     # flag says whether any source's did. PDL: _dependent_launch.
+    # The grid is (tile column, tile row, image), so a program needs no division by the run-time
+    # tile counts (tiles_x and tiles_per_image, which the tile layout's kernel still takes): ~100
+    # instructions a thread, a quarter of what a skipped tile runs. `tile` numbers the programs as
+    # a grid of one dimension would, for the flags.
     _dependent_launch(PDL)
-    tile = tl.program_id(0)
-    b = tile // tiles_per_image
-    t = tile % tiles_per_image
-    y0 = (t // tiles_x) * T
-    x0 = (t % tiles_x) * T
+    b = tl.program_id(2)
+    tile_y, tile_x = tl.program_id(1), tl.program_id(0)
+    tile = (b * tl.num_programs(1) + tile_y) * tl.num_programs(0) + tile_x
+    y0 = tile_y * T
+    x0 = tile_x * T
     gy = y0 + tl.arange(0, T // 4)[:, None] * 4
     xs = x0 + tl.arange(0, T)[None, :]
     go = tile >= 0
@@ -719,7 +723,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
                 go = go & _apron_may_hold_valley(src_ptr, b, plane, source_stride, y0, x0, H, W, accept, reject, WP,
                                                  R, SOURCES, APRON_BLOCKS, T, KEYS)
         else:  # hdao_sources' block bounds
-            go = go & _bounds_may_hold_valley(src_ptr + bounds_offset, bounds_source, b, t // tiles_x, t % tiles_x,
+            go = go & _bounds_may_hold_valley(src_ptr + bounds_offset, bounds_source, b, tile_y, tile_x,
                                               accept, reject, SOURCES, T, BOUNDS, KEYS, QSCALE)
     u0 = tl.zeros((T // 4, T), dtype=tl.float32)
     u1, u2, u3 = u0, u0, u0

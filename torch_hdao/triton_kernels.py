@@ -383,7 +383,11 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     quads = quads and not qscale
     scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0) + (sources * plane if qscale else 0) \
         + (sources * plane if quads and skip else 0)
-    chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
+    # int32 offsets in a launch, and images on the grids' third dimension
+    chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)), _GRID_YZ)
+    if _cdiv(hp + shift, 8) > _GRID_YZ:
+        raise ValueError(f"depth: {h} rows take {_cdiv(hp + shift, 8)} rows of hdao_sources programs, more than a CUDA "
+                         f"grid's {_GRID_YZ}; use engine='shift'")
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
                         PER_BATCH=per_batch, BY=8, BX=128, KEYS=keys, NSY=nsy, NSX=nsx, SHIFT=shift, FACTORS=factors,
@@ -421,7 +425,9 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                         bounds_source, factor_offset, packed_offset, quads_offset)
         else:
             ao_args += (accept_angle, norm, intensity)
-        sources_grid, ao_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb), (nb * tiles,)
+        sources_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb)
+        # hdao_rows: (tile column, tile row, image); the tile layout's kernel: one dimension.
+        ao_grid = (plan["tiles_x"], tiles // plan["tiles_x"], nb) if layout == "rows" else (nb * tiles,)
         # Both launches with all but their tensors fixed (_prepared).
         chunks.append((b0, nb, _prepared(sources_k, sources_grid, sources_args, sources_meta, key),
                        _prepared(ao_k, ao_grid, ao_args, ao_meta, key)))
