@@ -692,9 +692,9 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     # hold one of its valleys by the quads' least keys (_quads_may_hold_valley), and the tile's
     # flag says whether any source's did. PDL: _dependent_launch.
     # The grid is (tile column, tile row, image), so a program needs no division by the run-time
-    # tile counts (tiles_x and tiles_per_image, which the tile layout's kernel still takes): ~100
-    # instructions a thread, a quarter of what a skipped tile runs. `tile` numbers the programs as
-    # a grid of one dimension would, for the flags.
+    # tile counts (tiles_x and tiles_per_image, which the tile layout's kernel still takes): 46
+    # SASS instructions a thread (Triton 3.6.0), an eighth of what a skipped tile runs. `tile`
+    # numbers the programs as a grid of one dimension would, for the flags.
     _dependent_launch(PDL)
     b = tl.program_id(2)
     tile_y, tile_x = tl.program_id(1), tl.program_id(0)
@@ -1084,9 +1084,9 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         x = r % W
     else:
         # The grid is (tile column, tile row, image): no division by the run-time tile counts,
-        # which took ~100 of the ~285 instructions every warp runs before its footprint (SASS),
-        # all of them ahead of the receivers' loads. Programs are counted in the same order as
-        # a grid of one dimension would number them.
+        # which put the receivers' first load at SASS instruction 104 instead of 40 (Triton
+        # 3.6.0), 64 of the ~285 instructions every warp runs before its footprint. Programs are
+        # counted in the same order as a grid of one dimension would number them.
         b = tl.program_id(2)
         program = (b * tl.num_programs(1) + tl.program_id(1)) * tl.num_programs(0) + tl.program_id(0)
         lane = tl.arange(0, BLOCK)
