@@ -43,7 +43,7 @@ def main():
              ("normals b1 skip=True", d1, n1, True), ("normals b1 skip=False", d1, n1, False),
              ("noise tiles b1 skip=True", noise, None, True), ("noise tiles b1 skip=False", noise, None, False),
              ("depth b8 skip=True", d8, None, True)]
-    # Each case: (name, {tree: the call}); HDAO's first, then PCF's.
+    # Each case: (name, repetitions, {tree: the call}); HDAO's first, then PCF's.
     calls = []
     for name, d, n, skip in cases:
         if args.only in name:
@@ -53,7 +53,7 @@ def main():
             for tree, fn in tree_calls.items():
                 assert torch.equal(fn(), want), (tree, name)
             print(f"equal to shift, both trees: {name}", flush=True)  # compiles dominate this stage
-            calls.append((name, tree_calls))
+            calls.append((name, 20 if d.shape[0] > 1 else 50, tree_calls))
     pcf_names = [f"pcf 8x8 gaussian skip={skip}" for skip in (True, False)]
     if any(args.only in name for name in pcf_names):
         sm, uvz = pcf_inputs(s, dev)
@@ -65,13 +65,11 @@ def main():
             got = {tree: fn() for tree, fn in tree_calls.items()}
             assert torch.equal(got["new"], got["old"]) and float((got["new"] - want_pcf).abs().max()) < 1e-6, name
             print(f"both trees equal, within 1e-6 of gather: {name}", flush=True)
-            calls.append((name, tree_calls))
+            calls.append((name, 50, tree_calls))
     rows = []
     for round_ in range(args.rounds):
-        for name, tree_calls in calls:
+        for name, reps, tree_calls in calls:
             for tree, fn in tree_calls.items():
-                batch = 8 if "b8" in name else 1
-                reps = 20 if batch > 1 else 50
                 row = {"round": round_, "case": name, "tree": tree, "call_us": round(timed(fn, reps), 1),
                        "pipelined_us": round(pipelined_time(fn), 1), "graph_us": graph_time(fn, reps),
                        "kernels_us": {k: v for k, v in kernel_times(fn).items() if k.startswith(("hdao_", "pcf_"))}}

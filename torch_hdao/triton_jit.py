@@ -29,6 +29,14 @@ def _dependent_launch(PDL: tl.constexpr):
         gdc_launch_dependents()
 
 
+@triton.jit
+def _grid_tile():
+    # A program's tile on a grid of (tile column, tile row, image), and its number as a grid of one
+    # dimension would give it (images outermost, then rows): hdao_rows' and pcf_fused's tiles.
+    tile_x, tile_y, b = tl.program_id(0), tl.program_id(1), tl.program_id(2)
+    return tile_x, tile_y, b, (b * tl.num_programs(1) + tile_y) * tl.num_programs(0) + tile_x
+
+
 @triton.jit(do_not_specialize=["write_bounds"])
 def hdao_sources(depth_ptr, normal_ptr, consts_ptr, out_ptr, H, W, HP, plane, copy_stride, source_stride,
                  sd_b, sd_y, sd_x, sn_b, sn_c, sn_y, sn_x, normal_scale, near_far, span, near,
@@ -696,9 +704,7 @@ def hdao_rows(src_ptr, normal_ptr, out_ptr, flag_ptr, H, W, plane, copy_stride, 
     # SASS instructions a thread (Triton 3.6.0), an eighth of what a skipped tile runs. `tile`
     # numbers the programs as a grid of one dimension would, for the flags.
     _dependent_launch(PDL)
-    b = tl.program_id(2)
-    tile_y, tile_x = tl.program_id(1), tl.program_id(0)
-    tile = (b * tl.num_programs(1) + tile_y) * tl.num_programs(0) + tile_x
+    tile_x, tile_y, b, tile = _grid_tile()
     y0 = tile_y * T
     x0 = tile_x * T
     gy = y0 + tl.arange(0, T // 4)[:, None] * 4
@@ -1087,11 +1093,10 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         # which put the receivers' first load at SASS instruction 104 instead of 40 (Triton
         # 3.6.0), 64 of the ~285 instructions every warp runs before its footprint. Programs are
         # counted in the same order as a grid of one dimension would number them.
-        b = tl.program_id(2)
-        program = (b * tl.num_programs(1) + tl.program_id(1)) * tl.num_programs(0) + tl.program_id(0)
+        tile_x, tile_y, b, program = _grid_tile()
         lane = tl.arange(0, BLOCK)
-        y = tl.program_id(1) * (BLOCK // TX) + lane // TX
-        x = tl.program_id(0) * TX + lane % TX
+        y = tile_y * (BLOCK // TX) + lane // TX
+        x = tile_x * TX + lane % TX
         m = (y < H) & (x < W)
     src = uvz_ptr + b * su_b + y * su_y + x * su_x
     u = tl.load(src, mask=m, other=0.0).to(tl.float32)

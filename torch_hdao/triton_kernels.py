@@ -383,10 +383,10 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
     quads = quads and not qscale
     scratch = sources * (vector * plane + bounds_image) + (plane if factors else 0) + (sources * plane if qscale else 0) \
         + (sources * plane if quads and skip else 0)
-    # int32 offsets in a launch, and images on the grids' third dimension
-    chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)), _GRID_YZ)
-    if _cdiv(hp + shift, 8) > _GRID_YZ:
-        raise ValueError(f"depth: {h} rows take {_cdiv(hp + shift, 8)} rows of hdao_sources programs, more than a CUDA "
+    chunk = min(b, _images_per_launch(max(h * w, n_shape[1] * h * w, d_stride[0], n_stride[0], scratch)))
+    source_rows = _cdiv(hp + shift, 8)  # hdao_sources' rows of programs (BY = 8 rows of the map each)
+    if source_rows > _GRID_YZ:
+        raise ValueError(f"depth: {h} rows take {source_rows} rows of hdao_sources programs, more than a CUDA "
                          f"grid's {_GRID_YZ}; use engine='shift'")
     o_stride = (h * w, h * w, w, 1)  # the output is contiguous
     sources_meta = dict(WP=wp, R=plan["r"], V=vector, CONVENTION=_CONVENTION_CODES[convention], SOURCES=sources,
@@ -425,7 +425,7 @@ def _hdao_recipe(shape, d_stride, d_dtype, n_shape, n_stride, n_dtype, per_batch
                         bounds_source, factor_offset, packed_offset, quads_offset)
         else:
             ao_args += (accept_angle, norm, intensity)
-        sources_grid = (_cdiv(wp + shift, 128), _cdiv(hp + shift, 8), nb)
+        sources_grid = (_cdiv(wp + shift, 128), source_rows, nb)
         # hdao_rows: (tile column, tile row, image); the tile layout's kernel: one dimension.
         ao_grid = (plan["tiles_x"], tiles // plan["tiles_x"], nb) if layout == "rows" else (nb * tiles,)
         # Both launches with all but their tensors fixed (_prepared).
@@ -737,17 +737,15 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
     block, tile_x = layout[:2]
     # Tiles of receivers go on a grid of (tile column, tile row, image), whose rows CUDA limits to
     # _GRID_YZ: taller receivers (over half a million rows at the default layout) in raster order.
-    tiled = tile_x > 0 and _cdiv(h, block // tile_x) <= _GRID_YZ
-    recipe = _pcf_recipe(W, factors, depth_bias, skip, layout if tiled or not tile_x else (block, 0, *layout[2:]),
-                         interpreting())
+    if tile_x and _cdiv(h, block // tile_x) > _GRID_YZ:
+        tile_x = 0
+    recipe = _pcf_recipe(W, factors, depth_bias, skip, (block, tile_x, *layout[2:]), interpreting())
     bounds_k, fused_k = recipe["kernels"]
-    tile_x = recipe["fused_meta"]["TX"]
     hs, ws = shadow_map.shape[-2:]
     dtype, device = uvz.dtype, uvz.device
     blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
     bias64 = _device_scalar(float(depth_bias), device) if depth_bias != 0.0 else None
-    # int32 offsets in a launch (the output's too), and images on the grids' third dimension
-    chunk = min(_batch_chunk(shadow_map, uvz, scratch_per_image=h * w), _GRID_YZ)
+    chunk = _batch_chunk(shadow_map, uvz, scratch_per_image=h * w)  # int32 offsets in a launch (the output's too)
     chunks, programs_total = [], 0  # (b0, nb, first program, bounds launch, fused launch)
     for b0 in range(0, b if h * w else 0, chunk):
         nb = min(chunk, b - b0)
@@ -853,12 +851,14 @@ def _batch_chunk(*tensors: torch.Tensor, scratch_per_image: int = 0) -> int:
 
 
 def _images_per_launch(per_image: int) -> int:
-    """Images a launch may take when one spans ``per_image`` elements (of any of its buffers)."""
+    """Images a launch may take when one spans ``per_image`` elements (of any of its buffers): as
+    many as keep its offsets in int32, and no more than a grid's third dimension holds (every
+    kernel's grid puts the images there)."""
     per_image = max(per_image, 1)
     if per_image > 2**31 - 1:
         raise ValueError(f"one image of {per_image} elements is too large for the Triton kernels' int32 offsets; "
                          "use engine='shift' / method='gather'")
-    return _chunk_limit(per_image)
+    return min(_chunk_limit(per_image), _GRID_YZ)
 
 
 def _cdiv(a: int, b: int) -> int:
