@@ -132,6 +132,9 @@ def main():
         for skip in (False, True):
             assert torch.equal(compiled_hdao(d, skip), want), (name, skip)
         assert torch.equal(compiled_hdao(d, False, tile_runs=1), want)
+        z = camera_z(d, 0.1, 1000.0)[:, 0]
+        reach = valley_pairs(4, default_kernel_scale(h, w)).reach
+        active = S.active_tiles([z], reach, torch.tensor(0.00312), torch.tensor(0.43), S.TILE_SIZE)
         cases = {"shift skip=False": lambda: hdao(d, engine="shift", skip=False),
                  "shift skip=True": lambda: hdao(d, engine="shift"),
                  "kernel, image rows": lambda: compiled_hdao(d, False),
@@ -144,7 +147,7 @@ def main():
                 fn()
                 times[case].append(time.perf_counter() - t)
         ms = {case: sorted(v)[args.calls // 2] * 1e3 for case, v in times.items()}
-        print(f"{name:6s} " + "  ".join(f"{case} {v:.2f}" for case, v in ms.items())
+        print(f"{name:6s} tiles the tile test leaves {float(active.float().mean()):.3f}  " + "  ".join(f"{case} {v:.2f}" for case, v in ms.items())
               + f"  | ratio shift {ms['shift skip=True'] / ms['shift skip=False']:.3f}"
               f" kernel {ms['kernel, active runs'] / ms['kernel, image rows']:.3f}", flush=True)
 
