@@ -432,3 +432,52 @@ def test_depth_too_tall_for_the_grid_is_refused():
     r = subprocess.run([sys.executable, "-c", GRID_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+
+
+PCF_GRID_SCRIPT = textwrap.dedent('''
+    import sys
+    sys.path.insert(0, "tests")
+    import torch
+    from torch_hdao import pcf
+    from torch_hdao import triton_kernels as TK
+    from torch_hdao.pcf import tap_weights
+    from reference import pcf_reference
+
+    size = 4
+    g = torch.Generator().manual_seed(3)
+    sm = torch.rand(1, 1, 24, 40, generator=g)  # 3 rows of 8x8 blocks
+    uvz = torch.rand(1, 3, 6, 7, generator=g)
+    uvz[:, 2] = uvz[:, 2] * 1.4 - 0.2  # receivers in front of, among and behind the texels: some skippable
+    want = pcf_reference(sm, uvz, size, torch.tensor(tap_weights(size, "gaussian"), dtype=torch.float64))
+    launched = []
+    launch_prepared = TK._launch_prepared
+    def recorded(prepared, tensors):
+        launched.append((prepared[0].fn.__name__, prepared[1]))  # (the JIT function's name, its grid)
+        return launch_prepared(prepared, tensors)
+    TK._launch_prepared = recorded
+    for grid_yz, bounds_launched in [(TK._GRID_YZ, True), (2, False)]:
+        TK._GRID_YZ = grid_yz  # 2: pcf_bounds' 3 rows of blocks would pass the grid's rows
+        TK._PCF_LAUNCHERS.clear()
+        sys.modules["torch_hdao.pcf"]._TRITON_CALLS.clear()
+        launched.clear()
+        got, stats = pcf(sm, uvz, size=size, kernel="gaussian", method="triton", return_stats=True)
+        assert (got.double() - want).abs().max() <= 1e-6, (grid_yz, (got.double() - want).abs().max())
+        assert any("bounds" in name for name, _ in launched) == bounds_launched, launched
+        assert all(max(grid[1:], default=1) <= grid_yz for _, grid in launched), launched
+        if bounds_launched:
+            assert stats.filtered < stats.receivers  # skipping answered some receivers
+        else:
+            assert stats.filtered == stats.receivers  # every receiver filtered, with the same output
+    print("ok")
+''')
+
+
+def test_pcf_map_too_tall_for_the_bounds_grid_filters_every_receiver():
+    """A shadow map whose rows of 8x8 blocks would need more rows of pcf_bounds programs than a
+    CUDA grid allows is filtered without skipping: no bounds launch, every grid within the limit,
+    the output within 1e-6 of the float64 reference either way (the grid's limit made small here)."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    r = subprocess.run([sys.executable, "-c", PCF_GRID_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]

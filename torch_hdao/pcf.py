@@ -459,7 +459,9 @@ def pcf(
             or ``>`` every texel (0) from min/max-pooled maps, without filtering. Same output as
             ``skip=False`` (up to the last bit of the normalisation). ``"triton"`` bounds the
             footprint by the min and max of the 8x8 texel blocks it touches: coarser, so it
-            answers fewer receivers this way, with the same output.
+            answers fewer receivers this way, with the same output. A map whose rows of blocks
+            outnumber a CUDA grid's rows (65535: over half a million texels tall) is filtered
+            there without skipping, again with the same output.
         return_stats: also return a :class:`PCFStats` (not under torch.compile / torch.export).
 
     Under ``torch.compile`` and ``torch.export`` (ONNX), every receiver is filtered in one pass,

@@ -739,11 +739,14 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
     # _GRID_YZ: taller receivers (over half a million rows at the default layout) in raster order.
     if tile_x and _cdiv(h, block // tile_x) > _GRID_YZ:
         tile_x = 0
+    hs, ws = shadow_map.shape[-2:]
+    blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
+    # pcf_bounds puts the map's rows of blocks on its grid's rows: a map taller than that allows
+    # (over half a million texels) is filtered without skipping, which gives the same visibility.
+    skip = skip and blocks_y <= _GRID_YZ
     recipe = _pcf_recipe(W, factors, depth_bias, skip, (block, tile_x, *layout[2:]), interpreting())
     bounds_k, fused_k = recipe["kernels"]
-    hs, ws = shadow_map.shape[-2:]
     dtype, device = uvz.dtype, uvz.device
-    blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
     bias64 = _device_scalar(float(depth_bias), device) if depth_bias != 0.0 else None
     chunk = _batch_chunk(shadow_map, uvz, scratch_per_image=h * w)  # int32 offsets in a launch (the output's too)
     chunks, programs_total = [], 0  # (b0, nb, first program, bounds launch, fused launch)
