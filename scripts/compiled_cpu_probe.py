@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 try:
     import numba
-except ImportError:  # pragma: no cover - a probe, not a test
+except ImportError:
     sys.exit("compiled_cpu_probe.py needs Numba: pip install numba")
 
 from skip_ratio import SCENES  # noqa: E402
