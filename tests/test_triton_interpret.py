@@ -14,6 +14,17 @@ import pytest
 
 pytest.importorskip("triton", reason="Triton is in the dev extra; without it the CUDA kernels cannot be checked")
 
+
+def run_interpreted(script: str, timeout: int) -> None:
+    """Run ``script`` in a fresh interpreter under TRITON_INTERPRET=1 from the repository root
+    (Triton reads the flag at import) and check that it printed ``ok`` last. ``timeout`` guards
+    against a hang, not a speed."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    r = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=timeout)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+
 SCRIPT = textwrap.dedent('''
     import sys
     sys.path.insert(0, "tests")
@@ -237,15 +248,12 @@ SCRIPT = textwrap.dedent('''
 @pytest.mark.parametrize("keys", [False, True], ids=["float-test", "key-test"])
 def test_kernels_under_the_interpreter(keys):
     """Both valley tests of the row kernel: on floats, and on order keys (HDAO_KEYS)."""
-    root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "TRITON_INTERPRET": "1"}
     script = SCRIPT.replace("from reference import pcf_reference\n",
                             f"from reference import pcf_reference\nTK.HDAO_KEYS = {keys}\n", 1)
     assert f"TK.HDAO_KEYS = {keys}" in script
     # The timeout guards against a hang, not a speed: on session 22's 2-core CPU the key test's
     # interpreter run took 362 s, the float test's 218 s.
-    r = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True, timeout=1800)
-    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+    run_interpreted(script, timeout=1800)
 
 
 QUADS_SCRIPT = textwrap.dedent('''
@@ -338,11 +346,7 @@ def test_sources_planes_and_skipped_tiles_under_the_interpreter():
     ``camera_z``, the order keys, the least of each 2 x 2 quad with NaN left out. Then the
     tiles hdao_rows skips, which write 1 without the epilogue: where an intensity infinite in
     float32 makes a sum of 0 NaN, they do not."""
-    root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "TRITON_INTERPRET": "1"}
-    r = subprocess.run([sys.executable, "-c", QUADS_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
-                       timeout=1800)
-    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+    run_interpreted(QUADS_SCRIPT, timeout=1800)
 
 
 FACTORS_SCRIPT = textwrap.dedent('''
@@ -400,11 +404,7 @@ def test_rejection_factors_without_clamps_under_the_interpreter():
     """hdao_sources' early-rejection factors (HDAO_FACTORS) with and without HDAO_FACTORS_INSIDE,
     bit for bit against ``rejection_factor``: the programs that read their rejection texels at
     constant offsets without clamps, and the border programs that clamp."""
-    root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "TRITON_INTERPRET": "1"}
-    r = subprocess.run([sys.executable, "-c", FACTORS_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
-                       timeout=1800)
-    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+    run_interpreted(FACTORS_SCRIPT, timeout=1800)
 
 
 GRID_SCRIPT = textwrap.dedent('''
@@ -427,11 +427,7 @@ GRID_SCRIPT = textwrap.dedent('''
 def test_depth_too_tall_for_the_grid_is_refused():
     """Depth whose hdao_sources grid would need more rows of programs than CUDA allows gets a
     clear error naming the argument, before any launch (the grid's limit made small here)."""
-    root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "TRITON_INTERPRET": "1"}
-    r = subprocess.run([sys.executable, "-c", GRID_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
-                       timeout=600)
-    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+    run_interpreted(GRID_SCRIPT, timeout=600)
 
 
 PCF_GRID_SCRIPT = textwrap.dedent('''
@@ -476,8 +472,4 @@ def test_pcf_map_too_tall_for_the_bounds_grid_filters_every_receiver():
     """A shadow map whose rows of 8x8 blocks would need more rows of pcf_bounds programs than a
     CUDA grid allows is filtered without skipping: no bounds launch, every grid within the limit,
     the output within 1e-6 of the float64 reference either way (the grid's limit made small here)."""
-    root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "TRITON_INTERPRET": "1"}
-    r = subprocess.run([sys.executable, "-c", PCF_GRID_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
-                       timeout=600)
-    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout[-2000:] + r.stderr[-4000:]
+    run_interpreted(PCF_GRID_SCRIPT, timeout=600)
