@@ -6,7 +6,7 @@ first. ``--device cuda --engine shift``: the torch engines' skipping on a GPU (e
 synchronised). ``--whole-from 0,8``: skip=True under each setting of the active blocks that make a
 tile run whole (``hdao_skip._whole_tile_from``; 0 is the module's cost model), the settings
 alternated call by call, each against the same skip=False calls. ``--ab _TOO_NEAR=0,1``: the same
-for settings of one of ``hdao_skip``'s constants.
+for settings of one of ``hdao_skip``'s constants (``hdao_engines.NAME``: one of that module's).
 
     python scripts/skip_ratio.py [--shapes 1080x1920,768x1024] [--scenes s3,s6,s9,noise,sph,sph2] [--calls 9]
         [--device cpu] [--engine auto] [--whole-from 0,8 | --ab NAME=V1,V2]
@@ -21,6 +21,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import torch_hdao.hdao_engines as E  # noqa: E402
 import torch_hdao.hdao_skip as S  # noqa: E402
 from torch_hdao import hdao, scenes  # noqa: E402
 from torch_hdao.bench import noise_tiles_depth, scattered_tiles_depth, spheres_depth  # noqa: E402
@@ -44,13 +45,17 @@ def main():
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--engine", default="auto")
     ap.add_argument("--whole-from", default="0", help="comma-separated settings of _whole_tile_from (0: the model)")
-    ap.add_argument("--ab", default="", help="NAME=V1,V2,...: settings of the hdao_skip constant NAME (numbers), "
-                                             "alternated as --whole-from's (which it replaces)")
+    ap.add_argument("--ab", default="", help="NAME=V1,V2,...: settings of the hdao_skip constant NAME (numbers; "
+                                             "hdao_engines.NAME for one of that module's), alternated as "
+                                             "--whole-from's (which it replaces)")
     args = ap.parse_args()
-    # Either way one hdao_skip name is set to each setting's value in turn, then given back.
+    # Either way one module constant is set to each setting's value in turn, then given back.
+    module = S
     if args.ab:
         constant, values = args.ab.split("=")
-        original = getattr(S, constant)
+        if constant.startswith("hdao_engines."):
+            module, constant = E, constant.removeprefix("hdao_engines.")
+        original = getattr(module, constant)
         settings = [type(original)(float(v)) for v in values.split(",")]
         value_of = (lambda setting: setting)
         label_of = (lambda setting: f" {constant}={setting}")
@@ -61,10 +66,10 @@ def main():
         label_of = (lambda setting: "" if settings == [0] else f" whole from {setting or 'model'}")
 
     def apply(setting):
-        setattr(S, constant, value_of(setting))
+        setattr(module, constant, value_of(setting))
 
     def restore():
-        setattr(S, constant, original)
+        setattr(module, constant, original)
 
     n = args.calls
     device = torch.device(args.device)
@@ -88,8 +93,11 @@ def main():
                 got, stats[setting] = hdao(d, engine=args.engine, return_stats=True)
                 assert torch.equal(got, want)
             on, off = {setting: [] for setting in settings}, []
-            for _ in range(n):
-                for setting in settings:
+            for i in range(n):
+                # Each round starts at the next setting, so that none always runs right after
+                # skip=False's call: in an A/A run on the 2-core CPU (session 40, two settings of
+                # the same effect, 12 rounds, twice) the one that did came out 2-3% faster.
+                for setting in settings[i % len(settings):] + settings[:i % len(settings)]:
                     apply(setting)
                     on[setting].append(timed(lambda: hdao(d, engine=args.engine)))
                 off.append(timed(lambda: hdao(d, engine=args.engine, skip=False)))
