@@ -2,7 +2,7 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--sources] [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes] [--branches]
-    python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-vector 4|2|0] [--pcf-row-fence F] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
+    python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag). The launch is
 the one ``hdao`` or ``pcf`` makes on contiguous tensors, captured on the CPU, and is compiled as
@@ -55,9 +55,6 @@ def main():
                     help="with --sources: HDAO_SOURCES_ROWS, the rows of a program a step (1, 2, 4 or 8)")
     ap.add_argument("--pcf", action="store_true",
                     help="pcf_fused instead: the Gaussian (--pcf-size) with skipping and a depth bias, the module's layout")
-    ap.add_argument("--pcf-vector", type=int, default=TK.PCF_VECTOR,
-                    help="with --pcf: the footprint rows' vector loads (PCF_VECTOR: 4, 2, or 0 for one load a texel)")
-    ap.add_argument("--pcf-row-fence", type=int, default=TK.PCF_ROW_FENCE, help="with --pcf: PCF_ROW_FENCE")
     ap.add_argument("--pcf-size", type=int, default=8, help="with --pcf: the Gaussian's N")
     ap.add_argument("--pcf-inside", type=int, default=TK.PCF_INSIDE,
                     help="with --pcf: PCF_INSIDE, the largest N whose interior footprints are read unclamped")
@@ -65,8 +62,7 @@ def main():
     ap.add_argument("--pcf-tile-x", type=int, default=TK.PCF_TILE_X, help="with --pcf: PCF_TILE_X")
     args = ap.parse_args()
     TK.PCF_TILE_X = args.pcf_tile_x
-    TK.PCF_VECTOR, TK.PCF_ROW_FENCE, TK.PCF_INSIDE = args.pcf_vector, args.pcf_row_fence, \
-        0 if args.pcf_no_inside else args.pcf_inside
+    TK.PCF_INSIDE = 0 if args.pcf_no_inside else args.pcf_inside
     TK.HDAO_SOURCES_ROWS = args.sources_rows
     if args.maxnreg is not None:
         TK.HDAO_MAXNREG = TK.PCF_MAXNREG = args.maxnreg or None
@@ -90,8 +86,7 @@ def main():
     regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
     what = "hdao_sources, " if args.sources else ""
-    what += f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, vector {args.pcf_vector}, tiles " \
-        f"{args.pcf_tile_x} wide" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+    what += f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, tiles {args.pcf_tile_x} wide" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
     print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")

@@ -25,7 +25,7 @@ timeout ${TORCH_S:-45} python3 scripts/skip_ratio.py --device cuda --engine shif
 date -u | tee -a "$OUT/gpu.txt"
 [ "${LAYOUTS_S:-100}" -gt 0 ] || exit 0  # LAYOUTS_S=0: stop before the PCF parts
 timeout ${LAYOUTS_S:-100} python3 scripts/gpu_targets.py --parts pcf \
-  --pcf-layouts 128:0:4:0,128:0:4:4,128:8:4:0,128:16:4:0,256:16:8:0,64:8:2:0 \
+  --pcf-layouts 128:0:4,128:8:4,128:16:4,256:16:8,64:8:2 \
   --json "$OUT/targets_pcf.json" > "$OUT/targets_pcf.txt" 2>&1
 grep -v "^{\"device" "$OUT/targets_pcf.txt" | cut -c1-300 | tail -12
 ncu_profile pcf_fused pcf ${NCU_S:-70} "$OUT/ncu_sources_normals.txt"

@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# The second device call of a session, in order of need: the PCF layouts (with and without vector
-# loads, PCF_VECTOR); what the normals pass waits on (Nsight Compute: instructions executed,
-# issue and warp states, beside the depth-only pass, and the same for pcf_fused); the factors A/B
-# with normals; the skip sweep on the exact apron. Carry `.whl`. Logs come back in $OUT.
+# The second device call of a session, in order of need: the PCF layouts (raster order and tiles,
+# with and without PCF_INSIDE; the vector loads it was to time were taken out in session 40); what
+# the normals pass waits on (Nsight Compute: instructions executed, issue and warp states, beside
+# the depth-only pass, and the same for pcf_fused); the factors A/B with normals; the skip sweep
+# on the exact apron. Carry `.whl`. Logs come back in $OUT.
 set -u
 . "$(dirname "$0")/gpu_env.sh"
 nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"; date -u | tee -a "$OUT/gpu.txt"
 timeout 170 python3 scripts/gpu_targets.py --parts pcf \
-  --pcf-layouts 128:0:4:0,128:0:4:0:0:1:0,128:0:4:4,128:0:4:2,128:8:4:0,128:8:4:4,128:0:4:4:96:1,128:0:4:4:0:0,256:16:8:4 \
+  --pcf-layouts 128:0:4,128:0:4:0:0,128:8:4,256:16:8 \
   --json "$OUT/targets_pcf.json" > "$OUT/targets_pcf.txt" 2>&1; tail -20 "$OUT/targets_pcf.txt"
 metrics="sm__inst_executed.sum,smsp__cycles_active.avg,sm__warps_active.avg.pct_of_peak_sustained_active,\
 smsp__issue_active.avg.pct_of_peak_sustained_active,\

@@ -12,9 +12,7 @@ the few instructions they use, written from the ISA's text rather than from the 
 - ``setp.cmp.f16x2 p|q, a, b``: ``p`` compares the low halves, ``q`` the high ones (as LLVM's
   NVPTX back end lowers a ``<2 x half>`` compare: element 0, the low half, to the first
   predicate), with subnormal halves kept (no ``.ftz``);
-- a guarded instruction (``@p``) leaves its destinations as they were where ``p`` is false;
-- ``ld.global.vN.f32`` reads N consecutive floats of the given memory and raises unless the
-  address is a multiple of the vector's size, as the hardware requires.
+- a guarded instruction (``@p``) leaves its destinations as they were where ``p`` is false.
 
 Registers a snippet reads before writing hold random bits, so a result that depends on them shows.
 """
@@ -94,11 +92,10 @@ def _compare(cmp: str, kind: str, a, b):
     raise NotImplementedError(f"setp/set type {kind}")
 
 
-def run(asm: str, constraints: str, inputs: list, memory: tuple[int, np.ndarray] | None = None,
-        seed: int = 0) -> list[np.ndarray]:
+def run(asm: str, constraints: str, inputs: list, seed: int = 0) -> list[np.ndarray]:
     """Execute ``asm`` lane by lane. ``inputs`` are the operands after the outputs, as arrays of one
-    length: floats as float32, integers as their 32-bit (``r``) or 64-bit (``l``) patterns.
-    ``memory`` = (base address, float32 array) for loads. Returns the outputs as uint32 patterns."""
+    length: floats as float32, integers as their 32-bit (``r``) patterns.
+    Returns the outputs as uint32 patterns."""
     kinds = constraints.split(",")
     n_out = sum(k.startswith("=") for k in kinds)
     if len(inputs) != len(kinds) - n_out:
@@ -108,11 +105,11 @@ def run(asm: str, constraints: str, inputs: list, memory: tuple[int, np.ndarray]
     regs: dict[str, np.ndarray] = {}
     for i in range(n_out):
         regs[f"${i}"] = rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32)
-    for i, (value, kind) in enumerate(zip(inputs, kinds[n_out:])):
+    for i, value in enumerate(inputs):
         value = np.asarray(value)
         if value.dtype == np.float32:
             value = value.view(np.uint32)
-        regs[f"${n_out + i}"] = value.astype(np.uint64 if kind == "l" else np.uint32)
+        regs[f"${n_out + i}"] = value.astype(np.uint32)
     preds: dict[str, np.ndarray] = {}
 
     def read(op: str) -> np.ndarray:
@@ -190,22 +187,6 @@ def run(asm: str, constraints: str, inputs: list, memory: tuple[int, np.ndarray]
         elif name == "set" and parts[2] == "and" and parts[3:] == ["f32", "f32"]:
             ok = _compare(parts[1], "f32", read(ops[1]), read(ops[2])) & preds[ops[3]]
             write(ops[0], _bits(np.where(ok, 1.0, 0.0)))
-        elif name == "ld" and parts[1] == "global":
-            width = int(parts[2][1:])
-            if memory is None:
-                raise ValueError("a load needs memory")
-            base, data = memory
-            dests = [d.strip() for d in ops[0].strip("{}").split(",")]
-            address = read(ops[1].strip("[]")).astype(np.int64)
-            live = guard
-            if np.any((address[live] % (4 * width)) != 0):
-                raise ValueError(f"misaligned ld.global.v{width}")
-            index = (address - base) // 4
-            if np.any((index[live] < 0) | (index[live] + width > data.size)):
-                raise IndexError("load outside memory")
-            safe = np.where(live, index, 0)
-            for j, d in enumerate(dests):
-                write(d, _bits(data[safe + j]))
         else:
             raise NotImplementedError(f"PTX {statement!r}")
     return [regs[f"${i}"] for i in range(n_out)]

@@ -148,7 +148,7 @@ def test_back_to_back_calls_with_dependent_launch():
 @pytest.mark.parametrize("kind", ["uniform", "gaussian", "explicit"])
 def test_pcf_triton_matches_reference(size, kind):
     g = torch.Generator().manual_seed(size)
-    sm = torch.rand(2, 1, 70, 92, generator=g, dtype=torch.float64)  # rows of whole vectors (PCF_VECTOR)
+    sm = torch.rand(2, 1, 70, 92, generator=g, dtype=torch.float64)
     uvz = torch.cat([torch.rand(2, 2, 33, 47, generator=g, dtype=torch.float64) * 1.4 - 0.2,
                      torch.rand(2, 1, 33, 47, generator=g, dtype=torch.float64)], 1)
     if kind == "explicit":
@@ -160,21 +160,20 @@ def test_pcf_triton_matches_reference(size, kind):
         w, opts = torch.ones(size - 1, size - 1, dtype=torch.float64), dict(kernel="uniform")
     sm32, uvz32 = sm.float(), uvz.float()
     want = pcf_reference(sm32.double(), uvz32.double(), size, w, 0.003)
-    default_layout = TK.PCF_TILE_X, TK.PCF_VECTOR
-    # Receivers in tiles 16 wide (PCF_TILE_X, the default) and 8 wide and in raster order,
-    # footprint rows as vector loads of 4 and 2 (PCF_VECTOR, separable filters; the map is 92
-    # wide, so the receivers at its edges take the clamped path); at N = 16, whose unrolled
-    # footprint compiles for ~50 s a configuration on the H100's host, the default and raster.
-    layouts = [(True, 16, 0), (False, 0, 0)]
+    default_tile_x = TK.PCF_TILE_X
+    # Receivers in tiles 16 wide (PCF_TILE_X, the default) and 8 wide and in raster order; at
+    # N = 16, whose unrolled footprint compiles for ~50 s a configuration on the H100's host, the
+    # default and raster.
+    layouts = [(True, 16), (False, 0)]
     if size < 16:
-        layouts += [(True, 0, 0), (True, 8, 0), (False, 16, 0), (True, 0, 4), (False, 8, 2)]
+        layouts += [(True, 0), (True, 8), (False, 16)]
     try:
-        for skip, tile_x, vector in layouts:
-            TK.PCF_TILE_X, TK.PCF_VECTOR = tile_x, vector
+        for skip, tile_x in layouts:
+            TK.PCF_TILE_X = tile_x
             got = pcf(sm32.cuda(), uvz32.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip, **opts)
             torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-6)
     finally:
-        TK.PCF_TILE_X, TK.PCF_VECTOR = default_layout
+        TK.PCF_TILE_X = default_tile_x
     # Every receiver's footprint inside the map (u, v in [0.3, 0.7]), so the programs take the
     # unclamped footprint (PCF_INSIDE): bit for bit the clamped path's sums, and the reference's.
     # Not at N = 16, which PCF_INSIDE leaves clamped (two unrolled footprints compile ~3x longer).

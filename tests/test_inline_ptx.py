@@ -24,7 +24,7 @@ def _call(function: str, contains: str = "") -> dict:
 
 # (function, a substring telling its snippets apart): one case each below.
 CASES = [("_valley", ""), ("_valley_keys", "add.u32 db"), ("_valley_keys", "mad.lo.u32 db"), ("_valley_packed", ""),
-         ("_fence", ""), ("_add_if_lit", ""), ("_vector_load", "v4"), ("_vector_load", "v2")]
+         ("_fence", ""), ("_add_if_lit", "")]
 
 
 def test_every_inline_asm_has_a_case():
@@ -160,27 +160,6 @@ def test_add_if_lit(fresh_seed):
         lit = zc <= tex
     np.testing.assert_array_equal(got, np.where(lit, acc + weight, acc).view(np.uint32))
     assert 0.05 < lit.mean() < 0.95
-
-
-@pytest.mark.parametrize("width", [4, 2])
-def test_vector_load(fresh_seed, width):
-    """_vector_load: the `width` floats at an aligned address, in order, where the mask is set."""
-    rng = np.random.default_rng(fresh_seed)
-    data = rng.standard_normal(4096).astype(np.float32)
-    base, n = 0x7F0000000000, 5000
-    index = rng.integers(0, data.size // width, n) * width
-    mask = rng.random(n) < 0.7
-    call = _call("_vector_load", f"v{width}")
-    # Masked lanes get addresses outside the memory, misaligned: loading them would fault.
-    address = np.where(mask, np.uint64(base) + index.astype(np.uint64) * 4, np.uint64(4 * width + 6))
-    out = ptx.run(call["asm"], call["constraints"], [address, mask.astype(np.uint32)], memory=(base, data),
-                  seed=fresh_seed)
-    assert len(out) == width
-    for j, got in enumerate(out):
-        np.testing.assert_array_equal(got[mask], data[index[mask] + j].view(np.uint32))
-    with pytest.raises(ValueError, match="misaligned"):  # the interpreter itself checks alignment
-        ptx.run(call["asm"], call["constraints"], [np.full(n, base + 4, np.uint64), np.ones(n, np.uint32)],
-                memory=(base, data))
 
 
 def test_the_interpreter_on_answers_worked_by_hand():

@@ -94,10 +94,9 @@ def test_hdao_kernels_compile_without_spills(layout, rings, sources, reject, ski
     assert _stack_bytes(compiled) <= 256
 
 
-@pytest.mark.parametrize("size, separable, tile_x, vector, inside", [(8, True, 0, 0, True), (5, False, 0, 0, True),
-                                                                      (8, True, 8, 0, False), (8, True, 0, 4, False),
-                                                                      (5, True, 8, 2, False), (8, True, 16, 0, True)])
-def test_pcf_kernels_compile(size, separable, tile_x, vector, inside):
+@pytest.mark.parametrize("size, separable, tile_x, inside", [(8, True, 0, True), (5, False, 0, True),
+                                                              (8, True, 8, False), (8, True, 16, True)])
+def test_pcf_kernels_compile(size, separable, tile_x, inside):
     _, _, bounds_k, fused_k, _ = TK._kernels()
     ptr = "*fp32"
     _compile(bounds_k, dict(BLOCK=TK.PCF_SKIP_BLOCK, PER_PROGRAM=32), {"map_ptr": ptr, "bounds_ptr": ptr}, 4)
@@ -105,8 +104,7 @@ def test_pcf_kernels_compile(size, separable, tile_x, vector, inside):
     factors = (0.0, *([0.5] * (size - 1)), 0.0)
     compiled = _compile(fused_k, dict(SIZE=size, TAPS=taps, GX=factors, GY=factors, SEPARABLE=separable, INV_TOTAL=0.1,
                                       HAS_BIAS=True, SKIP=True, SKIP_BLOCK=TK.PCF_SKIP_BLOCK, SKIP_SPAN=2, BLOCK=TK.PCF_BLOCK,
-                                      TX=tile_x, ASM=True, VEC=vector, ROW_FENCE=TK.PCF_ROW_FENCE,
-                                      INSIDE=inside),
+                                      TX=tile_x, ASM=True, INSIDE=inside),
                         {"map_ptr": ptr, "uvz_ptr": ptr, "out_ptr": ptr, "count_ptr": "*i32", "bounds_ptr": ptr,
                          "bias64_ptr": "*fp64"}, TK.PCF_WARPS)
     assert _stack_bytes(compiled) <= 256

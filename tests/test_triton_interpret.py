@@ -177,24 +177,21 @@ SCRIPT = textwrap.dedent('''
         want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
         torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
-        filtered, default_layout, default_inside = {}, (TK.PCF_TILE_X, TK.PCF_VECTOR), TK.PCF_INSIDE
-        # Raster order and tiles (PCF_TILE_X), one load a texel and vector loads (PCF_VECTOR); the
-        # map is 24 texels wide, so some receivers' footprints take the vector loads, and those at
-        # the edges the clamped path. The last map is a view 25 wide from its second column:
-        # misaligned rows, every receiver on the clamped path.
+        filtered, default_layout, default_inside = {}, (TK.PCF_TILE_X,), TK.PCF_INSIDE
+        # Raster order and tiles (PCF_TILE_X). The last maps are a view 24 wide from the second
+        # column of a map 25 wide: rows that start one texel past an aligned address.
         odd = torch.zeros(2, 1, 20, 25)
         odd[..., 1:] = sm
-        for skip, tile_x, vector, shadow in [(True, 0, 0, sm), (False, 0, 0, sm), (True, 16, 0, sm), (True, 8, 0, sm),
-                                             (False, 4, 0, sm), (True, 0, 4, sm), (False, 0, 2, sm), (True, 8, 4, sm),
-                                             (True, 0, 4, odd[..., 1:])]:
-            TK.PCF_TILE_X, TK.PCF_VECTOR = tile_x, vector
+        for skip, tile_x, shadow in [(True, 0, sm), (False, 0, sm), (True, 16, sm), (True, 8, sm), (False, 4, sm),
+                                     (True, 8, odd[..., 1:]), (False, 0, odd[..., 1:])]:
+            TK.PCF_TILE_X = tile_x
             got, stats = pcf(shadow, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True,
                              **opts)
             assert got.shape == want.shape and float((got.double() - want)[defined].abs().max()) < 1e-6, \
-                (size, kernel, skip, tile_x, vector)
+                (size, kernel, skip, tile_x)
             assert float((got - torch_path).abs().max()) < 1e-6
             assert filtered.setdefault(skip, stats.filtered) == stats.filtered  # the layout filters the same receivers
-        TK.PCF_TILE_X, TK.PCF_VECTOR = default_layout
+        TK.PCF_TILE_X = default_layout[0]
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         # Receivers whose footprints all lie inside the map (checked here as pcf_fused places them):
         # the program reads them unclamped (PCF_INSIDE), with the clamped path's sums bit for bit.

@@ -918,35 +918,6 @@ def _add_if_lit(acc, zc, tex, weight, ASM: tl.constexpr):
 
 
 @triton.jit
-def _vector_load(ptr, mask, VEC: tl.constexpr, ASM: tl.constexpr):
-    # VEC (2 or 4) consecutive float32 texels from ptr, aligned to the whole vector, in one
-    # ld.global.v2 / .v4 a lane: Triton cannot prove the alignment of a gathered address, so it
-    # would issue VEC scalar loads. Masked lanes load nothing and leave the values undefined.
-    # Without ASM (the interpreter): VEC scalar loads of the same texels.
-    if ASM:
-        address = ptr.to(tl.int64)
-        flag = mask.to(tl.int32)
-        if VEC == 4:
-            t0, t1, t2, t3 = tl.inline_asm_elementwise(
-                "{ .reg .pred p; setp.ne.b32 p, $5, 0; @p ld.global.v4.f32 {$0, $1, $2, $3}, [$4]; }",
-                "=r,=r,=r,=r,l,r", [address, flag], dtype=(tl.float32, tl.float32, tl.float32, tl.float32),
-                is_pure=True, pack=1)
-        else:
-            t0, t1 = tl.inline_asm_elementwise(
-                "{ .reg .pred p; setp.ne.b32 p, $3, 0; @p ld.global.v2.f32 {$0, $1}, [$2]; }",
-                "=r,=r,l,r", [address, flag], dtype=(tl.float32, tl.float32), is_pure=True, pack=1)
-            t2, t3 = t0, t1
-    else:
-        t0 = tl.load(ptr, mask=mask)
-        t1 = tl.load(ptr + 1, mask=mask)
-        t2, t3 = t0, t1
-        if VEC == 4:
-            t2 = tl.load(ptr + 2, mask=mask)
-            t3 = tl.load(ptr + 3, mask=mask)
-    return t0, t1, t2, t3
-
-
-@triton.jit
 def _tap_weight(g0, f, G: tl.constexpr, t: tl.constexpr):
     # A separable filter's weight of footprint column (or row) t at bilinear fraction f (g0 = 1 - f):
     # G holds the factors padded by a zero at each end.
@@ -954,68 +925,17 @@ def _tap_weight(g0, f, G: tl.constexpr, t: tl.constexpr):
 
 
 @triton.jit
-def _shifted_weight(gx0, fx, shift, j: tl.constexpr, SIZE: tl.constexpr, GX: tl.constexpr, VEC: tl.constexpr):
-    # The column weight of the j-th texel of a footprint row read from its vector-aligned start,
-    # `shift` (0 .. VEC - 1) texels before the footprint: the weight of footprint column
-    # j - shift, and 0 outside the footprint.
-    w = tl.zeros_like(gx0)
-    if j < SIZE:
-        w = _tap_weight(gx0, fx, GX, j)
-    for k in tl.static_range(1, VEC):
-        if j - k >= 0 and j - k < SIZE:
-            w = tl.where(shift == k, _tap_weight(gx0, fx, GX, j - k), w)
-        else:
-            w = tl.where(shift == k, 0.0, w)
-    return w
-
-
-@triton.jit
-def _footprint_rows(plane_ptr, by, vx, shift, HS, sm_y, zc, fx, fy, gx0, gy0, inner, SIZE: tl.constexpr,
-                    GX: tl.constexpr, GY: tl.constexpr, BLOCK: tl.constexpr, VEC: tl.constexpr, ASM: tl.constexpr,
-                    ROW_FENCE: tl.constexpr = 0):
-    # pcf_fused's separable filter for the receivers `inner`, whose footprint columns and their
-    # vector-aligned start vx lie inside the map: each footprint row as cdiv(SIZE + VEC - 1, VEC)
-    # aligned vector loads, not SIZE scalar ones (the footprint starts up to VEC - 1 texels
-    # after vx), the texels before and after the footprint with weight 0. A row's lit weights
-    # are added in column order as on the clamped path; the zeros add nothing. ROW_FENCE > 0:
-    # every ROW_FENCE rows, the loads wait for the sum so far (their mask reads it; it is never
-    # NaN where `inner`); without it ptxas issues every row's loads at the top. (At 8 x 8 and
-    # VEC 4 the kernel takes 141 registers with ROW_FENCE 1, 162 without: compile_report.py.)
-    acc = tl.zeros((BLOCK,), dtype=tl.float32)
-    live = inner
-    for ty in tl.static_range(SIZE):
-        if ROW_FENCE > 0 and ty > 0 and ty % ROW_FENCE == 0:
-            live = inner & (acc == acc)
-        row_ptr = plane_ptr + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y + vx
-        row_sum = tl.zeros((BLOCK,), dtype=tl.float32)
-        for k in tl.static_range((SIZE + 2 * VEC - 2) // VEC):
-            t0, t1, t2, t3 = _vector_load(row_ptr + k * VEC, live, VEC, ASM)
-            row_sum = _add_if_lit(row_sum, zc, t0, _shifted_weight(gx0, fx, shift, k * VEC, SIZE, GX, VEC), ASM)
-            row_sum = _add_if_lit(row_sum, zc, t1, _shifted_weight(gx0, fx, shift, k * VEC + 1, SIZE, GX, VEC), ASM)
-            if VEC == 4:
-                row_sum = _add_if_lit(row_sum, zc, t2, _shifted_weight(gx0, fx, shift, k * VEC + 2, SIZE, GX, VEC),
-                                      ASM)
-                row_sum = _add_if_lit(row_sum, zc, t3, _shifted_weight(gx0, fx, shift, k * VEC + 3, SIZE, GX, VEC),
-                                      ASM)
-        acc += _tap_weight(gy0, fy, GY, ty) * row_sum
-    return acc
-
-
-@triton.jit
 def _footprint(plane_ptr, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, live, SIZE: tl.constexpr,
                TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr, SEPARABLE: tl.constexpr,
-               BLOCK: tl.constexpr, ASM: tl.constexpr, CLAMPED: tl.constexpr, FENCE: tl.constexpr = 0):
+               BLOCK: tl.constexpr, ASM: tl.constexpr, CLAMPED: tl.constexpr):
     # pcf_fused's N x N footprint at (bx, by), each texel read once with its summed bilinear tap
     # weight, lit weights added in column order, rows in row order. CLAMPED: clamp-to-edge
     # addresses, loads only where `live`. Not CLAMPED: the caller guarantees every lane's footprint
     # inside the map, so a texel's address is its row's plus a constant (an immediate offset when
     # sm_x is 1) and no lane needs a mask; the texels and sums are the clamped path's wherever no
-    # clamping was needed. FENCE > 0 (with vector loads): every FENCE rows the loads wait for the
-    # sum so far, as in _footprint_rows.
+    # clamping was needed.
     acc = tl.zeros((BLOCK,), dtype=tl.float32)
     for ty in tl.static_range(SIZE):
-        if FENCE > 0 and ty > 0 and ty % FENCE == 0:
-            live = live & (acc == acc)
         if CLAMPED:  # the N column offsets are shared by every row
             row_ptr = plane_ptr + tl.minimum(tl.maximum(by + ty, 0), HS - 1) * sm_y
         else:
@@ -1068,17 +988,15 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0,
-              ASM: tl.constexpr = False, VEC: tl.constexpr = 0, ROW_FENCE: tl.constexpr = 0,
-              INSIDE: tl.constexpr = False, PDL: tl.constexpr = False):
+              ASM: tl.constexpr = False, INSIDE: tl.constexpr = False, PDL: tl.constexpr = False):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
     # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
     # BLOCK receivers in raster order (TX = 0) or a tile of BLOCK / TX rows of TX receivers: a
     # warp's 32 lanes then cover 32 / TX rows, whose footprints overlap in fewer shadow-map rows
-    # (cache lines) than those of 32 receivers in one row. VEC (2 or 4, separable filters on a
-    # float32 map): a footprint row as aligned vector loads (_footprint_rows). INSIDE (the recipe
-    # sets it only without VEC): a program none of whose filtering receivers' footprints crosses the map's edge reads
-    # them without clamps or masks (_footprint), the others clamp as before. PDL: _dependent_launch.
+    # (cache lines) than those of 32 receivers in one row. INSIDE: a program none of whose
+    # filtering receivers' footprints crosses the map's edge reads them without clamps or masks
+    # (_footprint), the others clamp as before. PDL: _dependent_launch.
     _dependent_launch(PDL)
     if TX == 0:
         program = tl.program_id(0)
@@ -1156,25 +1074,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         gx0 = 1.0 - fx
         gy0 = 1.0 - fy
         acc = tl.zeros((BLOCK,), dtype=tl.float32)
-        clamped = todo
-        inner = tl.zeros((BLOCK,), dtype=tl.int1)
-        inner_acc = acc
-        if VEC > 0 and SEPARABLE and map_ptr.dtype.element_ty == tl.float32:
-            # Receivers whose footprint rows, read from a vector-aligned column, lie inside the
-            # map (most of them; the map's rows and base aligned to whole vectors) take the vector
-            # loads; the others, at the map's left and right edges, the clamped path below.
-            vx = (tl.maximum(bx, 0) // VEC) * VEC
-            aligned = (sm_x == 1) & (sm_y % VEC == 0) & (sm_b % VEC == 0) \
-                & (map_ptr.to(tl.int64) % (4 * VEC) == 0)
-            inner = tl.where(aligned, todo & (bx >= 0) & (vx + VEC * ((SIZE + 2 * VEC - 2) // VEC) <= WS), False)
-            clamped = todo & ~inner
-            inner_count = tl.sum(inner.to(tl.int32))
-            if inner_count > 0:
-                inner_acc = _footprint_rows(map_ptr + plane, by, vx, bx - vx, HS, sm_y, zc, fx, fy, gx0, gy0, inner,
-                                            SIZE, GX, GY, BLOCK, VEC, ASM, ROW_FENCE)
-            filtered_clamped = filtered - inner_count  # (clamped is todo less inner: no second reduction)
-        else:
-            filtered_clamped = filtered
+        filtered_clamped = filtered
         if INSIDE:
             if crossings == 0:
                 # Every filtering lane's footprint lies inside the map (so the map is at least
@@ -1185,8 +1085,8 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
                                  BLOCK, ASM, False)
                 filtered_clamped = 0
         if filtered_clamped > 0:
-            acc = _footprint(map_ptr + plane, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, clamped, SIZE, TAPS,
-                             GX, GY, SEPARABLE, BLOCK, ASM, True, ROW_FENCE if VEC > 0 else 0)
-        vis = tl.where(todo, tl.where(inner, inner_acc, acc) * INV_TOTAL, vis)
+            acc = _footprint(map_ptr + plane, bx, by, HS, WS, sm_y, sm_x, zc, fx, fy, gx0, gy0, todo, SIZE, TAPS,
+                             GX, GY, SEPARABLE, BLOCK, ASM, True)
+        vis = tl.where(todo, acc * INV_TOTAL, vis)
     tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
     tl.store(count_ptr + program, filtered)  # per program: no atomics on one address

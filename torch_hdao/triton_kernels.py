@@ -659,21 +659,15 @@ PCF_WARPS = 4
 # 1920x1080, `scripts/gpu_targets.py --pcf-layouts`, twice) tiles 16 wide took pcf_fused from
 # 70.4-70.6 us (raster) to 64.6-64.7, against 67.9 at 8, 69.4 at 32 and 70.6 at 64.
 PCF_TILE_X = 16
-# Separable filters on float32 maps: a footprint row as aligned loads of PCF_VECTOR texels (4 or 2),
-# or one load a texel (0). At 8 x 8, 3 loads of 4 a row (or 5 of 2) instead of 8, but 125-160
-# registers instead of 48 (scripts/compile_report.py --pcf --pcf-vector 4): fewer L1 requests
-# against fewer warps an SM. Untimed (TRITON_NOTES.md v9), hence off.
-PCF_VECTOR = 0
+# (A footprint row as aligned vector loads of 4 or 2 texels, v9, took 2.06 and 1.67 times the
+# time of one load a texel on the H100 at 8 x 8, at 139 and 117 registers against 40: taken out
+# in session 40, TRITON_NOTES.md.)
 # A register cap for pcf_fused (None: ptxas decides).
 PCF_MAXNREG: int | None = None
-# With PCF_VECTOR: every PCF_ROW_FENCE footprint rows (0: never), the loads wait for the sum so
-# far, so that ptxas does not issue every row's loads at the top (at 8 x 8, 141 registers with
-# it and 162 without: it bounds the loads in flight more than the kernel's registers).
-PCF_ROW_FENCE = 1
-# Without PCF_VECTOR, for N x N filters up to N = PCF_INSIDE (0: none): a program none of whose
-# filtering receivers' footprints crosses the map's edge (nearly all) reads the footprint without
-# clamps or masks, a texel at its row's address plus a constant; the others clamp every texel. The
-# same texels and sums either way. At 8 x 8 the unclamped footprint is ~290 SASS instructions
+# For N x N filters up to N = PCF_INSIDE (0: none): a program none of whose filtering receivers'
+# footprints crosses the map's edge (nearly all) reads the footprint without clamps or masks, a
+# texel at its row's address plus a constant; the others clamp every texel. The same texels and
+# sums either way. At 8 x 8 the unclamped footprint is ~290 SASS instructions
 # against ~420 (TRITON_NOTES.md v10); both are compiled in, which at 8 x 8 takes ~3 s instead of
 # 1.6 on the dev machine but at 16 x 16 36 s instead of 10 (`scripts/compile_report.py --pcf
 # --pcf-size N [--pcf-inside N | --pcf-no-inside]`, empty cache; BENCHMARKS.md), hence the limit.
@@ -684,7 +678,7 @@ PCF_SKIP_BLOCK = 8
 
 def pcf_layout() -> tuple:
     """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE, PCF_PDL)."""
-    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_VECTOR, PCF_MAXNREG, PCF_ROW_FENCE, PCF_INSIDE, PCF_PDL
+    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_MAXNREG, PCF_INSIDE, PCF_PDL
 
 
 def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
@@ -817,10 +811,9 @@ PCF_BOUNDS_ROW = 32
 @functools.lru_cache(maxsize=64)
 def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, layout: tuple, interpret: bool) -> dict:
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
-    is (receivers a program, tile width or 0, warps, vector loads' width or 0, register cap or None,
-    row fence or 0, the largest N with unclamped footprints inside the map or 0, used without vector
-    loads only, programmatic dependent launch)."""
-    block, tile_x, warps, vector, maxnreg, row_fence, inside, pdl = layout
+    is (receivers a program, tile width or 0, warps, register cap or None, the largest N with
+    unclamped footprints inside the map or 0, programmatic dependent launch)."""
+    block, tile_x, warps, maxnreg, inside, pdl = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -836,8 +829,8 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
-                      TX=tile_x, ASM=not interpret, VEC=vector, ROW_FENCE=row_fence, INSIDE=size <= inside and not vector,
-                      num_warps=warps, enable_fp_fusion=True, **_pdl_meta(pdl, interpret))
+                      TX=tile_x, ASM=not interpret, INSIDE=size <= inside, num_warps=warps, enable_fp_fusion=True,
+                      **_pdl_meta(pdl, interpret))
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True,
