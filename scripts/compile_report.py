@@ -86,7 +86,8 @@ def main():
     regs, stack = re.findall(r"REG:(\d+).*?STACK:(\d+)", usage)[0]
     count = len(re.findall(r"^\s+/\*[0-9a-f]+\*/\s+\S", sass, flags=re.M))
     what = "hdao_sources, " if args.sources else ""
-    what += f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, tiles {args.pcf_tile_x} wide" if args.pcf else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
+    what += f"pcf_fused {args.pcf_size}x{args.pcf_size} Gaussian, tiles {args.pcf_tile_x} wide" if args.pcf \
+        else f"rings {args.rings}, {'normals' if args.normals else 'depth only'}"
     print(f"{what}, {options['num_warps']} warps: compile {seconds:.1f} s "
           f"(Triton {triton.__version__}; 0 s means its cache), {regs} registers, {stack} bytes of stack, "
           f"{count} SASS instructions")

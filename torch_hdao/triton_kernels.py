@@ -667,10 +667,10 @@ PCF_MAXNREG: int | None = None
 # For N x N filters up to N = PCF_INSIDE (0: none): a program none of whose filtering receivers'
 # footprints crosses the map's edge (nearly all) reads the footprint without clamps or masks, a
 # texel at its row's address plus a constant; the others clamp every texel. The same texels and
-# sums either way. At 8 x 8 the unclamped footprint is ~290 SASS instructions
-# against ~420 (TRITON_NOTES.md v10); both are compiled in, which at 8 x 8 takes ~3 s instead of
-# 1.6 on the dev machine but at 16 x 16 36 s instead of 10 (`scripts/compile_report.py --pcf
-# --pcf-size N [--pcf-inside N | --pcf-no-inside]`, empty cache; BENCHMARKS.md), hence the limit.
+# sums either way. At 8 x 8 the unclamped footprint is ~290 SASS instructions against ~420
+# (TRITON_NOTES.md v10); both are compiled in, which at 8 x 8 takes ~3 s instead of 1.6 on the dev
+# machine but at 16 x 16 36 s instead of 10 (`scripts/compile_report.py --pcf --pcf-size N
+# [--pcf-inside N | --pcf-no-inside]`, empty cache; BENCHMARKS.md), hence the limit.
 PCF_INSIDE = 8
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
