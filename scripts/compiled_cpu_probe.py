@@ -13,6 +13,7 @@ torch code of ``hdao``. Timings: median of ``--calls`` wall-clock calls, alterna
 """
 
 import argparse
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -80,7 +81,12 @@ def _runs(active: torch.Tensor) -> np.ndarray:
     return torch.cat([starts, ends[:, 2:]], 1).numpy().astype(np.int64)
 
 
-def compiled_hdao(depth, skip, tile_runs=None, near=0.1, far=1000.0, accept=0.00312, reject=0.43, intensity=2.14):
+# hdao's own defaults, so that the probe's call is hdao's default call.
+_DEFAULT = {name: p.default for name, p in inspect.signature(hdao).parameters.items()}
+
+
+def compiled_hdao(depth, skip, tile_runs=None, near=_DEFAULT["near"], far=_DEFAULT["far"],
+                  accept=_DEFAULT["accept_radius"], reject=_DEFAULT["reject_radius"], intensity=_DEFAULT["intensity"]):
     """``hdao(depth, near=near, far=far)`` (ring 4, depth only) with the sums from the kernel.
     ``tile_runs``: None for rows of the image (skip=False) or the active tiles' runs (skip=True);
     an int k cuts every row of tiles into runs of k tiles, all computed (the layout's own cost)."""

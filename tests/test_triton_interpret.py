@@ -177,7 +177,7 @@ SCRIPT = textwrap.dedent('''
         want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
         torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
-        filtered, default_layout, default_inside = {}, (TK.PCF_TILE_X,), TK.PCF_INSIDE
+        filtered, default_tile_x, default_inside = {}, TK.PCF_TILE_X, TK.PCF_INSIDE
         # Raster order and tiles (PCF_TILE_X). The last maps are a view 24 wide from the second
         # column of a map 25 wide: rows that start one texel past an aligned address.
         odd = torch.zeros(2, 1, 20, 25)
@@ -191,7 +191,7 @@ SCRIPT = textwrap.dedent('''
                 (size, kernel, skip, tile_x)
             assert float((got - torch_path).abs().max()) < 1e-6
             assert filtered.setdefault(skip, stats.filtered) == stats.filtered  # the layout filters the same receivers
-        TK.PCF_TILE_X = default_layout[0]
+        TK.PCF_TILE_X = default_tile_x
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         # Receivers whose footprints all lie inside the map (checked here as pcf_fused places them):
         # the program reads them unclamped (PCF_INSIDE), with the clamped path's sums bit for bit.
@@ -210,7 +210,7 @@ SCRIPT = textwrap.dedent('''
             TK.PCF_INSIDE = 0
             assert torch.equal(got, pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts))
             assert float((got.double() - want_inner)[defined_inner].abs().max()) < 1e-6, (size, kernel, skip)
-        TK.PCF_TILE_X, TK.PCF_INSIDE = default_layout[0], default_inside
+        TK.PCF_TILE_X, TK.PCF_INSIDE = default_tile_x, default_inside
         if size == 2:  # PCF split by batch too
             (whole, launched), (split, launched_split) = split_by_batch(
                 lambda: pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))
@@ -235,7 +235,7 @@ SCRIPT = textwrap.dedent('''
                     limited = pcf(sm, uvz, size=size, depth_bias=bias, method="triton", skip=False, **opts)
                     assert grids == want_grids and torch.equal(limited, full), (tile_x, grids)
             finally:
-                TK._launch_prepared, TK._GRID_YZ, TK.PCF_TILE_X = launch_prepared, grid_yz, default_layout[0]
+                TK._launch_prepared, TK._GRID_YZ, TK.PCF_TILE_X = launch_prepared, grid_yz, default_tile_x
                 TK._PCF_LAUNCHERS.clear()
                 pcf_module._TRITON_CALLS.clear()
     print("ok")
