@@ -6,8 +6,8 @@ first, then per round and value the pipelined, CUDA-graph and synchronised times
 target cases (1920x1080, ring 4; batch 8; with normals; PCF 8x8 Gaussian) and, in the first
 round, the kernels' own times.
 
-    python scripts/setting_ab.py [--settings HDAO_PDL,PCF_PDL] [--values 0,1] [--cases depth-b1,depth-b8,normals-b1,pcf]
-        [--rounds 2]
+    python scripts/setting_ab.py [--settings HDAO_PDL,PCF_PDL] [--values 0,1 [--ints]]
+        [--cases depth-b1,depth-b8,normals-b1,pcf] [--rounds 2]
 """
 
 import argparse
@@ -27,11 +27,13 @@ from torch_hdao import triton_kernels as TK  # noqa: E402
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--settings", default="HDAO_PDL,PCF_PDL", help="triton_kernels names, all set to each value")
-    ap.add_argument("--values", default="0,1", help="integers, each set as a bool")
+    ap.add_argument("--values", default="0,1", help="integers, each set as a bool (as an integer with --ints)")
+    ap.add_argument("--ints", action="store_true", help="set the values as integers (PCF_TILES)")
     ap.add_argument("--cases", default="depth-b1,depth-b8,normals-b1,pcf")
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args()
-    names, values = args.settings.split(","), [bool(int(v)) for v in args.values.split(",")]
+    names = args.settings.split(",")
+    values = [int(v) if args.ints else bool(int(v)) for v in args.values.split(",")]
 
     def apply(value):
         for name in names:
