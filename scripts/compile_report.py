@@ -2,7 +2,7 @@
 compiler and ptxas, and report compile time, registers, spill stack and SASS instruction count.
 
     python scripts/compile_report.py [--sources] [--normals] [--warps 8] [--maxnreg N] [--rings 4] [--keys] [--reduced] [--no-addmax] [--opcodes] [--branches]
-    python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-inside N | --pcf-no-inside] [--pcf-tiles T] [--opcodes] [--sass F] [--ttgir F]
+    python scripts/compile_report.py --pcf [--pcf-size 8] [--pcf-inside N | --pcf-no-inside] [--opcodes] [--sass F] [--ttgir F]
 
 1920x1080, the default kernel scale, skipping compiled in (it is a run-time flag). The launch is
 the one ``hdao`` or ``pcf`` makes on contiguous tensors, captured on the CPU, and is compiled as
@@ -60,10 +60,8 @@ def main():
                     help="with --pcf: PCF_INSIDE, the largest N whose interior footprints are read unclamped")
     ap.add_argument("--pcf-no-inside", action="store_true", help="with --pcf: every footprint clamped (PCF_INSIDE off)")
     ap.add_argument("--pcf-tile-x", type=int, default=TK.PCF_TILE_X, help="with --pcf: PCF_TILE_X")
-    ap.add_argument("--pcf-tiles", type=int, default=TK.PCF_TILES, help="with --pcf: PCF_TILES")
     args = ap.parse_args()
     TK.PCF_TILE_X = args.pcf_tile_x
-    TK.PCF_TILES = args.pcf_tiles
     TK.PCF_INSIDE = 0 if args.pcf_no_inside else args.pcf_inside
     TK.HDAO_SOURCES_ROWS = args.sources_rows
     if args.maxnreg is not None:

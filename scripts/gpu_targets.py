@@ -128,10 +128,9 @@ def main():
     ap.add_argument("--exact-apron", action="store_true",
                     help="the row kernel's tile test on each tile's exact apron, not on block bounds (HDAO_BOUNDS)")
     ap.add_argument("--pcf-layouts", default="",
-                    help="comma-separated pcf_fused layouts to time first, "
-                         "BLOCK:TILE_X:WARPS[:MAXNREG[:INSIDE[:TILES]]] (TILE_X 0: raster order; MAXNREG 0: none; "
-                         "INSIDE, PCF_INSIDE: the largest N unclamped inside the map, 0 none; TILES, PCF_TILES: "
-                         "tiles a program takes in turn)")
+                    help="comma-separated pcf_fused layouts to time first, BLOCK:TILE_X:WARPS[:MAXNREG[:INSIDE]] "
+                         "(TILE_X 0: raster order; MAXNREG 0: none; INSIDE, PCF_INSIDE: the largest N unclamped "
+                         "inside the map, 0 none)")
     args = ap.parse_args()
     if args.exact_apron:
         TK.HDAO_BOUNDS = False
@@ -351,19 +350,17 @@ def pcf_part(add, s, dev, rows):
 
 
 def set_pcf_layout(layout):
-    """BLOCK:TILE_X:WARPS[:MAXNREG[:INSIDE[:TILES]]] into PCF_BLOCK, PCF_TILE_X, PCF_WARPS,
-    PCF_MAXNREG (0: none), PCF_INSIDE and PCF_TILES; the fields left out keep the module's values.
-    (Session 40 took out PCF_VECTOR and PCF_ROW_FENCE, the fourth and sixth fields before.)"""
+    """BLOCK:TILE_X:WARPS[:MAXNREG[:INSIDE]] into PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_MAXNREG (0:
+    none) and PCF_INSIDE; the fields left out keep the module's values. (Session 40 took out
+    PCF_VECTOR and PCF_ROW_FENCE, the fourth and sixth fields before.)"""
     fields = [int(f) for f in layout.split(":")]
-    if len(fields) > 6:
-        raise SystemExit(f"--pcf-layouts: {layout} has more than 6 fields")
+    if len(fields) > 5:
+        raise SystemExit(f"--pcf-layouts: {layout} has more than 5 fields")
     TK.PCF_BLOCK, TK.PCF_TILE_X, TK.PCF_WARPS = fields[:3]
     if len(fields) > 3:
         TK.PCF_MAXNREG = fields[3] or None
     if len(fields) > 4:
         TK.PCF_INSIDE = fields[4]
-    if len(fields) > 5:
-        TK.PCF_TILES = fields[5]
 
 
 def pcf_layouts(layouts, s, dev, rows):
@@ -374,9 +371,9 @@ def pcf_layouts(layouts, s, dev, rows):
     pk = PCF_TARGET
     want = pcf(sm, uvz, method="gather", skip=False, **pk)
     best = first = None
-    defaults = TK.PCF_MAXNREG, TK.PCF_INSIDE, TK.PCF_TILES
+    defaults = TK.PCF_MAXNREG, TK.PCF_INSIDE
     for layout in layouts.split(","):
-        TK.PCF_MAXNREG, TK.PCF_INSIDE, TK.PCF_TILES = defaults
+        TK.PCF_MAXNREG, TK.PCF_INSIDE = defaults
         set_pcf_layout(layout)
         got = pcf(sm, uvz, method="triton", **pk)
         first = got if first is None else first
@@ -392,7 +389,7 @@ def pcf_layouts(layouts, s, dev, rows):
             best = (fused, layout)
     if best is None:
         raise SystemExit("no PCF layout matched the gather method within 1e-6")
-    TK.PCF_MAXNREG, TK.PCF_INSIDE, TK.PCF_TILES = defaults
+    TK.PCF_MAXNREG, TK.PCF_INSIDE = defaults
     set_pcf_layout(best[1])
     rows.append({"case": "pcf best layout", "layout": best[1]})
     print(rows[-1], flush=True)

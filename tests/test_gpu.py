@@ -160,21 +160,20 @@ def test_pcf_triton_matches_reference(size, kind):
         w, opts = torch.ones(size - 1, size - 1, dtype=torch.float64), dict(kernel="uniform")
     sm32, uvz32 = sm.float(), uvz.float()
     want = pcf_reference(sm32.double(), uvz32.double(), size, w, 0.003)
-    default_tile_x, default_tiles = TK.PCF_TILE_X, TK.PCF_TILES
-    # Receivers in tiles 16 wide (PCF_TILE_X, the default) and 8 wide and in raster order, and
-    # tiles 16 wide two a program (PCF_TILES: 5 rows of tiles, so the last program has one past
-    # the receivers); at N = 16, whose unrolled footprint compiles for ~50 s a configuration on
-    # the H100's host, the default and raster.
-    layouts = [(True, 16, 1), (False, 0, 1)]
+    default_tile_x = TK.PCF_TILE_X
+    # Receivers in tiles 16 wide (PCF_TILE_X, the default) and 8 wide and in raster order; at
+    # N = 16, whose unrolled footprint compiles for ~50 s a configuration on the H100's host, the
+    # default and raster.
+    layouts = [(True, 16), (False, 0)]
     if size < 16:
-        layouts += [(True, 0, 1), (True, 8, 1), (False, 16, 1), (True, 16, 2)]
+        layouts += [(True, 0), (True, 8), (False, 16)]
     try:
-        for skip, tile_x, tiles in layouts:
-            TK.PCF_TILE_X, TK.PCF_TILES = tile_x, tiles
+        for skip, tile_x in layouts:
+            TK.PCF_TILE_X = tile_x
             got = pcf(sm32.cuda(), uvz32.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip, **opts)
             torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-6)
     finally:
-        TK.PCF_TILE_X, TK.PCF_TILES = default_tile_x, default_tiles
+        TK.PCF_TILE_X = default_tile_x
     # Every receiver's footprint inside the map (u, v in [0.3, 0.7]), so the programs take the
     # unclamped footprint (PCF_INSIDE): bit for bit the clamped path's sums, and the reference's.
     # Not at N = 16, which PCF_INSIDE leaves clamped (two unrolled footprints compile ~3x longer).
@@ -184,8 +183,8 @@ def test_pcf_triton_matches_reference(size, kind):
         want_inner = pcf_reference(sm32.double(), inner.double(), size, w, 0.003)
         default_inside = TK.PCF_INSIDE
         try:
-            for skip, tiles in ((True, 1), (False, 1), (True, 2)):
-                TK.PCF_INSIDE, TK.PCF_TILES = size, tiles
+            for skip in (True, False):
+                TK.PCF_INSIDE = size
                 got = pcf(sm32.cuda(), inner.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip, **opts)
                 TK.PCF_INSIDE = 0
                 clamped = pcf(sm32.cuda(), inner.cuda(), size=size, depth_bias=0.003, method="triton", skip=skip,
@@ -193,7 +192,7 @@ def test_pcf_triton_matches_reference(size, kind):
                 assert torch.equal(got, clamped)
                 torch.testing.assert_close(got.cpu().double(), want_inner, rtol=0, atol=1e-6)
         finally:
-            TK.PCF_INSIDE, TK.PCF_TILES = default_inside, default_tiles
+            TK.PCF_INSIDE = default_inside
     # The torch methods' fused form on CUDA (its GPU chunk size).
     got = pcf(sm32.cuda(), uvz32.cuda(), size=size, depth_bias=0.003, method="fused", **opts)
     torch.testing.assert_close(got.cpu().double(), want, rtol=0, atol=1e-5)

@@ -177,25 +177,21 @@ SCRIPT = textwrap.dedent('''
         want = pcf_reference(sm.double(), uvz.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined = ~torch.isnan(want)  # the reference has no policy for NaN receivers: pcf answers 1
         torch_path = pcf(sm, uvz, size=size, depth_bias=bias, method="gather", skip=False, **opts)
-        filtered, default_tile_x, default_inside, default_tiles = {}, TK.PCF_TILE_X, TK.PCF_INSIDE, TK.PCF_TILES
-        # Raster order and tiles (PCF_TILE_X), one or more a program (PCF_TILES: tiles 64 wide are
-        # 2 rows high, so 4 rows of them, in programs of 3, the last with 2 past the receivers;
-        # 32 wide, 4 high: 2 rows, one program of 2). The last maps are a view 24 wide from the
-        # second column of a map 25 wide: rows that start one texel past an aligned address.
+        filtered, default_tile_x, default_inside = {}, TK.PCF_TILE_X, TK.PCF_INSIDE
+        # Raster order and tiles (PCF_TILE_X). The last maps are a view 24 wide from the second
+        # column of a map 25 wide: rows that start one texel past an aligned address.
         odd = torch.zeros(2, 1, 20, 25)
         odd[..., 1:] = sm
-        for skip, tile_x, tiles, shadow in [(True, 0, 1, sm), (False, 0, 1, sm), (True, 16, 1, sm), (True, 8, 1, sm),
-                                            (False, 4, 1, sm), (True, 64, 3, sm), (False, 64, 2, sm),
-                                            (True, 32, 2, odd[..., 1:]), (True, 8, 1, odd[..., 1:]),
-                                            (False, 0, 1, odd[..., 1:])]:
-            TK.PCF_TILE_X, TK.PCF_TILES = tile_x, tiles
+        for skip, tile_x, shadow in [(True, 0, sm), (False, 0, sm), (True, 16, sm), (True, 8, sm), (False, 4, sm),
+                                     (True, 8, odd[..., 1:]), (False, 0, odd[..., 1:])]:
+            TK.PCF_TILE_X = tile_x
             got, stats = pcf(shadow, uvz, size=size, depth_bias=bias, method="triton", skip=skip, return_stats=True,
                              **opts)
             assert got.shape == want.shape and float((got.double() - want)[defined].abs().max()) < 1e-6, \
-                (size, kernel, skip, tile_x, tiles)
+                (size, kernel, skip, tile_x)
             assert float((got - torch_path).abs().max()) < 1e-6
             assert filtered.setdefault(skip, stats.filtered) == stats.filtered  # the layout filters the same receivers
-        TK.PCF_TILE_X, TK.PCF_TILES = default_tile_x, default_tiles
+        TK.PCF_TILE_X = default_tile_x
         assert filtered[True] < filtered[False] == stats.receivers - 1  # the NaN receiver is never filtered
         # Receivers whose footprints all lie inside the map (checked here as pcf_fused places them):
         # the program reads them unclamped (PCF_INSIDE), with the clamped path's sums bit for bit.
@@ -207,14 +203,14 @@ SCRIPT = textwrap.dedent('''
             assert bool(((start >= 0) & (start + size - 1 <= extent - 1)).all())
         want_inner = pcf_reference(sm.double(), inner.double(), size, torch.tensor(W, dtype=torch.float64), bias)
         defined_inner = ~torch.isnan(inner).any(1, keepdim=True)  # (the NaN receiver keeps its NaN depth)
-        for skip, tile_x, tiles in [(True, 16, 1), (False, 0, 1), (False, 8, 1), (True, 64, 3)]:
-            TK.PCF_TILE_X, TK.PCF_TILES = tile_x, tiles
+        for skip, tile_x in [(True, 16), (False, 0), (False, 8)]:
+            TK.PCF_TILE_X = tile_x
             TK.PCF_INSIDE = size
             got = pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts)
             TK.PCF_INSIDE = 0
             assert torch.equal(got, pcf(sm, inner, size=size, depth_bias=bias, method="triton", skip=skip, **opts))
             assert float((got.double() - want_inner)[defined_inner].abs().max()) < 1e-6, (size, kernel, skip)
-        TK.PCF_TILE_X, TK.PCF_INSIDE, TK.PCF_TILES = default_tile_x, default_inside, default_tiles
+        TK.PCF_TILE_X, TK.PCF_INSIDE = default_tile_x, default_inside
         if size == 2:  # PCF split by batch too
             (whole, launched), (split, launched_split) = split_by_batch(
                 lambda: pcf(sm, uvz, size=size, depth_bias=bias, method="triton", **opts))

@@ -988,17 +988,15 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
               SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
               SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
               SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, TX: tl.constexpr = 0,
-              ASM: tl.constexpr = False, INSIDE: tl.constexpr = False, TILES: tl.constexpr = 1,
-              PDL: tl.constexpr = False):
+              ASM: tl.constexpr = False, INSIDE: tl.constexpr = False, PDL: tl.constexpr = False):
     # One receiver per lane: texel coordinates and the compare depth exactly as pcf() forms them
     # (float64 positions, the rounded-up threshold), the coarse lit / shadowed test, then the
-    # N x N footprint, each texel read once with its summed bilinear tap weight (_pcf_receivers).
-    # A program takes BLOCK receivers in raster order (TX = 0) or a tile of BLOCK / TX rows of TX
-    # receivers: a warp's 32 lanes then cover 32 / TX rows, whose footprints overlap in fewer
-    # shadow-map rows (cache lines) than those of 32 receivers in one row. TILES (tiles only): a
-    # program takes that many tiles of its column in turn, and loads each next tile's receivers
-    # before it filters the current one's, so that their DRAM latency overlaps the footprints'
-    # reads instead of stalling a fresh program at its start. PDL: _dependent_launch.
+    # N x N footprint, each texel read once with its summed bilinear tap weight. A program takes
+    # BLOCK receivers in raster order (TX = 0) or a tile of BLOCK / TX rows of TX receivers: a
+    # warp's 32 lanes then cover 32 / TX rows, whose footprints overlap in fewer shadow-map rows
+    # (cache lines) than those of 32 receivers in one row. INSIDE: a program none of whose
+    # filtering receivers' footprints crosses the map's edge reads them without clamps or masks
+    # (_footprint), the others clamp as before. PDL: _dependent_launch.
     _dependent_launch(PDL)
     if TX == 0:
         program = tl.program_id(0)
@@ -1008,14 +1006,7 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         r = i % (H * W)
         y = r // W
         x = r % W
-        src = uvz_ptr + b * su_b + y * su_y + x * su_x
-        u = tl.load(src, mask=m, other=0.0).to(tl.float32)
-        v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
-        z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
-        _pcf_receivers(map_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, u, v, z, b, y, x, m, program, HS, WS,
-                       sm_b, sm_y, sm_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32, SIZE, TAPS, GX, GY,
-                       SEPARABLE, INV_TOTAL, HAS_BIAS, SKIP, SKIP_BLOCK, SKIP_SPAN, BLOCK, ASM, INSIDE, None)
-    elif TILES == 1:
+    else:
         # The grid is (tile column, tile row, image): no division by the run-time tile counts,
         # which put the receivers' first load at SASS instruction 104 instead of 40 (Triton
         # 3.6.0), 64 of the ~285 instructions every warp runs before its footprint. Programs are
@@ -1025,59 +1016,10 @@ def pcf_fused(map_ptr, uvz_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, n, H
         y = tile_y * (BLOCK // TX) + lane // TX
         x = tile_x * TX + lane % TX
         m = (y < H) & (x < W)
-        src = uvz_ptr + b * su_b + y * su_y + x * su_x
-        u = tl.load(src, mask=m, other=0.0).to(tl.float32)
-        v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
-        z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
-        _pcf_receivers(map_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, u, v, z, b, y, x, m, program, HS, WS,
-                       sm_b, sm_y, sm_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32, SIZE, TAPS, GX, GY,
-                       SEPARABLE, INV_TOTAL, HAS_BIAS, SKIP, SKIP_BLOCK, SKIP_SPAN, BLOCK, ASM, INSIDE, None)
-    else:
-        # The grid is (tile column, TILES tile rows, image); the tiles' counts keep the
-        # numbering of one program a tile. The tiles are unrolled, not a loop: inside a loop ptxas
-        # hoisted the footprints' compares and kept their predicates in registers (96-108
-        # registers against 40, Triton 3.6.0).
-        tile_x, b = tl.program_id(0), tl.program_id(2)
-        ROWS: tl.constexpr = BLOCK // TX
-        tiles_y = (H + ROWS - 1) // ROWS
-        lane = tl.arange(0, BLOCK)
-        x = tile_x * TX + lane % TX
-        column = uvz_ptr + b * su_b + x * su_x
-        tile_y = tl.program_id(1) * TILES
-        y = tile_y * ROWS + lane // TX
-        m = (y < H) & (x < W)
-        src = column + tl.minimum(y, H - 1) * su_y  # the row clamped: offsets within the image's
-        u = tl.load(src, mask=m, other=0.0).to(tl.float32)
-        v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
-        z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
-        for k in tl.static_range(TILES):
-            if k + 1 < TILES:  # the next tile's receivers first (none past the last row)
-                next_y = y + ROWS
-                next_m = (next_y < H) & (x < W)
-                next_src = column + tl.minimum(next_y, H - 1) * su_y
-                next_u = tl.load(next_src, mask=next_m, other=0.0).to(tl.float32)
-                next_v = tl.load(next_src + su_c, mask=next_m, other=0.0).to(tl.float32)
-                next_z = tl.load(next_src + 2 * su_c, mask=next_m, other=0.0).to(tl.float32)
-            program = (b * tiles_y + tile_y + k) * tl.num_programs(0) + tile_x
-            _pcf_receivers(map_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, u, v, z, b, y, x, m, program, HS,
-                           WS, sm_b, sm_y, sm_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32, SIZE, TAPS,
-                           GX, GY, SEPARABLE, INV_TOTAL, HAS_BIAS, SKIP, SKIP_BLOCK, SKIP_SPAN, BLOCK, ASM, INSIDE,
-                           tile_y + k < tiles_y)
-            if k + 1 < TILES:
-                u, v, z, y, m = next_u, next_v, next_z, next_y, next_m
-
-
-@triton.jit
-def _pcf_receivers(map_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, u, v, z, b, y, x, m, program, HS, WS,
-                   sm_b, sm_y, sm_x, so_b, so_y, so_x, blocks_y, blocks_x, hi_offset, bias32,
-                   SIZE: tl.constexpr, TAPS: tl.constexpr, GX: tl.constexpr, GY: tl.constexpr,
-                   SEPARABLE: tl.constexpr, INV_TOTAL: tl.constexpr, HAS_BIAS: tl.constexpr, SKIP: tl.constexpr,
-                   SKIP_BLOCK: tl.constexpr, SKIP_SPAN: tl.constexpr, BLOCK: tl.constexpr, ASM: tl.constexpr,
-                   INSIDE: tl.constexpr, counted):
-    # pcf_fused's receivers (u, v, z) at (b, y, x) where m: their visibility stored, and the number
-    # filtered stored at count_ptr + program. INSIDE: a program none of whose filtering receivers'
-    # footprints crosses the map's edge reads them without clamps or masks (_footprint), the
-    # others clamp as before.
+    src = uvz_ptr + b * su_b + y * su_y + x * su_x
+    u = tl.load(src, mask=m, other=0.0).to(tl.float32)
+    v = tl.load(src + su_c, mask=m, other=0.0).to(tl.float32)
+    z = tl.load(src + 2 * su_c, mask=m, other=0.0).to(tl.float32)
     nan_receiver = (u != u) | (v != v) | (z != z)
     pu = u.to(tl.float64) * WS.to(tl.float64)
     pu = tl.minimum(tl.maximum(tl.where(pu == pu, pu, 0.0), -16777216.0), WS.to(tl.float64) + 16777216.0)
@@ -1147,4 +1089,4 @@ def _pcf_receivers(map_ptr, out_ptr, count_ptr, bounds_ptr, bias64_ptr, u, v, z,
                              GX, GY, SEPARABLE, BLOCK, ASM, True)
         vis = tl.where(todo, acc * INV_TOTAL, vis)
     tl.store(out_ptr + b * so_b + y * so_y + x * so_x, vis.to(out_ptr.dtype.element_ty), mask=m)
-    tl.store(count_ptr + program, filtered, mask=counted)  # per tile: no atomics on one address
+    tl.store(count_ptr + program, filtered)  # per program: no atomics on one address

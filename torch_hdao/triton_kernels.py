@@ -674,15 +674,11 @@ PCF_MAXNREG: int | None = None
 PCF_INSIDE = 8
 # Side of the shadow-map blocks whose min and max the skip test reads.
 PCF_SKIP_BLOCK = 8
-# Tiles of receivers a pcf_fused program takes in turn (1: one), loading each next tile's receivers
-# before it filters the current one's (TRITON_NOTES.md v24).
-PCF_TILES = 1
 
 
 def pcf_layout() -> tuple:
-    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE, PCF_TILES,
-    PCF_PDL)."""
-    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_MAXNREG, PCF_INSIDE, PCF_TILES, PCF_PDL
+    """The module's pcf_fused layout as _pcf_recipe takes it (PCF_BLOCK ... PCF_INSIDE, PCF_PDL)."""
+    return PCF_BLOCK, PCF_TILE_X, PCF_WARPS, PCF_MAXNREG, PCF_INSIDE, PCF_PDL
 
 
 def pcf_triton(shadow_map: torch.Tensor, uvz: torch.Tensor, W: list[list[float]], depth_bias: float, skip: bool,
@@ -732,20 +728,17 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
     """``pcf_triton`` for every call with tensors like these: a function ``(shadow_map, uvz)`` that
     allocates the output, the per-program counts and the block bounds, and launches."""
     b, _, h, w = uvz.shape
-    block, tile_x, tiles = layout[0], layout[1], layout[5]
+    block, tile_x = layout[:2]
     # Tiles of receivers go on a grid of (tile column, tile row, image), whose rows CUDA limits to
     # _GRID_YZ: taller receivers (over half a million rows at the default layout) in raster order.
     if tile_x and _cdiv(h, block // tile_x) > _GRID_YZ:
         tile_x = 0
-    if not tile_x:
-        tiles = 1
     hs, ws = shadow_map.shape[-2:]
     blocks_y, blocks_x = _cdiv(hs, PCF_SKIP_BLOCK), _cdiv(ws, PCF_SKIP_BLOCK)
     # pcf_bounds puts the map's rows of blocks on its grid's rows: a map taller than that allows
     # (over half a million texels) is filtered without skipping, which gives the same visibility.
     skip = skip and blocks_y <= _GRID_YZ
-    recipe = _pcf_recipe(W, factors, depth_bias, skip, (block, tile_x, *layout[2:5], tiles, layout[6]),
-                         interpreting())
+    recipe = _pcf_recipe(W, factors, depth_bias, skip, (block, tile_x, *layout[2:]), interpreting())
     bounds_k, fused_k = recipe["kernels"]
     dtype, device = uvz.dtype, uvz.device
     bias64 = _device_scalar(float(depth_bias), device) if depth_bias != 0.0 else None
@@ -758,9 +751,7 @@ def _pcf_launcher(shadow_map: torch.Tensor, uvz: torch.Tensor, W: tuple, factors
             fused_grid = (_cdiv(n, block),)
         else:
             fused_grid = (_cdiv(w, tile_x), _cdiv(h, block // tile_x), nb)
-        programs = math.prod(fused_grid)  # one count a tile, whatever the tiles a program
-        if tiles > 1:
-            fused_grid = (fused_grid[0], _cdiv(fused_grid[1], tiles), nb)
+        programs = math.prod(fused_grid)
         hi_offset = nb * blocks_y * blocks_x
         bounds_grid = (_cdiv(blocks_x, PCF_BOUNDS_ROW), blocks_y, nb)
         bounds_args = (hs, ws, shadow_map.stride(0), shadow_map.stride(2), shadow_map.stride(3), blocks_y, blocks_x,
@@ -821,9 +812,8 @@ PCF_BOUNDS_ROW = 32
 def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, layout: tuple, interpret: bool) -> dict:
     """The compile-time constants of one filter: padded taps, factors, normalisation; ``layout``
     is (receivers a program, tile width or 0, warps, register cap or None, the largest N with
-    unclamped footprints inside the map or 0, tiles a program takes in turn, programmatic
-    dependent launch)."""
-    block, tile_x, warps, maxnreg, inside, tiles, pdl = layout
+    unclamped footprints inside the map or 0, programmatic dependent launch)."""
+    block, tile_x, warps, maxnreg, inside, pdl = layout
     has_bias = depth_bias != 0.0
     _, _, bounds_k, fused_k, _ = _kernels()
     size = len(W) + 1
@@ -839,8 +829,8 @@ def _pcf_recipe(W: tuple, factors: tuple | None, depth_bias: float, skip: bool, 
                       GY=(0.0, *map(float, wy), 0.0), SEPARABLE=factors is not None,
                       INV_TOTAL=1.0 / math.fsum(math.fsum(row) for row in W), HAS_BIAS=has_bias, SKIP=skip,
                       SKIP_BLOCK=PCF_SKIP_BLOCK, SKIP_SPAN=_cdiv(size - 1, PCF_SKIP_BLOCK) + 1, BLOCK=block,
-                      TX=tile_x, ASM=not interpret, INSIDE=size <= inside, TILES=tiles,
-                      num_warps=warps, enable_fp_fusion=True, **_pdl_meta(pdl, interpret))
+                      TX=tile_x, ASM=not interpret, INSIDE=size <= inside, num_warps=warps, enable_fp_fusion=True,
+                      **_pdl_meta(pdl, interpret))
     if maxnreg:
         fused_meta["maxnreg"] = maxnreg
     bounds_meta = dict(BLOCK=PCF_SKIP_BLOCK, PER_PROGRAM=PCF_BOUNDS_ROW, num_warps=4, enable_fp_fusion=True,
