@@ -28,7 +28,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--settings", default="HDAO_PDL,PCF_PDL", help="triton_kernels names, all set to each value")
     ap.add_argument("--values", default="0,1", help="integers, each set as a bool (as an integer with --ints)")
-    ap.add_argument("--ints", action="store_true", help="set the values as integers (PCF_TILES)")
+    ap.add_argument("--ints", action="store_true", help="set the values as integers (PCF_INSIDE, PCF_TILE_X)")
     ap.add_argument("--cases", default="depth-b1,depth-b8,normals-b1,pcf")
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args()

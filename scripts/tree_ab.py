@@ -5,7 +5,7 @@ call as a CUDA graph, at 1920x1080 ring 4; since session 38 PCF's 8x8 Gaussian t
 tree's output against the gather method within 1e-6, and the two trees' bit for bit).
 
     git archive REV torch_hdao | tar -x -C DIR && mv DIR/torch_hdao DIR/torch_hdao_old
-    python scripts/tree_ab.py --old DIR [--rounds 2] [--only normals | --only pcf]
+    python scripts/tree_ab.py --old DIR [--rounds 2] [--only normals | --only pcf | --only "noise,depth b1"]
 """
 
 import argparse
@@ -28,8 +28,14 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--old", required=True, help="the folder holding torch_hdao_old")
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--only", default="", help="only the cases whose name holds this text (e.g. normals)")
+    ap.add_argument("--only", default="", help="only the cases whose name holds this text (e.g. normals), or one "
+                                               "of these comma-separated texts")
     args = ap.parse_args()
+    texts = args.only.split(",")
+
+    def chosen(name: str) -> bool:
+        return any(text in name for text in texts)
+
     sys.path.insert(0, args.old)
     old_module = importlib.import_module("torch_hdao_old")
     old, old_pcf = old_module.hdao, old_module.pcf
@@ -46,7 +52,7 @@ def main():
     # Each case: (name, repetitions, {tree: the call}); HDAO's first, then PCF's.
     calls = []
     for name, d, n, skip in cases:
-        if args.only in name:
+        if chosen(name):
             want = hdao(d, normals=n, near=s.near, far=s.far, engine="shift", skip=False)
             tree_calls = {tree: (lambda op=op, d=d, n=n, skip=skip: op(d, normals=n, skip=skip, **kw))
                           for tree, op in (("new", hdao), ("old", old))}
@@ -55,11 +61,11 @@ def main():
             print(f"equal to shift, both trees: {name}", flush=True)  # compiles dominate this stage
             calls.append((name, 20 if d.shape[0] > 1 else 50, tree_calls))
     pcf_names = [f"pcf 8x8 gaussian skip={skip}" for skip in (True, False)]
-    if any(args.only in name for name in pcf_names):
+    if any(chosen(name) for name in pcf_names):
         sm, uvz = pcf_inputs(s, dev)
         want_pcf = pcf(sm, uvz, method="gather", skip=False, **PCF_TARGET)
     for skip, name in zip((True, False), pcf_names):
-        if args.only in name:
+        if chosen(name):
             tree_calls = {tree: (lambda op=op, skip=skip: op(sm, uvz, method="triton", skip=skip, **PCF_TARGET))
                           for tree, op in (("new", pcf), ("old", old_pcf))}
             got = {tree: fn() for tree, fn in tree_calls.items()}
@@ -69,7 +75,9 @@ def main():
     rows = []
     for round_ in range(args.rounds):
         for name, reps, tree_calls in calls:
-            for tree, fn in tree_calls.items():
+            # The trees' order turns each round: an A/A run of skip_ratio.py (session 40) put the
+            # setting that came second 2-3% ahead.
+            for tree, fn in list(tree_calls.items())[:: 1 if round_ % 2 == 0 else -1]:
                 row = {"round": round_, "case": name, "tree": tree, "call_us": round(timed(fn, reps), 1),
                        "pipelined_us": round(pipelined_time(fn), 1), "graph_us": graph_time(fn, reps),
                        "kernels_us": {k: v for k, v in kernel_times(fn).items() if k.startswith(("hdao_", "pcf_"))}}
