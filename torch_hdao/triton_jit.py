@@ -337,7 +337,6 @@ def _bounds_may_hold_valley(bounds_ptr, bounds_source, b, ty, tx, accept, reject
     centre = apron & (iy >= BOUNDS[3]) & (iy < BOUNDS[3] + BOUNDS[4]) & (ix >= BOUNDS[3]) \
         & (ix < BOUNDS[3] + BOUNDS[4])
     hit = b < 0
-    P2: tl.constexpr = BOUNDS[2] * BOUNDS[2]
     for si in tl.static_range(SOURCES):
         p = bounds_ptr + si * bounds_source + b * (2 * BOUNDS[0] * BOUNDS[1]) + sy * BOUNDS[1] + sx
         lo = tl.load(p, mask=apron, other=0.0)
@@ -347,29 +346,15 @@ def _bounds_may_hold_valley(bounds_ptr, bounds_source, b, ty, tx, accept, reject
             hi = hi.to(tl.int32, bitcast=True)
         least, greatest = _bound_sentinels(KEYS)
         # Reduced as keys (their order is the floats'), then back to floats as the scratch's are.
-        # One reduction of four operands: four took 11 barriers between them (Triton 3.6.0), which
-        # a tile the test lets go waits through before it exits; this one takes 2. (Flattened
-        # first, as a reduction over every axis is: the interpreter's reduces one axis only.)
-        c_hi, c_lo, a_lo, a_hi = tl.reduce((tl.reshape(tl.where(centre, hi, greatest), (P2,), can_reorder=True),
-                                            tl.reshape(tl.where(centre, lo, least), (P2,), can_reorder=True),
-                                            tl.reshape(tl.where(apron, lo, least), (P2,), can_reorder=True),
-                                            tl.reshape(tl.where(apron, hi, greatest), (P2,), can_reorder=True)),
-                                           0, _bounds_combine)
-        c_hi = _loaded(c_hi.to(tl.float32, bitcast=True), KEYS)
-        c_lo = _loaded(c_lo.to(tl.float32, bitcast=True), KEYS)
-        a_lo = _loaded(a_lo.to(tl.float32, bitcast=True), KEYS)
-        a_hi = _loaded(a_hi.to(tl.float32, bitcast=True), KEYS)
+        c_hi = _loaded(tl.max(tl.where(centre, hi, greatest)).to(tl.float32, bitcast=True), KEYS)
+        c_lo = _loaded(tl.min(tl.where(centre, lo, least)).to(tl.float32, bitcast=True), KEYS)
+        a_lo = _loaded(tl.min(tl.where(apron, lo, least)).to(tl.float32, bitcast=True), KEYS)
+        a_hi = _loaded(tl.max(tl.where(apron, hi, greatest)).to(tl.float32, bitcast=True), KEYS)
         if QSCALE != 0.0:
             hit = hit | _steps_may_hold_valley(c_lo, c_hi, a_lo, a_hi, accept, reject, QSCALE)
         else:
             hit = hit | ((c_hi - a_lo > accept) & (c_lo - a_hi < reject))
     return hit
-
-
-@triton.jit
-def _bounds_combine(c_hi0, c_lo0, a_lo0, a_hi0, c_hi1, c_lo1, a_lo1, a_hi1):
-    # _bounds_may_hold_valley's reduction: the centre's high and low, the apron's low and high.
-    return tl.maximum(c_hi0, c_hi1), tl.minimum(c_lo0, c_lo1), tl.minimum(a_lo0, a_lo1), tl.maximum(a_hi0, a_hi1)
 
 
 @triton.jit
