@@ -7,9 +7,10 @@
 # before the current one is filtered) and register caps against the default, in one process
 # (gpu_targets.py --parts pcf --pcf-layouts, the default first and last), then the targets' PCF
 # rows with the fastest exact layout; then the PCF GPU tests.
-# PART=ab: hdao_rows' tile test in one four-operand reduction (v25) against the tree before, in one
-# process (tree_ab.py, the built-in scene and the noise tiles, depth only), then the Triton
-# engine's GPU tests. Each stage's limit is an environment variable (LAYOUTS_S, AB_S, TESTS_S; at
+# PART=ab: hdao_rows' tile test in one four-operand reduction (v25, reverted untimed: first
+# `git checkout d4e0c68 -- torch_hdao/triton_jit.py`) against the tree before, in one process
+# (tree_ab.py, the built-in scene and the noise tiles, depth only), then the Triton engine's GPU
+# tests. Each stage's limit is an environment variable (LAYOUTS_S, AB_S, TESTS_S; at
 # least 1).
 set -u
 . "$(dirname "$0")/gpu_env.sh"
