@@ -75,8 +75,9 @@ def main():
     rows = []
     for round_ in range(args.rounds):
         for name, reps, tree_calls in calls:
-            # The trees' order turns each round: an A/A run of skip_ratio.py (session 40) put the
-            # setting that came second 2-3% ahead.
+            # The trees' order turns each round: a fixed order favours a place in it (an A/A run
+            # of skip_ratio.py, session 40, put whichever setting came right after the baseline's
+            # call 2-3% ahead).
             for tree, fn in list(tree_calls.items())[:: 1 if round_ % 2 == 0 else -1]:
                 row = {"round": round_, "case": name, "tree": tree, "call_us": round(timed(fn, reps), 1),
                        "pipelined_us": round(pipelined_time(fn), 1), "graph_us": graph_time(fn, reps),
