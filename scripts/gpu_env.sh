@@ -7,6 +7,15 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
   || exit 1
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 
+# The card, the driver, torch's and Triton's versions and the time, into $OUT/gpu.txt and on screen:
+# the head of every device call's record (the scripts before session 41 write it out themselves).
+device_header() {
+  nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
+  python3 -c "import torch, triton; print('torch', torch.__version__, 'triton', triton.__version__)" \
+    | tee -a "$OUT/gpu.txt"
+  date -u | tee -a "$OUT/gpu.txt"
+}
+
 # The GPU tests' outcome from pytest -v's log: its last lines and each test's result.
 gpu_test_results() {
   tail -3 "$1"

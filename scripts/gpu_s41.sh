@@ -14,9 +14,7 @@
 # least 1).
 set -u
 . "$(dirname "$0")/gpu_env.sh"
-nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
-python3 -c "import torch, triton; print('torch', torch.__version__, 'triton', triton.__version__)" | tee -a "$OUT/gpu.txt"
-date -u | tee -a "$OUT/gpu.txt"
+device_header
 if [ "${PART:-layouts}" = layouts ]; then
   timeout ${LAYOUTS_S:-330} python3 scripts/gpu_targets.py --parts pcf --json "$OUT/layouts.json" \
     --pcf-layouts ${LAYOUTS:-128:16:4,128:16:4:0:8:2,128:16:4:48:8:2,128:16:4:40:8:2,128:16:4:32,128:16:4:0:8:3,128:16:4} \

@@ -100,6 +100,8 @@ def run(asm: str, constraints: str, inputs: list, seed: int = 0) -> list[np.ndar
     n_out = sum(k.startswith("=") for k in kinds)
     if len(inputs) != len(kinds) - n_out:
         raise ValueError(f"{len(kinds) - n_out} inputs expected, got {len(inputs)}")
+    if any(k != "r" for k in kinds[n_out:]):  # a 64-bit ("l") operand would be cut to 32 bits below
+        raise NotImplementedError(f"input constraints {constraints!r}: only 32-bit registers ('r')")
     n = len(np.asarray(inputs[0]))
     rng = np.random.default_rng(seed)
     regs: dict[str, np.ndarray] = {}
